@@ -22,8 +22,8 @@ Families (see docs in ``shared/design/CLINICAL.md``):
 - ``chicken_wing``: a tube with a sharp bend (90-140 degrees) of the dominant
   lobe in its proximal/middle part, the distal part folding back;
 - ``windsock``: one long dominant lobe, little bend, tapering to its tip;
-- ``cactus``: a dominant central trunk with 2-4 secondary lobes extending
-  superiorly and inferiorly;
+- ``cactus``: a dominant central trunk with two thick secondary lobes, one
+  extending superiorly and one inferiorly (a third in 30 %);
 - ``cauliflower``: short and wide, 4-7 small lobes, no dominant lobe.
 
 Mesh ``meta`` holds ``family``, ``seed``, the rigid motion (``rotation``
@@ -144,35 +144,37 @@ def _windsock(rng):
 
 
 def _cactus(rng):
+    # A dominant trunk with two arms, one superior and one inferior (sometimes a third), thick
+    # enough to read as lobes rather than vein-like twigs: the clinical "cactus".
     r0 = rng.uniform(9.0, 12.0)
-    length = rng.uniform(24.0, 36.0)
+    length = rng.uniform(26.0, 36.0)
     start, d = _trunk_start(r0)
     axis = _perp(d, rng)
-    trunk = _path(start, d, [(4.0 + length, np.deg2rad(rng.uniform(0, 18)), axis)])
+    trunk = _path(start, d, [(4.0 + length, np.deg2rad(rng.uniform(0, 15)), axis)])
     s = _arclength_fraction(trunk)
-    trad = r0 * (1.0 - 0.45 * s ** 1.3)
+    trad = r0 * (1.0 - 0.4 * s ** 1.3)
     lobes = [(trunk, trad)]
-    n_side = int(rng.integers(2, 5))
-    where = np.sort(rng.uniform(0.38, 0.85, n_side))
-    sides = [1.0, -1.0] * 3
-    rng.shuffle(sides)
-    sides[0], sides[1] = 1.0, -1.0          # at least one superior and one inferior lobe
+    where = [rng.uniform(0.42, 0.6), rng.uniform(0.5, 0.72)]   # along the trunk (arc-length fraction)
+    sides = [1.0, -1.0]                                         # superior, inferior
+    if rng.random() < 0.3:
+        where.append(rng.uniform(0.65, 0.8))
+        sides.append(float(rng.choice([1.0, -1.0])))
     side_params = []
-    for k in range(n_side):
+    for k in range(len(where)):
         i = int(np.argmin(np.abs(s - where[k])))
         base, tdir = trunk[i], trunk[min(i + 1, len(trunk) - 1)] - trunk[max(i - 1, 0)]
         tdir /= np.linalg.norm(tdir)
         sup = np.array([sides[k], 0.0, 0.0])
         sup = sup - tdir * (sup @ tdir)
-        sup = _rot(tdir, np.deg2rad(rng.uniform(-35, 35))) @ (sup / np.linalg.norm(sup))
-        ang = np.deg2rad(rng.uniform(55.0, 85.0))     # from the trunk axis
+        sup = _rot(tdir, np.deg2rad(rng.uniform(-20, 20))) @ (sup / np.linalg.norm(sup))
+        ang = np.deg2rad(rng.uniform(60.0, 80.0))     # from the trunk axis
         ldir = np.cos(ang) * tdir + np.sin(ang) * sup
-        llen = rng.uniform(9.0, 16.0)
-        lr = max(trad[i] * rng.uniform(0.42, 0.58), 2.8)
+        llen = rng.uniform(11.0, 16.0)
+        lr = max(trad[i] * rng.uniform(0.55, 0.7), 3.2)
         curl = np.cross(ldir, tdir)
-        lp = _path(base, ldir, [(trad[i] * 0.5, 0.0, curl), (llen, np.deg2rad(rng.uniform(0, 35)), curl)])
+        lp = _path(base, ldir, [(trad[i] * 0.5, 0.0, curl), (llen, np.deg2rad(rng.uniform(0, 25)), curl)])
         ls = _arclength_fraction(lp)
-        lobes.append((lp, np.maximum(lr * (1.0 - 0.3 * ls), 2.5)))
+        lobes.append((lp, np.maximum(lr * (1.0 - 0.25 * ls), 2.8)))
         side_params.append(dict(at=float(where[k]), side=float(sides[k]), length=llen, radius=lr))
     params = dict(ostium_radius=r0, length=length, side_lobes=side_params)
     return lobes, params

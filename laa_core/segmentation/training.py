@@ -99,7 +99,7 @@ def _random_crop(x, y, rng, n=PATCH):
 
 
 def loss_fn(logits: torch.Tensor, y: torch.Tensor, laa_labelled: torch.Tensor) -> torch.Tensor:
-    """Cross-entropy + soft Dice (atrium, and appendage where labelled).
+    """Cross-entropy + soft Dice (atrium, and appendage where labelled), equal weights.
 
     logits (B,3,D,H,W); y (B,D,H,W) int64; laa_labelled (B,) bool. Samples without an
     appendage label are scored on atrium-vs-background only (appendage merged into atrium).
@@ -119,7 +119,7 @@ def loss_fn(logits: torch.Tensor, y: torch.Tensor, laa_labelled: torch.Tensor) -
             ce = -(fg_t * lp_fg + (1 - fg_t) * logp[b, 0]).mean()
             d2 = torch.zeros((), device=logits.device)
         d1 = 1 - (2 * (p_fg * fg_t).sum() + 1) / (p_fg.sum() + fg_t.sum() + 1)
-        losses.append(ce + d1 + 0.5 * d2)
+        losses.append(ce + d1 + d2)
     return torch.stack(losses).mean()
 
 
