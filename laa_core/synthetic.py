@@ -23,7 +23,7 @@ Families (see docs in ``shared/design/CLINICAL.md``):
   lobe in its proximal/middle part, the distal part folding back;
 - ``windsock``: one long dominant lobe, little bend, tapering to its tip;
 - ``cactus``: a dominant central trunk with two thick secondary lobes, one
-  extending superiorly and one inferiorly (a third in 30 %);
+  extending superiorly and one inferiorly;
 - ``cauliflower``: short and wide, 4-7 small lobes, no dominant lobe.
 
 Mesh ``meta`` holds ``family``, ``seed``, the rigid motion (``rotation``
@@ -144,10 +144,10 @@ def _windsock(rng):
 
 
 def _cactus(rng):
-    # A dominant trunk with two arms, one superior and one inferior (sometimes a third), thick
-    # enough to read as lobes rather than vein-like twigs: the clinical "cactus".
+    # A dominant trunk with two arms, one superior and one inferior, long and thick enough to
+    # read as lobes rather than vein-like twigs: the clinical "cactus".
     r0 = rng.uniform(9.0, 12.0)
-    length = rng.uniform(26.0, 36.0)
+    length = rng.uniform(22.0, 30.0)
     start, d = _trunk_start(r0)
     axis = _perp(d, rng)
     trunk = _path(start, d, [(4.0 + length, np.deg2rad(rng.uniform(0, 15)), axis)])
@@ -156,9 +156,6 @@ def _cactus(rng):
     lobes = [(trunk, trad)]
     where = [rng.uniform(0.42, 0.6), rng.uniform(0.5, 0.72)]   # along the trunk (arc-length fraction)
     sides = [1.0, -1.0]                                         # superior, inferior
-    if rng.random() < 0.3:
-        where.append(rng.uniform(0.65, 0.8))
-        sides.append(float(rng.choice([1.0, -1.0])))
     side_params = []
     for k in range(len(where)):
         i = int(np.argmin(np.abs(s - where[k])))
@@ -169,8 +166,8 @@ def _cactus(rng):
         sup = _rot(tdir, np.deg2rad(rng.uniform(-20, 20))) @ (sup / np.linalg.norm(sup))
         ang = np.deg2rad(rng.uniform(60.0, 80.0))     # from the trunk axis
         ldir = np.cos(ang) * tdir + np.sin(ang) * sup
-        llen = rng.uniform(11.0, 16.0)
-        lr = max(trad[i] * rng.uniform(0.55, 0.7), 3.2)
+        llen = rng.uniform(15.0, 20.0)
+        lr = max(trad[i] * rng.uniform(0.65, 0.8), 3.2)
         curl = np.cross(ldir, tdir)
         lp = _path(base, ldir, [(trad[i] * 0.5, 0.0, curl), (llen, np.deg2rad(rng.uniform(0, 25)), curl)])
         ls = _arclength_fraction(lp)

@@ -49,7 +49,9 @@ def draw_scatter(fig, result: dict, method: str, selected=None, placed: dict | N
                     fontweight="bold")
     ax.set_xlabel("MDS 1")
     ax.set_ylabel("MDS 2")
-    ax.set_title(f"MDS map (stress {result.get('stress', float('nan')):.3f}), "
+    dims = int(result.get("m", X.shape[1]))
+    axes = "" if dims <= 2 else f"axes 1-2 of m = {dims}, "
+    ax.set_title(f"MDS map ({axes}stress {result.get('stress', float('nan')):.3f}), "
                  f"K = {result['k']} ({'agglomerative' if method == 'agglomerative' else 'K-means'})",
                  fontsize=10)
     ax.set_aspect("equal", adjustable="datalim")

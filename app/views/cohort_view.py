@@ -71,6 +71,14 @@ class CohortPanel(Panel):
         self.k_spin.setEnabled(False)
         self.k_spin.setPrefix("K = ")
         self.k_spin.setKeyboardTracking(False)  # re-cluster on Enter / arrows, not per key
+        self.m_spin = QtWidgets.QSpinBox()
+        self.m_spin.setRange(2, 5)
+        self.m_spin.setValue(2)
+        self.m_spin.setPrefix("MDS m = ")
+        self.m_spin.setKeyboardTracking(False)
+        self.m_spin.setToolTip("Dimension of the MDS space that K-means and the elbow work in (the paper: 2).\n"
+                               "In the plane the elbow rule cannot single out four equal clusters; m = 3 can.\n"
+                               "The map shows the first two coordinates.")
         self.method_box = QtWidgets.QComboBox()
         self.method_box.addItems(["K-means", "Agglomerative"])
         self.save_button = QtWidgets.QPushButton("Save as cohort model")
@@ -79,7 +87,7 @@ class CohortPanel(Panel):
         self.place_button = QtWidgets.QPushButton("Place selected patient")
         self.info = QtWidgets.QLabel("")
         self.info.setStyleSheet("color:#444")
-        for w in (self.auto_k, self.k_spin, QtWidgets.QLabel("Method:"), self.method_box,
+        for w in (self.auto_k, self.k_spin, self.m_spin, QtWidgets.QLabel("Method:"), self.method_box,
                   self.save_button, self.dist_button, self.place_button):
             bar.addWidget(w)
         bar.addStretch(1)
@@ -87,6 +95,7 @@ class CohortPanel(Panel):
         lay.addLayout(bar)
         self.auto_k.toggled.connect(self._on_k_mode)
         self.k_spin.valueChanged.connect(lambda _v: self.rerun())
+        self.m_spin.valueChanged.connect(lambda _v: self.rerun())
         self.method_box.currentIndexChanged.connect(self._on_method)
         self.save_button.clicked.connect(self.save_model)
         self.dist_button.clicked.connect(lambda: self.window_.start_distances())
@@ -182,13 +191,16 @@ class CohortPanel(Panel):
         """True when a stored clustering has the K the (restored) controls ask for."""
         if not self._dirty_params:
             return True
+        if int(stored.get("m", 2)) != self.m_spin.value():
+            return False
         if self.auto_k.isChecked():
             return stored.get("k_method") != "user"
         return stored.get("k_method") == "user" and int(stored["k"]) == self.k_spin.value()
 
     def _set_controls_from(self, result):
-        for w in (self.auto_k, self.k_spin, self.method_box):
+        for w in (self.auto_k, self.k_spin, self.m_spin, self.method_box):
             w.blockSignals(True)
+        self.m_spin.setValue(int(result.get("m", 2)))
         self.auto_k.setChecked(result.get("k_method") != "user")
         self.k_spin.setEnabled(not self.auto_k.isChecked())
         self.k_spin.setMaximum(max(2, len(self.ids) - 1))
@@ -196,7 +208,7 @@ class CohortPanel(Panel):
         method = result.get("method", self.method)
         self.method = "agglomerative" if method == "agglomerative" else "kmeans"
         self.method_box.setCurrentIndex(1 if self.method == "agglomerative" else 0)
-        for w in (self.auto_k, self.k_spin, self.method_box):
+        for w in (self.auto_k, self.k_spin, self.m_spin, self.method_box):
             w.blockSignals(False)
 
     def _on_k_mode(self, auto):
@@ -225,7 +237,7 @@ class CohortPanel(Panel):
             if k != "auto" and k > len(self.ids) - 1:
                 raise ValueError(f"K = {k} is too large for {len(self.ids)} patients.")
             self.k_spin.setMaximum(max(2, len(self.ids) - 1))
-            result = core_api.analyse(self.D, self.ids, k=k)
+            result = core_api.analyse(self.D, self.ids, k=k, m=int(self.m_spin.value()))
             result["key"] = self.key
             result["method"] = self.method
         except Exception as exc:
@@ -420,21 +432,23 @@ class CohortPanel(Panel):
     # ---- session --------------------------------------------------------------------------
     def session_state(self) -> dict:
         st = {"method": self.method, "auto_k": self.auto_k.isChecked(),
-              "k": int(self.k_spin.value()), "plot_tab": self.plot_tabs.currentIndex()}
+              "k": int(self.k_spin.value()), "m": int(self.m_spin.value()),
+              "plot_tab": self.plot_tabs.currentIndex()}
         if self.result is not None and not self.viewer.closed:
             st["camera"] = self.viewer.camera()
         return st
 
     def restore_state(self, st: dict):
-        for w in (self.auto_k, self.k_spin, self.method_box):
+        for w in (self.auto_k, self.k_spin, self.m_spin, self.method_box):
             w.blockSignals(True)
+        self.m_spin.setValue(int(st.get("m", 2)))
         self.auto_k.setChecked(bool(st.get("auto_k", True)))
         self.k_spin.setEnabled(not self.auto_k.isChecked())
         self.k_spin.setMaximum(64)
         self.k_spin.setValue(int(st.get("k", 4)))
         self.method = "agglomerative" if st.get("method") == "agglomerative" else "kmeans"
         self.method_box.setCurrentIndex(1 if self.method == "agglomerative" else 0)
-        for w in (self.auto_k, self.k_spin, self.method_box):
+        for w in (self.auto_k, self.k_spin, self.m_spin, self.method_box):
             w.blockSignals(False)
         self.plot_tabs.setCurrentIndex(int(st.get("plot_tab", 0)))
         self._restored_camera = st.get("camera")

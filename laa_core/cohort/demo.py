@@ -142,13 +142,13 @@ def build(out_dir, n_per_family: int = 4, n_verts: int = 1200, preset="laa", wor
         except ImportError:
             analyse = None
         if analyse is not None and p.latest_clustering() is None:
-            # run 1: K by the elbow (the method's automatic choice); run 2 (the latest, shown first):
-            # K = 4, the four clinical categories the synthetic families stand for
+            # K by the elbow, run 1 in the paper's 2-D MDS map, run 2 (the latest, shown first) in
+            # 3-D: in the plane the elbow rule cannot single out four equal clusters (docs/ANALYSIS.md)
             ids, D, _ = p.distance_matrix(key)
-            for k in ("auto", 4):
-                if k == 4 and len(ids) < 6:
+            for m in (2, 3):
+                if m == 3 and len(ids) < 6:
                     break
-                result = analyse(D, ids, k=k)
+                result = analyse(D, ids, k="auto", m=m)
                 result["key"] = key
                 clustering = p.save_clustering(result)
         problems = p.check()
@@ -206,12 +206,12 @@ def write_readme(out, summary: dict) -> Path:
         f"- Distances: all {len(rows)} ordered pairs at the elastic preset `{name}` (key `{key}`; the",
         "  preset's parameters are frozen in the project's `preset` setting).",
         f"  {sum(r['status'] == 'ok' for r in rows)} ok, {sum(r['status'] == 'failed' for r in rows)} failed; "
-        f"{(sum(secs) / len(secs) if secs else 0):.0f} s per pair on average (2 shared CPU cores, 2 workers).",
+        f"{(sum(secs) / len(secs) if secs else 0):.0f} s per pair on average (one worker on a 2-core machine).",
         "- The symmetric matrix is the mean of the two directions (METHOD.md §4).",
         "- Geodesic paths (float32) are stored for one direction of each pair (source added before the",
         "  target) to keep the folder small; `Project.load_path` returns None for the other direction.",
         f"- Clustering ({len(runs)} runs stored): " + "; ".join(
-            f"run {r['run_id']}: K = {r.get('k')} ({r.get('k_method')}), agreement with the true families "
+            f"run {r['run_id']}: MDS m = {r.get('m')}, K = {r.get('k')} ({r.get('k_method')}), agreement with the true families "
             f"ARI {_ari(pats, r):.2f}" for r in runs) + (" (the latest is shown first)." if runs else "none."),
         f"- Size: {summary.get('bytes', 0) / 1e6:.1f} MB.",
         "",

@@ -129,3 +129,33 @@ def test_new_patient_placed_is_marked_new(make_window, cohort_dir, artifacts, qt
     assert win.project.get_setting("gui.placements")["NEW-1"]["cluster"] >= 1
     assert_view_renders(panel.viewer, "cohort map with new patient")
     save_shot(win, artifacts, "gui_cohort_new_patient")
+
+
+def test_mds_dimension_box_reclusters_and_the_demo_finds_four(make_window, cohort_dir, artifacts, qtbot):
+    """The "MDS m" box re-runs the analysis in that dimension; the map keeps two axes. On the
+    shipped demo (4 families of 5) the elbow in 3-D finds the four families."""
+    win = make_window(project=cohort_dir)
+    win.show_tab("Cohort")
+    panel = win.panels["Cohort"]
+    wait_for(qtbot, lambda: panel.result is not None, 30, "the clustering")
+    if not panel.auto_k.isChecked():
+        qtbot.mouseClick(panel.auto_k, QtCore.Qt.LeftButton, pos=QtCore.QPoint(5, 5))
+    for m in (2, 3):
+        if panel.m_spin.value() != m:
+            panel.m_spin.lineEdit().selectAll()
+            qtbot.keyClicks(panel.m_spin, str(m))
+            qtbot.keyClick(panel.m_spin, QtCore.Qt.Key_Enter)
+        wait_for(qtbot, lambda: panel.result["m"] == m, 30, f"the clustering in m = {m}")
+        assert all(len(x) == m for x in panel.result["mds"].values())
+        assert set(panel.actors) == set(panel.ids)
+    panel.plot_tabs.setCurrentIndex(0)
+    assert "m = 3" in panel.figs["MDS map"].axes[0].get_title()
+    fams = {pid: win.project.get_patient(pid).meta.get("family") for pid in panel.ids}
+    if len(panel.ids) == 20 and None not in fams.values():           # the shipped demo
+        from sklearn.metrics import adjusted_rand_score
+
+        assert panel.result["k"] == 4 and panel.result["k_method"] == "elbow"
+        labels = panel.labels()
+        assert adjusted_rand_score([fams[i] for i in panel.ids], [labels[i] for i in panel.ids]) >= 0.9
+    assert win.panels["Cohort"].session_state()["m"] == 3
+    save_shot(win, artifacts, "gui_cohort_m3")

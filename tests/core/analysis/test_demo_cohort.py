@@ -44,10 +44,57 @@ def test_nearest_neighbour_is_own_family(demo_matrix):
     assert np.mean([fam[i] == fam[j] for i, j in enumerate(nn)]) >= 0.9
 
 
+def test_elbow_finds_the_four_families(demo_matrix):
+    """Issue 3: on four synthetic families of five, the pipeline (MDS, K-means x100, elbow =
+    max |second difference| of the inertia) chooses K = 4 by itself and the clusters are the
+    families. In 3-D MDS: in the plane the rule cannot pick four equal clusters (next test)."""
+    ids, D, fam = demo_matrix
+    r = analyse(D, ids, m=3)
+    assert r["m"] == 3 and r["k_method"] == "elbow" and r["k"] == 4
+    labels = [r["labels"][i] for i in ids]
+    assert adjusted_rand_score(fam, labels) >= 0.9
+    agg = [r["agglomerative"]["labels"][i] for i in ids]
+    assert adjusted_rand_score(fam, agg) >= 0.9
+    assert r["ari"]["mean"] >= 0.9
+
+
+def test_in_the_plane_the_elbow_merges_families_but_k4_recovers_them(demo_matrix):
+    """The paper's m = 2: four well-separated families lie like the corners of a quadrilateral,
+    where max |second difference| prefers K = 2 (docs/ANALYSIS.md); K = 4 still finds them."""
+    ids, D, fam = demo_matrix
+    r = analyse(D, ids, m=2)
+    assert r["k"] < 4
+    r4 = analyse(D, ids, k=4, m=2)
+    assert adjusted_rand_score(fam, [r4["labels"][i] for i in ids]) >= 0.9
+
+
 def test_four_clusters_recover_the_families(demo_matrix):
     ids, D, fam = demo_matrix
     r = analyse(D, ids, k=4)
     labels = [r["labels"][i] for i in ids]
-    assert adjusted_rand_score(fam, labels) >= 0.8
+    assert adjusted_rand_score(fam, labels) >= 0.9
     # each cluster's medoid is a member of the cluster
     assert all(r["labels"][m] == int(c) for c, m in r["medoids"].items())
+
+
+def test_shipped_demo_meshes_are_the_current_synthetic_families(tmp_path):
+    """The stored matrix stands for today's ``laa_core.synthetic``: a change to the families
+    must come with a rebuilt demo (its README says how)."""
+    from laa_core.synthetic import make_cohort
+
+    if not (DEMO / "project.sqlite").is_file():
+        pytest.skip("the demo cohort is not built (resources/demo)")
+    import shutil
+
+    shutil.copytree(DEMO, tmp_path / "demo")  # never open the shipped project for writing
+    p = Project.open(tmp_path / "demo")
+    try:
+        settings = p.get_setting("demo")
+        fresh = make_cohort(settings["n_per_family"], seed=settings["seed"], n_verts=settings["n_verts"])
+        stored = {p.get_patient(i).meta["synthetic"]: p.get_mesh(i, "laa") for i in p.laa_ids()}
+    finally:
+        p.close()
+    assert sorted(stored) == sorted(name for name, _, _ in fresh)
+    for name, _, mesh in fresh:
+        assert stored[name].faces.shape == mesh.faces.shape
+        assert np.allclose(stored[name].verts, mesh.verts, atol=1e-4)
