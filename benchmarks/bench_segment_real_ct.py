@@ -35,7 +35,17 @@ def real_ct_report(ct: sitk.Image, mask: sitk.Image, heart: sitk.Image, pa: sitk
     vox_ml = float(np.prod(ct.GetSpacing())) / 1000
     fg = m > 0
     h1 = ndimage.binary_dilation(h, iterations=1)     # one 1.5 mm voxel of boundary tolerance
-    return {"atrium_ml": round(float(fg.sum() * vox_ml), 2), "appendage_ml": round(float((m == 2).sum() * vox_ml), 2),
+    # The reference is TotalSegmentator's "heart" class, which leaves out the classes
+    # "atrial_appendage_left" and "pulmonary_vein": a correct appendage label lies outside it,
+    # and so do the vein stubs up to the atrial wall. So the atrial body (label 1) is also
+    # scored on its own, with a boundary tolerance of two voxels (3 mm).
+    body = m == 1
+    dist = ndimage.distance_transform_edt(~h, sampling=ct.GetSpacing()[::-1])
+    extra = {"body_ml": round(float(body.sum() * vox_ml), 2),
+             "body_inside_heart_fraction": round(float((body & h).sum() / max(1, body.sum())), 4),
+             "body_within_3mm_of_heart_fraction": round(float((body & (dist <= 3.0)).sum() / max(1, body.sum())), 4),
+             "appendage_outside_heart_fraction": round(float(((m == 2) & ~h).sum() / max(1, (m == 2).sum())), 4)}
+    return {**extra, "atrium_ml": round(float(fg.sum() * vox_ml), 2), "appendage_ml": round(float((m == 2).sum() * vox_ml), 2),
             "inside_heart_fraction": round(float((fg & h).sum() / max(1, fg.sum())), 4),
             "inside_heart_fraction_1vox": round(float((fg & h1).sum() / max(1, fg.sum())), 4),
             "outside_heart_ml": round(float((fg & ~h).sum() * vox_ml), 2),

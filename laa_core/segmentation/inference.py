@@ -3,7 +3,8 @@
 ``segment(image)`` resamples to the network's working spacing (2 mm, with
 Gaussian anti-aliasing), normalises HU, runs the U-Net over overlapping 64^3
 windows with Gaussian blending, takes the argmax, keeps the largest atrium
-component (its enclosed holes filled), and resamples back onto the input grid (linear resampling of the
+component (its enclosed holes filled) and the largest appendage component (other appendage
+islands become body), and resamples back onto the input grid (linear resampling of the
 atrium probability, nearest for the appendage label), slab by slab so that
 a 512 x 512 x 300 scan needs little memory.
 """
@@ -21,6 +22,7 @@ from scipy import ndimage
 from laa_core.segmentation.network import PATCH, WORK_SPACING_MM, UNet3D, normalise_hu
 
 BODY = 1
+APPENDAGE = 2
 
 _ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_WEIGHTS = _ROOT / "resources" / "models" / "la_unet.pt"
@@ -199,6 +201,10 @@ def segment(image: sitk.Image, device: str = "cpu", progress=None, cancel=None, 
     holes = ndimage.binary_fill_holes(keep) & ~keep      # enclosed background: blood-pool noise
     lab[holes] = BODY
     p_fg[holes] = 1.0
+    # One appendage: islands of the appendage label elsewhere (e.g. by the mitral valve) are body.
+    laa = lab == APPENDAGE
+    if laa.any():
+        lab[laa & ~largest_component(laa)] = BODY
     if progress:
         progress(0.9, "resampling labels to the scan grid")
     out = _back_to_grid(p_fg.astype(np.float32), lab, work, image, cancel)
