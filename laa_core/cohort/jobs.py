@@ -337,13 +337,20 @@ def _run_local(todo, task_args, store, workers, threads, cancel) -> bool:
                 queue.clear()
                 suspects.clear()
             limit = 1 if suspects else workers
-            while (suspects or queue) and len(running) < limit:
-                pair = suspects.pop(0) if suspects else queue.pop(0)
-                running[pool.submit(compute_pair, *task_args(pair), threads)] = pair
-            if not running:
-                break
-            done, _ = wait(list(running), timeout=0.2, return_when=FIRST_COMPLETED)
             broken = False
+            while (suspects or queue) and len(running) < limit:
+                from_suspects = bool(suspects)
+                pair = suspects.pop(0) if from_suspects else queue.pop(0)
+                try:
+                    running[pool.submit(compute_pair, *task_args(pair), threads)] = pair
+                except BrokenProcessPool:  # a worker died since the last wait: not this pair's fault
+                    (suspects if from_suspects else queue).insert(0, pair)
+                    broken = True
+                    break
+            if not running and not broken:
+                break
+            # (after a failed submit: only collect what has finished, the rest counts as lost)
+            done, _ = wait(list(running), timeout=0.0 if broken else 0.2, return_when=FIRST_COMPLETED)
             for fut in done:
                 pair = running.pop(fut)
                 try:
