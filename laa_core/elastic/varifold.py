@@ -28,6 +28,13 @@ CUTOFF = 4.0
 MAX_BLOCK_ENTRIES = 2_000_000
 
 
+def _add_rows(acc, cols, val):
+    """``acc += val``, or ``acc[cols] += val`` when ``cols`` (row indices of a block) is given."""
+    if cols is None:
+        acc += val
+    else:
+        acc.index_add_(0, cols, val)
+
 def face_features(q: torch.Tensor, faces: torch.Tensor, kind: str = "unoriented"):
     """Centres (f, 3) and per-face features for the varifold kernel.
 
@@ -186,12 +193,8 @@ class _KernelSum(torch.autograd.Function):
                         Kt, Ktx = Zt[:, :k], Zt[:, k:].reshape(-1, k, 3)
                         wc = (fyc * Kt).sum(1)
                         dy = -2.0 * (yc * wc.unsqueeze(1) - (fyc.unsqueeze(2) * Ktx).sum(1))
-                        if cols is None:
-                            gcy += dy
-                            gfy += Kt
-                        else:
-                            gcy.index_add_(0, cols, dy)
-                            gfy.index_add_(0, cols, Kt)
+                        _add_rows(gcy, cols, dy)
+                        _add_rows(gfy, cols, Kt)
                     continue
                 W, K, KE = _block_kernel(kind, xb, x2b, fxb, yc, y2c, fyc, sigma_n)
                 wr = W.sum(1)
@@ -204,12 +207,8 @@ class _KernelSum(torch.autograd.Function):
                     wc = W.sum(0).unsqueeze(1)
                     dy = -2.0 * (yc * wc - W.T @ xb)
                     dfy = torch.cat([KE.T @ fxb[:, :1], (2 / sigma_n ** 2) * (W.T @ fxb[:, 1:])], 1)
-                    if cols is None:
-                        gcy += dy
-                        gfy += dfy
-                    else:
-                        gcy.index_add_(0, cols, dy)
-                        gfy.index_add_(0, cols, dfy)
+                    _add_rows(gcy, cols, dy)
+                    _add_rows(gfy, cols, dfy)
             total = torch.stack(row_sums).sum() if row_sums else torch.zeros((), dtype=torch.float64, device=cx.device)
             grads = [None, None, None, None]
             # coordinates were divided by sigma: d/dc = (1/sigma) d/d(c/sigma)
