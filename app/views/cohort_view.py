@@ -197,9 +197,13 @@ class CohortPanel(Panel):
             return stored.get("k_method") != "user"
         return stored.get("k_method") == "user" and int(stored["k"]) == self.k_spin.value()
 
-    def _set_controls_from(self, result):
+    def _block_controls(self, block: bool):
+        """Silence (or restore) the clustering controls while they are set from code."""
         for w in (self.auto_k, self.k_spin, self.m_spin, self.method_box):
-            w.blockSignals(True)
+            w.blockSignals(block)
+
+    def _set_controls_from(self, result):
+        self._block_controls(True)
         self.m_spin.setValue(int(result.get("m", 2)))
         self.auto_k.setChecked(result.get("k_method") != "user")
         self.k_spin.setEnabled(not self.auto_k.isChecked())
@@ -208,8 +212,7 @@ class CohortPanel(Panel):
         method = result.get("method", self.method)
         self.method = "agglomerative" if method == "agglomerative" else "kmeans"
         self.method_box.setCurrentIndex(1 if self.method == "agglomerative" else 0)
-        for w in (self.auto_k, self.k_spin, self.m_spin, self.method_box):
-            w.blockSignals(False)
+        self._block_controls(False)
 
     def _on_k_mode(self, auto):
         self.k_spin.setEnabled(not auto)
@@ -439,8 +442,7 @@ class CohortPanel(Panel):
         return st
 
     def restore_state(self, st: dict):
-        for w in (self.auto_k, self.k_spin, self.m_spin, self.method_box):
-            w.blockSignals(True)
+        self._block_controls(True)
         self.m_spin.setValue(int(st.get("m", 2)))
         self.auto_k.setChecked(bool(st.get("auto_k", True)))
         self.k_spin.setEnabled(not self.auto_k.isChecked())
@@ -448,8 +450,7 @@ class CohortPanel(Panel):
         self.k_spin.setValue(int(st.get("k", 4)))
         self.method = "agglomerative" if st.get("method") == "agglomerative" else "kmeans"
         self.method_box.setCurrentIndex(1 if self.method == "agglomerative" else 0)
-        for w in (self.auto_k, self.k_spin, self.m_spin, self.method_box):
-            w.blockSignals(False)
+        self._block_controls(False)
         self.plot_tabs.setCurrentIndex(int(st.get("plot_tab", 0)))
         self._restored_camera = st.get("camera")
         self._dirty_params = True  # re-run with the restored K rather than the stored model
