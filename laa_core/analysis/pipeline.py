@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import choose_k as ck
 from . import clustering as cl
 from .errors import AnalysisError
 from .mds import mds
@@ -58,30 +59,42 @@ def n_distinct(D: np.ndarray) -> int:
     return int(connected_components(D <= tol, directed=False)[0])
 
 
-def _choose_k(k, n: int, kmax: int, inertia: list[float], distinct: int) -> tuple[int, str]:
+def _choose_k(k, n: int, kmax: int, rules: dict, distinct: int) -> tuple[int, str, list[str]]:
+    """``(K, how it was chosen, warnings)``. ``k``: "auto" (the default rule), a rule name
+    (:data:`choose_k.RULES`) or an integer."""
     if isinstance(k, str):
-        if k != "auto":
-            raise AnalysisError(f"k must be 'auto' or an integer, got {k!r}")
-        if len(inertia) >= 3:
-            return cl.elbow(inertia), "elbow"
-        return 2, f"only possible K ({n} patients, {distinct} distinct shapes)"
+        rule = ck.DEFAULT_RULE if k == "auto" else k
+        if rule not in ck.RULES:
+            raise AnalysisError(f"k must be 'auto', a rule ({', '.join(ck.RULES)}) or an integer, got {k!r}")
+        choice = rules["choices"].get(rule)
+        if choice is not None and choice >= 2:
+            return int(choice), rule, []
+        if choice == 1:
+            fallback = rules["choices"].get(ck.DEFAULT_RULE) or 2
+            return int(fallback), ck.DEFAULT_RULE, [
+                f"the {ck.RULE_LABELS[rule]} finds no clear cluster structure (K = 1); "
+                f"K = {fallback} is the {ck.RULE_LABELS[ck.DEFAULT_RULE]}'s choice"]
+        return 2, f"only possible K ({n} patients, {distinct} distinct shapes)", []
     try:
         k_int = int(k)
     except (TypeError, ValueError):
-        raise AnalysisError(f"k must be 'auto' or an integer, got {k!r}") from None
+        raise AnalysisError(f"k must be 'auto', a rule ({', '.join(ck.RULES)}) or an integer, got {k!r}") from None
     if k_int != k or not 2 <= k_int <= n - 1:
         raise AnalysisError(f"k={k} is out of range: with {n} patients choose K between 2 and {n - 1}")
     if k_int > distinct:
         raise AnalysisError(f"k={k} is more than the {distinct} distinct shapes of the cohort (patients at "
                             f"distance 0 count once); choose K <= {distinct}")
-    return k_int, "user"
+    return k_int, "user", []
 
 
 def analyse(D, ids, k="auto", kmax: int = 8, n_runs: int = 100, seed: int = 0, m: int = 2) -> dict:
     """Cluster a cohort from its elastic distance matrix (MDS → K-means ×n_runs + agglomerative).
 
     ``D``: (n, n) symmetric elastic distances (the mean of both directions),
-    ``ids``: n patient IDs. ``k``: "auto" (elbow) or an integer in 2..n-1.
+    ``ids``: n patient IDs. ``k``: "auto" (the default rule, the knee), a rule name
+    ("knee", "elbow" = the paper's rule, "silhouette", "gap") or an integer in 2..n-1.
+    Every rule's choice is returned in ``k_rules`` (see :func:`choose_k.choose_all`),
+    the rule used in ``k_method`` ("user" for an integer).
     Returns a JSON-safe dict (keys listed in docs/CONTRACTS.md, "Analysis"):
     ``labels`` are the most frequent K-means partition (1..K), ``kmeans``
     scores are the mean and 95% interval (percentiles 2.5–97.5) over the runs,
@@ -102,7 +115,8 @@ def analyse(D, ids, k="auto", kmax: int = 8, n_runs: int = 100, seed: int = 0, m
 
     kmax_eff = min(kmax, n - 1, distinct)
     inertia = cl.inertia_curve(X, kmax_eff, n_runs=min(n_runs, INERTIA_RUNS), seed=seed)
-    k, k_method = _choose_k(k, n, kmax, inertia, distinct)
+    rules = ck.choose_all(X, inertia, n_runs=min(n_runs, INERTIA_RUNS), seed=seed)
+    k, k_method, warnings = _choose_k(k, n, kmax, rules, distinct)
 
     runs = cl.kmeans_runs(X, k, n_runs=n_runs, seed=seed)
     labels, count = cl.most_frequent(runs)
@@ -131,6 +145,8 @@ def analyse(D, ids, k="auto", kmax: int = 8, n_runs: int = 100, seed: int = 0, m
         "k": int(k),
         "k_method": k_method,
         "kmax": int(kmax_eff),
+        "k_rules": rules,
+        "warnings": warnings,
         "seed": int(seed),
         "m": int(X.shape[1]),
         "labels": {i: int(c) for i, c in zip(ids, labels)},

@@ -10,10 +10,12 @@ def register(subparsers) -> None:
     c = subparsers.add_parser("cluster", help="cluster the cohort from its distance matrix (MDS, K-means, "
                                               "agglomerative) and store the run")
     c.add_argument("dir", type=Path, help="project folder")
-    c.add_argument("--k", default="auto", help="number of clusters, or 'auto' for the elbow rule (default)")
+    c.add_argument("--k", default="auto",
+                   help="number of clusters, or a rule: 'auto' (default: the knee of the inertia curve), "
+                        "'knee', 'elbow' (the paper's rule), 'silhouette', 'gap'")
     c.add_argument("--method", choices=("kmeans", "agglomerative"), default="kmeans",
                    help="whose labels become the cohort's clusters (default kmeans, as the paper)")
-    c.add_argument("--kmax", type=int, default=8, help="largest K of the elbow curve (default 8)")
+    c.add_argument("--kmax", type=int, default=8, help="largest K of the inertia curve (default 8)")
     c.add_argument("--runs", type=int, default=100, help="K-means runs (default 100)")
     c.add_argument("--seed", type=int, default=0, help="first K-means seed (default 0)")
     c.add_argument("--dims", type=int, default=2, help="MDS dimension m (default 2, as the paper)")
@@ -70,7 +72,9 @@ def _cluster(args) -> int:
 
     from laa_core.analysis import MissingStepError, analyse, use_method
 
-    k = args.k if args.k == "auto" else _int(args.k, "--k")
+    from laa_core.analysis.choose_k import RULES
+
+    k = args.k if args.k == "auto" or args.k in RULES else _int(args.k, "--k")
     with _open(args.dir) as project:
         key, preset = _key(project, args.preset)
         if key is None:
@@ -104,6 +108,16 @@ def _print_cluster_summary(r: dict) -> None:
     print(f"clustering run {r['run_id']}: {r['n']} patients, K = {r['k']} ({r['k_method']}), "
           f"labels from {r.get('method', 'kmeans')}")
     print(f"  MDS stress (Kruskal stress-1): {f3(r['stress'])}")
+    rules = r.get("k_rules") or {}
+    if rules.get("choices"):
+        from laa_core.analysis.choose_k import RULE_LABELS
+
+        print("  K by each rule: " + ", ".join(f"{RULE_LABELS[n]} {k if k is not None else 'n/a'}"
+                                               for n, k in rules["choices"].items()))
+        if rules.get("disagreement"):
+            print(f"  note: {rules['disagreement']}")
+    for w in r.get("warnings") or []:
+        print(f"  warning: {w}")
     km, ag = r["kmeans"], r["agglomerative"]
     print(f"  {'score':<20} {'K-means mean (95% interval)':<34} agglomerative")
     for name, label in (("silhouette", "silhouette"), ("calinski_harabasz", "Calinski-Harabasz"),
@@ -121,7 +135,8 @@ def _int(text, what):
     except ValueError:
         from laa_core.analysis import AnalysisError
 
-        raise AnalysisError(f"{what} must be an integer or 'auto', got {text!r}") from None
+        extra = " or a rule name (knee, elbow, silhouette, gap)" if what == "--k" else ""
+        raise AnalysisError(f"{what} must be an integer or 'auto'{extra}, got {text!r}") from None
 
 
 def _place(args) -> int:

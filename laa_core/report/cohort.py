@@ -12,6 +12,7 @@ from scipy.spatial.distance import cdist
 
 import laa_core
 from laa_core import render
+from laa_core.analysis.choose_k import RULE_LABELS, RULE_NAMES
 
 from . import figures
 from .common import (FORMAT_NOTE, MEASUREMENTS, RESEARCH_NOTE, array_image, display_params, esc, f3,
@@ -35,8 +36,18 @@ def _k_text(result: dict) -> str:
         return (f"K = {result['k']}, chosen by the elbow rule (largest |I(K-1) - 2 I(K) + I(K+1)| "
                 f"of the K-means inertia, K = 2..{result.get('kmax', len(result['inertia']))})")
     if m == "user":
-        return f"K = {result['k']}, set by the user"
-    return f"K = {result['k']} ({esc(m)})"
+        text = f"K = {result['k']}, set by the user"
+    elif m in RULE_NAMES:
+        text = f"K = {result['k']}, chosen by the {RULE_NAMES[m]}"
+    else:
+        text = f"K = {result['k']} ({esc(m)})"
+    rules = result.get("k_rules") or {}
+    if rules.get("choices"):
+        text += ". K by each rule: " + ", ".join(f"{RULE_LABELS[r]} {k if k is not None else 'n/a'}"
+                                              for r, k in rules["choices"].items())
+        if rules.get("disagreement"):
+            text += ". " + esc(rules["disagreement"])
+    return text
 
 
 def cluster_measurements(project, members) -> list[list[str]]:
@@ -132,7 +143,8 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX) -> Pa
     story += [Paragraph("Elbow", st["h1"]),
               Paragraph(f"{_k_text(result)}. Inertia I(K) is the lowest K-means inertia over repeated runs "
                         "for each K.", st["body"]),
-              png_image(figures.elbow_plot(inertia, result["k"], result.get("k_method", "")), 160 * mm),
+              png_image(figures.elbow_plot(inertia, result["k"], result.get("k_method", ""),
+                                                   (result.get("k_rules") or {}).get("choices")), 160 * mm),
               table([["K"] + [str(k) for k in range(1, len(inertia) + 1)],
                      ["I(K)"] + [f3(v) for v in inertia]], font_size=7.5), PageBreak()]
     story += [Paragraph("MDS map", st["h1"]),

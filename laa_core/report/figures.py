@@ -152,14 +152,23 @@ def _draw_thumbnails(ax, X, ids, labels, thumbs, axes_in):
     ax.set_ylim(c[1] - half, c[1] + half)
 
 
-def elbow_plot(inertia, k: int, k_method: str) -> bytes:
-    """Inertia I(K) for K = 1..Kmax and |second difference|, the chosen K marked."""
+#: Marker of each K rule on the elbow plots (report and GUI).
+RULE_MARKERS = {"knee": ("v", "#D55E00"), "elbow": ("s", "#009E73"), "silhouette": ("D", "#CC79A7"),
+                "gap": ("^", "#56B4E9")}
+
+
+def elbow_plot(inertia, k: int, k_method: str, rules: dict | None = None) -> bytes:
+    """Inertia I(K) for K = 1..Kmax and |second difference|, the chosen K marked, and each
+    rule's K (``rules`` {rule: K or None}) as a marker on the curve."""
+    from laa_core.analysis.choose_k import RULE_LABELS
+
     I = np.asarray(inertia, dtype=float)
     K = np.arange(1, len(I) + 1)
     fig = _fig(6.0, 2.8)
     ax = fig.subplots()
     ax.plot(K, I, "o-", color="#0072B2", label="inertia I(K)")
-    ax.axvline(k, color="#D55E00", ls="--", lw=1, label=f"K = {k} ({k_method})")
+    ax.axvline(k, color="#D55E00", ls="--", lw=1, label=f"K = {k} used ({RULE_LABELS.get(k_method, k_method)})")
+    draw_rule_markers(ax, I, rules)
     if len(I) >= 3:
         d2 = np.abs(I[:-2] - 2 * I[1:-1] + I[2:])
         ax2 = ax.twinx()
@@ -167,12 +176,32 @@ def elbow_plot(inertia, k: int, k_method: str) -> bytes:
         ax2.set_ylabel("|I(K-1) - 2 I(K) + I(K+1)|", fontsize=7)
         ax2.tick_params(labelsize=7)
         ax2.legend(fontsize=7, loc="center right")
+        ax.set_zorder(ax2.get_zorder() + 1)          # the curve and the rule markers above the bars
+        ax.patch.set_visible(False)
     ax.set_xlabel("number of clusters K", fontsize=8)
     ax.set_ylabel("inertia (MDS units squared)", fontsize=8)
     ax.set_xticks(K)
     ax.tick_params(labelsize=7)
     ax.legend(fontsize=7, loc="upper right")
     return _png(fig)
+
+
+def draw_rule_markers(ax, inertia, rules: dict | None) -> None:
+    """Each rule's K as a marker on the inertia curve, stacked upwards where rules coincide
+    (matplotlib ``ax``; shared by the report and the GUI's Elbow panel)."""
+    from laa_core.analysis.choose_k import RULE_LABELS
+
+    I = np.asarray(inertia, dtype=float)
+    span = float(I.max() - I.min()) or 1.0
+    seen: dict[int, int] = {}
+    for rule, kr in (rules or {}).items():
+        if kr is None or not 1 <= kr <= len(I):
+            continue
+        j = seen.get(kr, 0)
+        seen[kr] = j + 1
+        marker, colour = RULE_MARKERS.get(rule, ("o", "#000000"))
+        ax.plot([kr], [I[kr - 1] + span * (0.07 + 0.09 * j)], marker=marker, color=colour, ls="none", ms=7,
+                label=f"{RULE_LABELS.get(rule, rule)}: K = {kr}", zorder=5)
 
 
 def dendrogram_plot(Z, ids, labels: dict, cut_height: float) -> bytes:

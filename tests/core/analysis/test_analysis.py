@@ -86,8 +86,10 @@ def test_elbow_prefers_two_for_a_square_in_the_plane():
 
 def test_block_cohort_recovers_families(block_matrix):
     D, fam, ids = block_matrix()
-    r = analyse(D, ids, k="auto", m=3, n_runs=30)
+    r = analyse(D, ids, k="elbow", m=3, n_runs=30)      # the paper's rule, in 3-D
     assert r["k"] == 4 and r["k_method"] == "elbow"
+    auto = analyse(D, ids, m=2, n_runs=30)              # the default rule, in the paper's plane
+    assert auto["k"] == 4 and auto["k_method"] == "knee"
     lab = [r["labels"][i] for i in ids]
     assert adjusted_rand_score(fam, lab) >= 0.9
     assert r["ari"]["mean"] >= 0.9 and r["nmi"]["mean"] >= 0.9
@@ -133,7 +135,7 @@ def test_medoid_is_min_sum_member():
     (np.array([[0, 1, 2], [1, 0, 1]]), "abc", {}, "square"),
     (np.ones((4, 4)) - np.eye(4), "abcd", {"k": 4}, "out of range"),
     (np.ones((4, 4)) - np.eye(4), "abcd", {"k": 1}, "out of range"),
-    (np.ones((4, 4)) - np.eye(4), "abcd", {"k": "many"}, "'auto' or an integer"),
+    (np.ones((4, 4)) - np.eye(4), "abcd", {"k": "many"}, "'auto', a rule"),
     (np.ones((4, 4)) - np.eye(4), "abc", {}, "3 patient IDs"),
     (np.ones((4, 4)) - np.eye(4), "abca", {}, "unique"),
     (np.zeros((5, 5)), "abcde", {}, "nothing to cluster"),

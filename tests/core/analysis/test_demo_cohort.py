@@ -44,28 +44,31 @@ def test_nearest_neighbour_is_own_family(demo_matrix):
     assert np.mean([fam[i] == fam[j] for i, j in enumerate(nn)]) >= 0.9
 
 
-def test_elbow_finds_the_four_families(demo_matrix):
-    """Issue 3: on four synthetic families of five, the pipeline (MDS, K-means x100, elbow =
-    max |second difference| of the inertia) chooses K = 4 by itself and the clusters are the
-    families. In 3-D MDS: in the plane the rule cannot pick four equal clusters (next test)."""
+def test_default_rule_finds_the_four_families_in_the_plane(demo_matrix):
+    """Issue 15: on four well-separated synthetic families, the default rule (the knee) at the
+    paper's m = 2 chooses K = 4 by itself and the clusters are the families."""
     ids, D, fam = demo_matrix
-    r = analyse(D, ids, m=3)
-    assert r["m"] == 3 and r["k_method"] == "elbow" and r["k"] == 4
-    labels = [r["labels"][i] for i in ids]
-    assert adjusted_rand_score(fam, labels) >= 0.9
-    agg = [r["agglomerative"]["labels"][i] for i in ids]
-    assert adjusted_rand_score(fam, agg) >= 0.9
+    r = analyse(D, ids)
+    assert r["m"] == 2 and r["k_method"] == "knee" and r["k"] == 4
+    assert adjusted_rand_score(fam, [r["labels"][i] for i in ids]) >= 0.9
+    assert adjusted_rand_score(fam, [r["agglomerative"]["labels"][i] for i in ids]) >= 0.9
     assert r["ari"]["mean"] >= 0.9
 
 
-def test_in_the_plane_the_elbow_merges_families_but_k4_recovers_them(demo_matrix):
-    """The paper's m = 2: four well-separated families lie like the corners of a quadrilateral,
-    where max |second difference| prefers K = 2 (docs/ANALYSIS.md); K = 4 still finds them."""
+def test_the_papers_elbow_stays_reproducible(demo_matrix):
+    """The paper's rule (max |second difference| of the inertia) on request, in every dimension:
+    its K is the formula applied to the reported curve, and in 3-D it finds the families too
+    (in the plane it may merge them: docs/ANALYSIS.md)."""
     ids, D, fam = demo_matrix
-    r = analyse(D, ids, m=2)
-    assert r["k"] < 4
-    r4 = analyse(D, ids, k=4, m=2)
-    assert adjusted_rand_score(fam, [r4["labels"][i] for i in ids]) >= 0.9
+    for m in (2, 3):
+        r = analyse(D, ids, k="elbow", m=m)
+        I = np.asarray(r["inertia"])
+        d2 = I[:-2] - 2 * I[1:-1] + I[2:]
+        assert r["k_method"] == "elbow" and r["k"] == int(np.argmax(np.abs(d2))) + 2
+        assert r["k_rules"]["choices"]["elbow"] == r["k"]
+        if m == 3:
+            assert r["k"] == 4
+            assert adjusted_rand_score(fam, [r["labels"][i] for i in ids]) >= 0.9
 
 
 def test_four_clusters_recover_the_families(demo_matrix):
