@@ -84,7 +84,7 @@ def clip_and_store(project, pid: str, atrium: TriMesh, plane, target_edge_mm=Non
             "atrium": atrium, "warnings": []}
 
 
-def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None) -> dict:
+def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appendage_points=None) -> dict:
     """Store an atrium surface for patient ``pid`` (added if new), then plane, clip, measure.
 
     ``mesh``: a :class:`TriMesh` or a mesh file path (closed atrium with appendage, mm).
@@ -101,7 +101,7 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None) -> di
         pid = _ensure_patient(p, pid)
         p.set_mesh(pid, "atrium", mesh)
         try:
-            plane = propose_plane(mesh, apex=apex)
+            plane = propose_plane(mesh, apex=apex, appendage_points=appendage_points)
         except SurfaceError as exc:
             raise SurfaceError(f"patient {pid}: the atrium is stored but no ostium plane could be proposed "
                                f"({exc}); place it with 'laa-studio clip --origin x y z --normal x y z'") from None
@@ -126,7 +126,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
     """
     from laa_core.io.scan import load_scan
     from laa_core.surface import mask_to_mesh
-    from laa_core.surface.meshing import apex_from_labels
+    from laa_core.surface.meshing import apex_from_labels, label_points
 
     def report(f, msg):
         if progress:
@@ -157,7 +157,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
             guess = apex_from_labels(mask)
             if guess is not None:
                 try:
-                    out = import_atrium(p, pid, atrium, apex=guess)
+                    out = import_atrium(p, pid, atrium, apex=guess, appendage_points=label_points(mask))
                     out["apex_source"] = "appendage label"
                     out["warnings"] = list(scan.meta.get("warnings", [])) + out["warnings"]
                     report(1.0, "done")

@@ -139,3 +139,16 @@ def apex_from_labels(mask_image, body_label: int = 1, laa_label: int = 2, min_vo
     dist[~laa] = -1.0
     k = np.unravel_index(int(np.argmax(dist)), dist.shape)
     return index_to_physical(mask_image, np.array([k[::-1]], dtype=np.float64))[0]
+
+
+def label_points(mask_image, label: int = 2, max_points: int = 20000) -> np.ndarray:
+    """Physical centres (k, 3) mm of the voxels of ``label`` (the appendage), at most
+    ``max_points`` of them (evenly thinned). Empty (0, 3) when there are none."""
+    import SimpleITK as sitk
+
+    idx = np.argwhere(sitk.GetArrayViewFromImage(mask_image) == label)[:, ::-1]
+    if len(idx) > max_points:
+        idx = idx[:: int(np.ceil(len(idx) / max_points))]
+    if not len(idx):
+        return np.zeros((0, 3))
+    return index_to_physical(mask_image, idx.astype(np.float64))

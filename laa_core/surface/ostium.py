@@ -60,6 +60,18 @@ MIN_LAA_MM = 15.0
 MIN_LOBE_MM = 9.0
 #: A real opening into the body stays open for at least this long along the centreline (mm).
 PERSIST_MM = 6.0
+#: A section with less solidity (area / convex-hull area) than this has a notch: the fold
+#: between the appendage and the body (the Coumadin ridge on the vein side).
+SOLID_MIN = 0.99
+#: A notch this far (mm) or farther before the sections become body-sized is a fold inside
+#: a lobed appendage, not its junction with the body.
+MAX_OPEN_GAP_MM = 20.0
+#: A branch whose sections become convex (solidity >= SOLID_TUBE, or 0.005 below the median
+#: of its sections' solidity over the 15 mm from MIN_DEPTH_MM when that is lower) and appendage-sized again
+#: within RETURN_MM of a notch or of an open stretch goes on as a tube there (a curled
+#: appendage): that notch is not the junction with the body.
+SOLID_TUBE = 0.998
+RETURN_MM = 15.0
 
 
 # ---------------------------------------------------------------- step 2: a branch's profile
@@ -69,7 +81,7 @@ class LocalSections:
 
     ``sections(origin, normal)`` -> ``(area mm^2, contour (k, 3))`` of the smallest closed
     section contour around ``origin``, or None (no closed contour contains it, e.g. one
-    wider than the window).
+    wider than the window). :meth:`section` also gives the contour's solidity.
     """
 
     def __init__(self, mesh: TriMesh, radius: float = 45.0):
@@ -78,6 +90,15 @@ class LocalSections:
         self.tree = cKDTree(mesh.verts[mesh.faces].mean(axis=1))
 
     def __call__(self, origin: np.ndarray, normal: np.ndarray):
+        sec = self.section(origin, normal)
+        return None if sec is None else (sec[0], sec[1])
+
+    def section(self, origin: np.ndarray, normal: np.ndarray):
+        """``(area mm^2, contour (k, 3), solidity)`` of the smallest closed contour around
+        ``origin``, or None. Solidity = area / area of its convex hull (1 for a convex
+        section; a fold such as the ridge between the LAA and a vein makes it < 1)."""
+        from scipy.spatial import ConvexHull, QhullError
+
         pl = Plane(origin, normal)
         idx = self.tree.query_ball_point(pl.origin, self.radius)
         if not idx:
@@ -90,8 +111,15 @@ class LocalSections:
             if point_in_polygon_2d(np.zeros(2), p2):
                 a = polygon_area_2d(p2)
                 if best is None or a < best[0]:
-                    best = (a, loop)
-        return best
+                    best = (a, loop, p2)
+        if best is None:
+            return None
+        a, loop, p2 = best
+        try:
+            hull = float(ConvexHull(p2).volume)
+        except QhullError:  # a degenerate (collinear) contour
+            hull = a
+        return a, loop, float(a / hull) if hull > 0 else 1.0
 
 
 def branch_profile(mesh: TriMesh, tip: int, graph=None, max_len: float = MAX_BRANCH_MM,
@@ -110,7 +138,7 @@ def branch_profile(mesh: TriMesh, tip: int, graph=None, max_len: float = MAX_BRA
     gf = np.where(np.isfinite(g), g, 1e12)[mesh.faces]
     gmin, gmax = gf.min(axis=1), gf.max(axis=1)
     sections = LocalSections(mesh)
-    centers, nloops, keep, areas = [], [], [], []
+    centers, nloops, keep, areas, solid = [], [], [], [], []
     c = tan = None
     # Level sets and sections in batches; stop once the opening into the body is well behind.
     for b0 in range(0, len(levels), 20):
@@ -132,11 +160,12 @@ def branch_profile(mesh: TriMesh, tip: int, graph=None, max_len: float = MAX_BRA
         last = b0 + 20 >= len(levels)
         upto = len(c) if last else max(len(c) - 8, 0)  # the smoothing needs a few points ahead
         for i in range(len(areas), upto):
-            sec = sections(c[i], tan[i])
+            sec = sections.section(c[i], tan[i])
             areas.append(np.nan if sec is None else sec[0])
-        part = {"s": np.asarray(keep[:len(areas)]), "area": np.asarray(areas)}
+            solid.append(np.nan if sec is None else sec[2])
+        part = {"s": np.asarray(keep[:len(areas)]), "area": np.asarray(areas), "solidity": np.asarray(solid)}
         neck = find_ostium(part) if len(areas) > 5 else None
-        if (stop_early and neck and neck["rule"] in ("sharp", "funnel") and len(areas) > neck["jump"] + 16
+        if (stop_early and neck and neck["rule"] in ("notch", "opening", "sharp", "funnel") and len(areas) > neck["jump"] + 16
                 and part["s"][neck["index"]] >= MIN_LAA_MM):
             break
     if c is None or len(areas) < 5:
@@ -146,12 +175,175 @@ def branch_profile(mesh: TriMesh, tip: int, graph=None, max_len: float = MAX_BRA
     s = np.asarray(keep[:m])
     c, tan, area = c[:m], tan[:m], np.asarray(areas)
     nloops = nloops[:m]
-    return {"s": s, "center": c, "tangent": tan, "area": area, "loops": np.asarray(nloops),
+    return {"s": s, "center": c, "tangent": tan, "area": area, "solidity": np.asarray(solid),
+            "loops": np.asarray(nloops),
             "tip": int(tip), "tip_point": mesh.verts[int(tip)].copy(), "geodesic": g}
 
 
 def find_neck(profile: dict, start_mm: float = 0.0) -> dict:
-    """Where the branch of ``profile`` opens into the atrial body.
+    """Where the branch of ``profile`` opens into the atrial body, and its neck.
+
+    Works on the sections' equivalent diameters ``D = 2 sqrt(A / pi)`` (mm) and their
+    solidity (area / convex-hull area); a missing section or one much wider than its
+    distance from the tip counts as infinitely wide, and one wider than
+    :data:`MAX_NECK_DEQ_MM` as body-sized. Searched from ``start_mm`` (at least
+    :data:`MIN_DEPTH_MM`) from the tip:
+
+    1. *notch* (the clinical junction): an appendage's sections are convex; the first
+       plane that reaches the fold between the appendage and the body (the ridge with the
+       left superior pulmonary vein on one side, the wall turning into the body on the
+       other) cuts a section with a notch, solidity < :data:`SOLID_MIN`. The first such
+       section whose next :data:`PERSIST_MM` are mostly notched or body-sized is the
+       opening, if the sections become body-sized within :data:`MAX_OPEN_GAP_MM` beyond it
+       (else the notch is a fold inside a lobed appendage and the search goes on);
+    2. *sharp opening*: ``D`` exceeds ``D[j] + max(JUMP_MM, JUMP_FRACTION * D[j])`` within
+       2 mm and stays above it for :data:`PERSIST_MM`;
+       the first of 1 and 2 along the branch is the opening, and the **neck is the last
+       section before it** (not the narrowest one: on a cone-shaped appendage the narrowest
+       section is near the tip);
+    3. neither: a *funnel* from a tube (every section 8-14 mm further is wider than
+       ``D[j] + max(6, 0.4 D[j])``), then a *knee* (:func:`_knee`), else the largest
+       relative widening (``found`` False).
+
+    Returns ``{"index": i, "jump": k, "found": bool,
+    "rule": "notch"|"sharp"|"funnel"|"knee"|"fallback"|"none"}`` (``k``: the opening).
+    """
+    s, a = profile["s"], profile["area"]
+    dia = 2.0 * np.sqrt(a / np.pi)
+    m = len(s)
+    w = max(1, int(round(JUMP_WINDOW_MM / STEP_MM)))
+    persist = max(2, int(round(PERSIST_MM / STEP_MM)))
+    start = int(np.searchsorted(s, max(MIN_DEPTH_MM, start_mm)))
+    # A section much wider than its distance from the tip cuts the body, not a protrusion.
+    too_wide = dia / 2.0 > s + 6.0
+    big = np.where(np.isnan(dia) | too_wide, np.inf, dia)
+    lo0 = int(np.searchsorted(s, start_mm))
+    bad = np.flatnonzero(too_wide[lo0:])
+    first_bad = lo0 + int(bad[0]) if bad.size else m
+    if first_bad < start:
+        return {"index": max(first_bad - 1, 0), "jump": first_bad, "found": False, "rule": "none"}
+    bodyish = ~np.isfinite(big) | (big > MAX_NECK_DEQ_MM)
+    sol = profile.get("solidity")
+    sol = np.asarray(sol, dtype=np.float64) if sol is not None and len(sol) == m else None
+    back = int(round(RETURN_MM / STEP_MM))
+    # A rough surface (marching cubes of a CT) has less convex sections even along a tube:
+    # "convex again" is judged against the branch's own distal sections.
+    tube = SOLID_TUBE
+    if sol is not None:
+        base = sol[start:start + int(round(15 / STEP_MM))]
+        if np.isfinite(base).any():
+            tube = min(SOLID_TUBE, float(np.nanmedian(base)) - 0.005)
+
+    def returns_to_tube(i):
+        """A convex section within RETURN_MM beyond i, not much wider than the one before i:
+        the branch goes on as a tube (a curled or lobulated appendage whose sections briefly
+        caught its own fold), not into the body."""
+        if sol is None:
+            return False
+        before = big[max(i - 1, 0)]
+        limit = min(MAX_NECK_DEQ_MM, 1.3 * before + 2.0) if np.isfinite(before) else MAX_NECK_DEQ_MM
+        k = slice(i + 1, i + 1 + back)
+        return bool(np.any((big[k] <= limit) & (sol[k] >= tube)))
+
+    def reached_body(i):
+        return i + 3 <= m and bool(bodyish[i:i + 3].all()) and not returns_to_tube(i)
+
+    i_body = next((i for i in range(start, m) if reached_body(i)), m)
+    found = []
+    if sol is not None:
+        notched = bodyish | ~(sol >= SOLID_MIN)  # NaN (no section) counts as open
+        gap = int(round(MAX_OPEN_GAP_MM / STEP_MM))
+        for i in range(start, min(i_body + 1, m)):
+            if i == i_body or (sol[i] < SOLID_MIN and np.mean(notched[i:i + persist]) >= 0.5
+                               and i_body - i <= gap and not returns_to_tube(i)):
+                if i > start:
+                    found.append({"index": i - 1, "jump": i, "found": True,
+                                  "rule": "opening" if i == i_body and not sol[i] < SOLID_MIN else "notch"})
+                break
+    for j in range(start, m - 2):
+        d0 = big[j]
+        if not np.isfinite(d0):
+            continue
+        thr = d0 + max(JUMP_MM, JUMP_FRACTION * d0)
+        after = big[j + 2: j + 2 + persist]
+        if max(big[j + 1], big[j + 2]) > thr and after.size and after.min() > thr:
+            found.append({"index": j, "jump": j + 1, "found": True, "rule": "sharp"})
+            break
+    if found:
+        return min(found, key=lambda r: r["jump"])
+    lo_f, hi_f = int(round(8 / STEP_MM)), int(round(14 / STEP_MM))
+    for j in range(int(np.searchsorted(s, max(MIN_FUNNEL_MM, start_mm))), m - lo_f - 2):
+        d0 = big[j]
+        if not np.isfinite(d0):
+            continue
+        # Only from a tube or a neck (little growth over the last few mm): along a cone-shaped
+        # appendage that widens steadily from its tip, the funnel test would fire anywhere.
+        before = big[max(j - w, 0): j + 1]
+        if not np.all(np.isfinite(before)) or d0 - before.min() > 2.0:
+            continue
+        thr = d0 + max(6.0, 0.4 * d0)
+        seg = big[j + lo_f: j + hi_f]
+        if seg.size >= 3 and seg.min() > thr:
+            return {"index": int(j), "jump": int(min(j + lo_f, m - 1)), "found": True, "rule": "funnel"}
+    knee = _knee(s, big, max(MIN_LAA_MM, start_mm))
+    if knee is not None:
+        return {"index": int(knee), "jump": int(min(knee + 1, m - 1)), "found": True, "rule": "knee"}
+    aa = np.where(np.isfinite(big), big, np.nanmax(np.where(np.isfinite(big), big, np.nan)))
+    ratio = aa[1:] / np.maximum(aa[:-1], 1e-9)
+    ratio[: max(start - 1, 0)] = 0
+    j = int(np.argmax(ratio))
+    return {"index": j, "jump": int(min(j + 1, m - 1)), "found": False, "rule": "fallback"}
+
+
+def _knee(s: np.ndarray, big: np.ndarray, start_mm: float):
+    """Where a smoothly widening branch (no sharp opening, no funnel from a tube) starts to
+    widen clearly faster: the largest rise of the slope dD/ds (4 mm on either side),
+    accepted when the slope beyond is at least 0.7 mm/mm and at least 1.5x the slope before.
+    Searched from ``start_mm`` up to where D becomes body-sized. Returns an index or None."""
+    m = len(s)
+    lo = int(np.searchsorted(s, start_mm))
+    body = np.flatnonzero(~np.isfinite(big) | (big > MAX_NECK_DEQ_MM))
+    body = body[body >= lo]
+    hi = int(body[0]) if body.size else m
+    w = max(2, int(round(4.0 / STEP_MM)))
+    if hi - lo < 2 * w + 1:
+        return None
+    d = gaussian_filter1d(big[:hi], 1.5, mode="nearest")
+    best, best_rise = None, 0.0
+    for j in range(max(lo, w), hi - w):
+        before = (d[j] - d[j - w]) / (s[j] - s[j - w])
+        after = (d[j + w] - d[j]) / (s[j + w] - s[j])
+        if after >= 0.7 and after >= 1.5 * max(before, 1e-9) and after - before > best_rise:
+            best, best_rise = j, after - before
+    return best
+
+
+def find_ostium(profile: dict) -> dict:
+    """The appendage's ostium along ``profile``: :func:`find_neck`, continued past openings
+    closer than :data:`MIN_LAA_MM` to the tip (a secondary lobe joining the appendage's body
+    of a cactus or cauliflower LAA opens there first)."""
+    neck = find_neck(profile)
+    s = profile["s"]
+    dia = 2.0 * np.sqrt(np.where(np.isfinite(profile["area"]), profile["area"], np.inf) / np.pi)
+    while neck["found"] and s[neck["index"]] < MIN_LAA_MM and neck["jump"] + 1 < len(s):
+        # Beyond a lobe's neck lies the appendage's body (sections of appendage size); beyond
+        # the ostium lies the atrium (body-sized or unbounded sections): then stop.
+        after = dia[neck["jump"]: neck["jump"] + int(round(PERSIST_MM / STEP_MM))]
+        if after.size == 0 or not np.median(after) <= MAX_NECK_DEQ_MM:
+            break
+        # A lobe is at least MIN_LOBE_MM wide; a narrower stub is a bump of the wall.
+        if not np.max(dia[: neck["index"] + 1][np.isfinite(dia[: neck["index"] + 1])], initial=0) >= MIN_LOBE_MM:
+            break
+        nxt = find_neck(profile, start_mm=float(s[neck["jump"]]) + STEP_MM)
+        if not nxt["found"] or not dia[nxt["index"]] <= MAX_NECK_DEQ_MM:
+            break
+        neck = nxt
+    return neck
+
+
+def _waist_neck(profile: dict, start_mm: float = 0.0) -> dict:
+    """The narrowest section before the branch opens into the body (for telling the LAA from
+    the veins, :func:`find_apex`; the plane itself goes at :func:`find_neck`).
 
     Works on the sections' equivalent diameters ``D = 2 sqrt(A / pi)`` (mm); a missing
     section or one much wider than its distance from the tip counts as infinitely wide.
@@ -240,34 +432,9 @@ def find_neck(profile: dict, start_mm: float = 0.0) -> dict:
     return finish(int(np.argmax(ratio)), "fallback")
 
 
-def _knee(s: np.ndarray, big: np.ndarray, start_mm: float):
-    """Where a smoothly widening branch (no sharp opening, no funnel from a tube) starts to
-    widen clearly faster: the largest rise of the slope dD/ds (4 mm on either side),
-    accepted when the slope beyond is at least 0.7 mm/mm and at least 1.5x the slope before.
-    Searched from ``start_mm`` up to where D becomes body-sized. Returns an index or None."""
-    m = len(s)
-    lo = int(np.searchsorted(s, start_mm))
-    body = np.flatnonzero(~np.isfinite(big) | (big > MAX_NECK_DEQ_MM))
-    body = body[body >= lo]
-    hi = int(body[0]) if body.size else m
-    w = max(2, int(round(4.0 / STEP_MM)))
-    if hi - lo < 2 * w + 1:
-        return None
-    d = gaussian_filter1d(big[:hi], 1.5, mode="nearest")
-    best, best_rise = None, 0.0
-    for j in range(max(lo, w), hi - w):
-        before = (d[j] - d[j - w]) / (s[j] - s[j - w])
-        after = (d[j + w] - d[j]) / (s[j + w] - s[j])
-        if after >= 0.7 and after >= 1.5 * max(before, 1e-9) and after - before > best_rise:
-            best, best_rise = j, after - before
-    return best
-
-
-def find_ostium(profile: dict) -> dict:
-    """The appendage's ostium along ``profile``: :func:`find_neck`, continued past openings
-    closer than :data:`MIN_LAA_MM` to the tip (a secondary lobe joining the appendage's body
-    of a cactus or cauliflower LAA opens there first)."""
-    neck = find_neck(profile)
+def _waist_ostium(profile: dict) -> dict:
+    """:func:`_waist_neck` continued past lobes, as :func:`find_ostium`."""
+    neck = _waist_neck(profile)
     s = profile["s"]
     dia = 2.0 * np.sqrt(np.where(np.isfinite(profile["area"]), profile["area"], np.inf) / np.pi)
     while neck["found"] and s[neck["index"]] < MIN_LAA_MM and neck["jump"] + 1 < len(s):
@@ -279,7 +446,7 @@ def find_ostium(profile: dict) -> dict:
         # A lobe is at least MIN_LOBE_MM wide; a narrower stub is a bump of the wall.
         if not np.max(dia[: neck["index"] + 1][np.isfinite(dia[: neck["index"] + 1])], initial=0) >= MIN_LOBE_MM:
             break
-        nxt = find_neck(profile, start_mm=float(s[neck["jump"]]) + STEP_MM)
+        nxt = _waist_neck(profile, start_mm=float(s[neck["jump"]]) + STEP_MM)
         if not nxt["found"] or not dia[nxt["index"]] <= MAX_NECK_DEQ_MM:
             break
         neck = nxt
@@ -355,39 +522,57 @@ def _tilt_directions(normal: np.ndarray, max_deg: float, n_rings: int = 2, n_aro
     return dirs
 
 
-def plane_at_neck(mesh: TriMesh, profile: dict, neck: dict, max_tilt_deg: float = 25.0) -> Plane:
-    """The ostium plane near the neck: the smallest section among small shifts and tilts.
+def neck_axis(profile: dict, i0: int) -> np.ndarray:
+    """The appendage's long axis at its neck (unit (3,), toward the tip): the chord from the
+    neck's centreline point to the one ``clip(0.4 s, 5, 12)`` mm closer to the tip (the
+    local tangent swings where the level sets start to slide into the body)."""
+    s, c = profile["s"], profile["center"]
+    back = float(np.clip(0.4 * s[i0], 5.0, 12.0))
+    j = int(np.searchsorted(s, s[i0] - back))
+    j = min(max(j, 0), i0)
+    d = c[j] - c[i0] if j < i0 else profile["tangent"][i0]
+    n = float(np.linalg.norm(d))
+    return profile["tangent"][i0] if n < 1e-6 else d / n
 
-    Candidates: centreline points within 3 mm of the neck, normals within ``max_tilt_deg``
-    of the centreline direction. A candidate counts only if its section is a single
-    contour containing the centreline point and no larger than 1.3x the neck's
-    untilted section (so the plane never slides into the body). The origin is the
-    chosen contour's centroid; the normal points toward the tip.
+
+def plane_at_neck(mesh: TriMesh, profile: dict, neck: dict, max_tilt_deg: float = 15.0) -> Plane:
+    """The ostium plane at the neck: orthogonal to the long axis, tilted only if needed.
+
+    The plane goes through the neck's centreline point, normal to the appendage's long
+    axis there (:func:`neck_axis`), as readers place it. If that section is not convex
+    (solidity < :data:`SOLID_MIN`: it already cuts into the fold at the ridge), the plane
+    is tilted by the least angle (steps of ``max_tilt_deg / 2``, up to ``max_tilt_deg``)
+    that gives a convex section no larger than 1.5x the untilted one, the most proximal
+    such one when several tie. The origin is the section contour's centroid; the normal
+    points toward the tip.
     """
     i0 = neck["index"]
-    a0 = profile["area"][i0]
-    if not np.isfinite(a0):
-        a0 = np.inf
-    best = None
+    axis = neck_axis(profile, i0)
+    c = profile["center"][i0]
     sections = LocalSections(mesh)
-    lo = max(0, i0 - int(round(3 / STEP_MM)))
-    hi = min(len(profile["s"]) - 1, i0 + int(round(2 / STEP_MM)))
-    for i in range(lo, hi + 1):
-        if i >= neck["jump"]:
-            break
-        c = profile["center"][i]
-        for d in _tilt_directions(profile["tangent"][i], max_tilt_deg):
-            sec = sections(c, d)
-            if sec is None or sec[0] > 1.3 * a0:
-                continue
-            # Penalise tilt slightly so a near-tie keeps the centreline direction.
-            cost = sec[0] * (1.0 + 0.15 * (1.0 - float(d @ profile["tangent"][i])))
-            if best is None or cost < best[0]:
-                best = (cost, sec[1], d)
-    if best is None:
-        c = profile["center"][i0]
-        return Plane(c, profile["tangent"][i0], "auto")
-    _, loop, d = best
+    ref = sections.section(c, axis)
+    chosen = None
+    if ref is not None and ref[2] >= SOLID_MIN:
+        chosen = (ref[1], axis)
+    elif ref is not None:
+        dirs = _tilt_directions(axis, max_tilt_deg)
+        for ring in (dirs[1:9], dirs[9:17]):
+            best = None
+            for d in ring:
+                sec = sections.section(c, d)
+                if sec is None or sec[0] > 1.5 * ref[0] or sec[2] < SOLID_MIN:
+                    continue
+                proximal = float((c - sec[1].mean(axis=0)) @ axis)
+                if best is None or proximal > best[0]:
+                    best = (proximal, sec[1], d)
+            if best is not None:
+                chosen = (best[1], best[2])
+                break
+        if chosen is None:
+            chosen = (ref[1], axis)
+    if chosen is None:
+        return Plane(c, axis, "auto")
+    loop, d = chosen
     origin = loop.mean(axis=0)
     # The normal must point toward the tip (into the LAA).
     if (profile["tip_point"] - origin) @ d < 0:
@@ -541,13 +726,18 @@ def find_apex(mesh: TriMesh, return_all: bool = False, openings: np.ndarray | No
             prof = branch_profile(mesh, tip, graph)
         except SurfaceError:
             continue
+        # The branch's shape numbers beyond its narrowest section (a pouch behind a waist vs a
+        # vein's tube) tell the appendage from the veins; its plane goes at the junction.
         neck = find_ostium(prof)
-        feat = branch_features(prof, neck)
+        waist = _waist_ostium(prof)
+        if not waist["found"] or prof["s"][waist["index"]] < 12.0:
+            waist = neck  # a cone with no waist: its junction bounds it
+        feat = branch_features(prof, waist)
         score = laa_score(feat)
         if openings is not None and openings.any():
             reach = float(np.min(prof["geodesic"][openings]))
             feat["opening_mm"] = reach
-            if reach < feat["length_mm"] + 3.0:
+            if reach < 0.6 * feat["length_mm"]:
                 score = 0.0
         cands.append((tip, feat, score, prof, neck))
     if not cands or max(c[2] for c in cands) <= 0:
@@ -561,7 +751,8 @@ def find_apex(mesh: TriMesh, return_all: bool = False, openings: np.ndarray | No
 
 # ---------------------------------------------------------------- the public entry point
 
-def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 25.0) -> Plane:
+def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
+                  appendage_points: np.ndarray | None = None) -> Plane:
     """A proposed ostium plane for the closed atrium surface ``atrium`` (mm).
 
     ``apex``: a point (3,) mm on or near the LAA tip (a landmark or a click); without
@@ -569,6 +760,11 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 25.0) -> Pla
     :class:`Plane` with ``origin`` at the centre of the neck section and ``normal``
     pointing into the LAA; ``plane.meta`` holds the apex, centreline, section-area
     profile and, for automatic detection, every candidate's features.
+    ``appendage_points`` (k, 3) mm: voxel centres a segmentation labelled as appendage
+    (the CNN's label 2 on a CT): the neck is then put no closer to the tip than where the
+    centreline leaves that label (:func:`label_neck`), so a lobulated appendage whose
+    inner folds look like a junction is kept whole. ``plane.meta["confidence"]`` (0-1)
+    and ``plane.meta["reason"]`` say how sure the proposal is and why.
     Raises :class:`SurfaceError` when the appendage cannot be followed.
     """
     if atrium.n_faces < 20:
@@ -597,17 +793,112 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 25.0) -> Pla
         if gap > 15.0:
             raise SurfaceError(f"the LAA apex is {gap:.0f} mm from the atrium surface: "
                                "give a point on the appendage's tip (same coordinates as the mesh)")
+        meta["apex_given"] = apex.tolist()
+        tip = snap_to_tip(atrium, tip, graph)
         prof = branch_profile(atrium, tip, graph)
         neck = find_ostium(prof)
         meta["apex_source"] = "given"
+    if appendage_points is not None and len(appendage_points):
+        neck = label_neck(prof, neck, np.asarray(appendage_points, dtype=np.float64))
     plane = plane_at_neck(atrium, prof, neck, max_tilt_deg)
     meta.update({
         "apex": atrium.verts[tip].tolist(),
         "neck_s_mm": float(prof["s"][neck["index"]]),
+        "rule": neck.get("rule", ""),
         "jump_found": neck["found"],
         "profile_s": prof["s"].tolist(),
         "profile_area": [None if not np.isfinite(a) else float(a) for a in prof["area"]],
         "centerline": prof["center"].tolist(),
     })
+    meta["confidence"], meta["reason"] = _confidence(prof, neck, cands if apex is None else None, tip)
     plane.meta = meta
     return plane
+
+
+#: Confidence of a neck found by each rule of :func:`find_neck` (before other checks).
+RULE_CONFIDENCE = {"label": 0.85, "notch": 0.9, "sharp": 0.85, "opening": 0.7, "funnel": 0.6, "knee": 0.5,
+                   "fallback": 0.2, "none": 0.1}
+_RULE_WORDS = {"label": "the CT segmentation's appendage label ends there",
+               "notch": "the first notched section (the fold at the ridge) is the junction",
+               "sharp": "the sections widen abruptly into the body there",
+               "opening": "the sections widen into the body there, with no fold",
+               "funnel": "the branch widens as a funnel there",
+               "knee": "the widening speeds up there (a weak sign)",
+               "fallback": "no clear junction with the body was found",
+               "none": "the branch is body-sized from its tip"}
+
+
+def _confidence(prof: dict, neck: dict, cands, tip: int) -> tuple[float, str]:
+    """``(confidence in [0, 1], reason)`` for a proposal: the neck rule's trust, how clearly
+    the chosen protrusion beats the others (automatic detection only), and whether the
+    neck's size and depth are those of an appendage."""
+    rule = neck.get("rule", "fallback")
+    conf = RULE_CONFIDENCE.get(rule, 0.3)
+    s_neck = float(prof["s"][neck["index"]])
+    a = prof["area"][neck["index"]]
+    d_neck = float(2.0 * np.sqrt(a / np.pi)) if np.isfinite(a) else float("nan")
+    why = [f"neck {s_neck:.0f} mm from the tip: {_RULE_WORDS.get(rule, rule)}"]
+    if cands is not None:
+        scores = sorted((c[2] for c in cands), reverse=True)
+        others = len(cands) - 1
+        if len(scores) > 1 and scores[1] > 0:
+            ratio = scores[1] / scores[0]
+            if ratio > 0.67:
+                conf *= 0.55
+                why.append(f"another protrusion looks almost as much like an appendage "
+                           f"(score {scores[1]:.1f} vs {scores[0]:.1f})")
+            elif ratio > 0.5:
+                conf *= 0.8
+                why.append(f"it stands out from {others} other protrusions only moderately "
+                           f"(score {scores[0]:.1f} vs {scores[1]:.1f})")
+            else:
+                why.append(f"it stands out from {others} other protrusions "
+                           f"(score {scores[0]:.1f} vs {scores[1]:.1f})")
+        else:
+            why.append("no other protrusion looks like an appendage")
+    if not (10.0 <= d_neck <= 35.0):
+        conf *= 0.6
+        why.append(f"its section there is {d_neck:.0f} mm across (appendage ostia: 10-35 mm)")
+    if s_neck < 12.0:
+        conf *= 0.6
+        why.append(f"it is only {s_neck:.0f} mm deep")
+    return float(round(conf, 3)), "; ".join(why)
+
+
+#: A centreline point farther than this (mm) from every labelled appendage voxel is outside
+#: the label (about two voxels of a 1.5 mm grid).
+LABEL_GAP_MM = 2.5
+
+
+def label_neck(profile: dict, neck: dict, points: np.ndarray) -> dict:
+    """The neck moved to where the centreline leaves the appendage label, if that is farther
+    from the tip than the shape's neck (a fold inside a lobulated appendage is not its
+    junction). ``points`` (k, 3): labelled voxel centres, mm. The label's end: the first
+    centreline point beyond which three in a row lie more than :data:`LABEL_GAP_MM` from
+    the label. The shape's neck is kept when it is farther (a segmentation may miss part
+    of a poorly filled appendage) or when the tip itself is outside the label."""
+    c = profile["center"]
+    d = cKDTree(points).query(c)[0]
+    out = d > LABEL_GAP_MM
+    if out[: max(3, len(out) // 10)].all():
+        return neck  # the branch is not the labelled appendage
+    k = next((i for i in range(len(out) - 2) if out[i:i + 3].all()), len(out) - 1)
+    i = max(k - 1, 0)
+    if i <= neck["index"]:
+        return neck
+    jump = min(i + 1, len(profile["s"]) - 1)
+    return {"index": int(i), "jump": int(jump), "found": True, "rule": "label"}
+
+
+def snap_to_tip(mesh: TriMesh, vertex: int, graph=None, radius_mm: float = 30.0) -> int:
+    """The protrusion tip (:func:`find_tips`) nearest along the surface to ``vertex`` (a
+    click on the appendage near its tip), if one lies within ``radius_mm``; else
+    ``vertex`` itself. Lets a click anywhere on the distal appendage start at its tip."""
+    graph = vertex_graph(mesh) if graph is None else graph
+    try:
+        tips = find_tips(mesh)
+    except SurfaceError:
+        return int(vertex)
+    g = dijkstra(graph, indices=int(vertex), limit=radius_mm)
+    near = [(g[t], t) for t in tips if np.isfinite(g[t])]
+    return int(min(near)[1]) if near else int(vertex)

@@ -1,5 +1,9 @@
 """Ostium plane proposal on real atria (shared data): kit with and without its apex landmark,
-asc2018 fully automatic. Renders for a person are made by benchmarks/bench_surface_ostium.py."""
+asc2018 and shape-model atria fully automatic, against the reader's planes of
+benchmarks/ostium_reference.json. Renders for a person are made by benchmarks/bench_ostium.py."""
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -22,6 +26,17 @@ def kit(shared_data):
     d = shared_data / "la_meshes"
     return (load_mesh(d / "kit_la_mri.vtp"), _points(d / "kit_la_mri_laa_apex.csv")["LAA"],
             _points(d / "kit_la_mri_orifices.csv"))
+
+
+REFERENCE = json.loads((Path(__file__).resolve().parents[3] / "benchmarks" / "ostium_reference.json").read_text())
+
+
+def _assert_near_reader(plane, case, mm=6.0, deg=30.0):
+    """The proposal's origin within ``mm`` and its normal within ``deg`` of the reader's plane."""
+    ref = next(c for c in REFERENCE["cases"] if c["case"] == case)
+    err = float(np.linalg.norm(plane.origin - np.asarray(ref["origin"])))
+    ang = float(np.degrees(np.arccos(np.clip(plane.normal @ np.asarray(ref["normal"]), -1, 1))))
+    assert err < mm and ang < deg, f"{case}: origin {err:.1f} mm, normal {ang:.0f} deg from the reader's plane"
 
 
 def _check_laa(atrium, plane, apex=None, seeds=None):
@@ -63,6 +78,8 @@ def test_kit_automatic_finds_the_same_appendage(kit):
     assert scores[-1] > 1.5 * scores[-2]
     assert np.linalg.norm(np.asarray(plane.meta["apex"]) - apex) < 10.0
     _check_laa(atrium, plane, apex, seeds)
+    _assert_near_reader(plane, "kit_la_mri")
+    assert "stands out" in plane.meta["reason"]
 
 
 def test_asc2018_automatic(shared_data):
@@ -71,8 +88,11 @@ def test_asc2018_automatic(shared_data):
     scores = sorted(c["score"] for c in plane.meta["candidates"])
     assert scores[-1] > 1.5 * scores[-2], "the appendage should stand out from the veins"
     laa, m = _check_laa(atrium, plane, apex=np.asarray(plane.meta["apex"]))
-    # The curled appendage of this case folds back across its own ostium plane: kept whole.
-    assert plane.signed_distance(laa.verts).min() < -1.0
+    # The curled appendage (its distal lobe bends back at ~28 mm) is cut at its junction with
+    # the body, ~44 mm from the tip, not at the bend.
+    _assert_near_reader(plane, "asc2018_06SR5_la")
+    assert m["depth_mm"] > 25.0 and m["volume_ml"] > 5.0
+    assert plane.meta["rule"] == "notch" and plane.meta["confidence"] >= 0.7
 
 
 def test_finger_on_a_ball_neck_is_found():
@@ -106,3 +126,14 @@ def test_open_atrium_from_the_shape_model(shared_data):
     assert cKDTree(laa.verts).query(hole_pts)[0].min() > 3.0
     m = measure_laa(laa, plane)
     assert 10.0 <= m["ostium_dmin_mm"] <= m["ostium_dmax_mm"] <= 40.0
+
+
+def test_cone_shaped_appendage_of_the_shape_model(shared_data):
+    """kit_ssm_la_05: a cone-shaped appendage with no waist (refused before) is cut at its
+    junction with the body, where the sections first show the fold at the ridge."""
+    atrium = load_mesh(shared_data / "la_meshes" / "kit_ssm_la_05.vtk")
+    plane = propose_plane(atrium)
+    assert plane.meta["rule"] == "notch"
+    _assert_near_reader(plane, "kit_ssm_la_05")
+    m = measure_laa(clip_laa(atrium, plane), plane)
+    assert 2.0 <= m["volume_ml"] <= 15.0 and 15.0 <= m["ostium_dmax_mm"] <= 35.0
