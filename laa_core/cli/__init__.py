@@ -13,7 +13,7 @@ import sys
 from laa_core import __version__
 
 #: Modules that contribute sub-commands, each with ``register(subparsers)``.
-COMMAND_MODULES = ("distance", "project", "analysis", "scan", "segment", "system")
+COMMAND_MODULES = ("distance", "project", "analysis", "scan", "segment", "system", "covariates")
 
 
 class CLIError(Exception):

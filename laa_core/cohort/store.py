@@ -22,6 +22,7 @@ LAA mesh deletes every pair result that involves that patient (all keys), with i
 """
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import os
@@ -146,6 +147,15 @@ CREATE TABLE clusterings (
 
 MIGRATIONS = [_V1, _V2]
 SCHEMA_VERSION = len(MIGRATIONS)
+
+# --------------------------------------------------------------------------------------------
+# Feature schemas: a module that owns tables of its own (one feature, e.g. clinical covariates)
+# defines ``SCHEMA_NAME`` and ``SCHEMA_MIGRATIONS`` (script i takes its tables from version i to
+# i + 1) and is listed here. Its version is kept in the table ``feature_schemas``, apart from
+# user_version above, so a feature's tables evolve without renumbering the main schema. An
+# older LAA Studio ignores tables it does not know.
+# --------------------------------------------------------------------------------------------
+FEATURE_SCHEMAS = ("laa_core.cohort.covariates",)
 
 
 def _now() -> str:
@@ -281,7 +291,11 @@ class Project:
             raise ProjectError(f"{root} was written by a newer LAA Studio (schema v{version}, this "
                                f"one knows v{SCHEMA_VERSION}); update LAA Studio to open it")
         project = cls(root, conn)
-        project._migrate(version)
+        try:
+            project._migrate(version)
+        except BaseException:
+            conn.close()
+            raise
         (root / ARRAYS).mkdir(exist_ok=True)
         return project
 
@@ -294,6 +308,24 @@ class Project:
                 for stmt in statements:
                     c.execute(stmt)
                 c.execute(f"PRAGMA user_version = {target + 1}")
+        for module in FEATURE_SCHEMAS:
+            self._migrate_feature(importlib.import_module(module))
+
+    def _migrate_feature(self, mod) -> None:
+        """Bring the tables of one feature module (see FEATURE_SCHEMAS) to its latest version."""
+        name, scripts = mod.SCHEMA_NAME, mod.SCHEMA_MIGRATIONS
+        with self._tx() as c:  # the version is read inside the write lock: two openers never both migrate
+            c.execute("CREATE TABLE IF NOT EXISTS feature_schemas (name TEXT PRIMARY KEY, version INTEGER NOT NULL)")
+            row = c.execute("SELECT version FROM feature_schemas WHERE name = ?", (name,)).fetchone()
+            version = row[0] if row else 0
+            if version > len(scripts):
+                raise ProjectError(f"{self.root} was written by a newer LAA Studio ({name} tables v{version}, "
+                                   f"this one knows v{len(scripts)}); update LAA Studio to open it")
+            for script in scripts[version:]:
+                for stmt in (s.strip() for s in script.split(";")):
+                    if stmt:
+                        c.execute(stmt)
+            c.execute("INSERT OR REPLACE INTO feature_schemas (name, version) VALUES (?, ?)", (name, len(scripts)))
 
     @property
     def schema_version(self) -> int:
