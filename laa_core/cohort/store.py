@@ -314,10 +314,18 @@ class Project:
     def _migrate_feature(self, mod) -> None:
         """Bring the tables of one feature module (see FEATURE_SCHEMAS) to its latest version."""
         name, scripts = mod.SCHEMA_NAME, mod.SCHEMA_MIGRATIONS
-        with self._tx() as c:  # the version is read inside the write lock: two openers never both migrate
-            c.execute("CREATE TABLE IF NOT EXISTS feature_schemas (name TEXT PRIMARY KEY, version INTEGER NOT NULL)")
+
+        def stored(c) -> int:
+            if not c.execute("SELECT 1 FROM sqlite_master WHERE name = 'feature_schemas'").fetchone():
+                return 0
             row = c.execute("SELECT version FROM feature_schemas WHERE name = ?", (name,)).fetchone()
-            version = row[0] if row else 0
+            return row[0] if row else 0
+
+        if stored(self._conn) == len(scripts):  # up to date: no write lock taken on open
+            return
+        with self._tx() as c:  # read again inside the write lock: two openers never both migrate
+            c.execute("CREATE TABLE IF NOT EXISTS feature_schemas (name TEXT PRIMARY KEY, version INTEGER NOT NULL)")
+            version = stored(c)
             if version > len(scripts):
                 raise ProjectError(f"{self.root} was written by a newer LAA Studio ({name} tables v{version}, "
                                    f"this one knows v{len(scripts)}); update LAA Studio to open it")
