@@ -97,16 +97,18 @@ def contingency_test(table, seed: int = 0) -> dict:
     if t.shape == (2, 2):
         res = stats.fisher_exact(t)
         return {**out, "test": "Fisher's exact test", "p": float(res.pvalue),
-                "odds_ratio": float(res.statistic), "note": "exact (2×2 table)"}
+                "odds_ratio": float(res.statistic), "method": "exact", "note": "exact (2×2 table)"}
     expected = expected_freq(t)
     if expected.min() >= CHI2_MIN_EXPECTED:
         chi2, p, dof, _ = stats.chi2_contingency(t, correction=False)
         return {**out, "test": "chi-square test", "p": float(p), "statistic": float(chi2), "dof": int(dof),
+                "method": "chi2",
                 "note": f"chi-square instead of Fisher's exact test: every expected count is at least "
                         f"{CHI2_MIN_EXPECTED:g} (smallest {expected.min():.1f})"}
     res = stats.fisher_exact(t, method=stats.MonteCarloMethod(n_resamples=FISHER_RESAMPLES,
                                                               rng=np.random.default_rng(seed)))
-    return {**out, "test": "Fisher's exact test", "p": float(res.pvalue),
+    return {**out, "test": "Fisher's exact test", "p": float(res.pvalue), "method": "monte_carlo",
+            "resamples": FISHER_RESAMPLES, "seed": seed,
             "note": f"{t.shape[0]}×{t.shape[1]} table: p estimated from {FISHER_RESAMPLES:,} random tables "
                     f"with the observed margins (seed {seed})"}
 
@@ -242,7 +244,9 @@ def cluster_covariates(labels: dict, values: dict, fields, measurements: dict | 
         for c in clusters:
             vals = [(measurements or {}).get(pid, {}).get(key) for pid in members[c]]
             per_cluster[str(c)] = _number_summary([float(v) for v in vals if v is not None])
+        all_vals = [float(v) for pid in labels if (v := (measurements or {}).get(pid, {}).get(key)) is not None]
         meas.append({"name": key, "label": label, "unit": unit, "per_cluster": per_cluster,
+                     "all": _number_summary(all_vals),
                      "n_with_data": sum(s["n"] for s in per_cluster.values())})
     names = {f.name for f in fields}
     logistic = (logistic_model(labels, values) if {OUTCOME, ADJUST_FOR} <= names

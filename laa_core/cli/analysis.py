@@ -45,6 +45,8 @@ def register(subparsers) -> None:
     r.add_argument("--placement", type=Path, default=None, metavar="JSON",
                    help="for a patient outside the clustering: the JSON of `laa-studio place --json OUT`")
     r.add_argument("--date", default=None, help="the date printed (default: the clustering run's date)")
+    r.add_argument("--covariates", action="store_true",
+                   help="add the clinical covariates pages (per-cluster table and tests; sensitive, off by default)")
     r.set_defaults(func=_report)
 
 
@@ -171,8 +173,10 @@ def _report(args) -> int:
         if args.patient is None:
             if args.include_name or args.placement:
                 print("note: --include-name and --placement apply to patient reports only", file=sys.stderr)
-            out = build_cohort_report(project, args.out, date=args.date)
+            out = build_cohort_report(project, args.out, date=args.date, covariates=args.covariates)
         else:
+            if args.covariates:
+                print("note: --covariates applies to the cohort report only", file=sys.stderr)
             placement = json.loads(args.placement.read_text()) if args.placement else None
             out = build_patient_report(project, args.patient, args.out, include_name=args.include_name,
                                        date=args.date, placement=placement)

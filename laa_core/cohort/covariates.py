@@ -394,6 +394,7 @@ class ImportSummary:
     values_cleared: int
     columns: list[str]
     defined: list[str]
+    skipped_rows: int = 0
 
 
 def _read_csv(path: Path) -> tuple[list[str], list[list[str]], str]:
@@ -407,6 +408,11 @@ def _read_csv(path: Path) -> tuple[list[str], list[list[str]], str]:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise CovariateError(f"{Path(path).name} is not UTF-8 text; save it as 'CSV UTF-8' and import again") from None
+    lines = text.splitlines(keepends=True)
+    skipped = 0
+    while skipped < len(lines) and lines[skipped].lstrip().startswith("#"):   # leading comment lines
+        skipped += 1
+    text = "".join(lines[skipped:])
     if not text.strip():
         raise CovariateError(f"{Path(path).name} is empty; it needs a header row with {ID_COLUMN} and field names")
     first = text.splitlines()[0]
@@ -416,17 +422,20 @@ def _read_csv(path: Path) -> tuple[list[str], list[list[str]], str]:
     except csv.Error as exc:
         raise CovariateError(f"{Path(path).name} is not a readable CSV file ({exc})") from None
     header = [h.strip() for h in rows[0]]
-    return header, rows[1:], delim
+    return header, rows[1:], delim, skipped
 
 
-def import_csv(project, path, define=()) -> ImportSummary:
+def import_csv(project, path, define=(), skip_unknown: bool = False, settings: dict | None = None) -> ImportSummary:
     """Import covariates from a CSV file keyed by patient ID; all or nothing (one transaction).
 
     ``define``: user fields (:class:`Field`) to define in the same transaction (their columns may
-    then appear in the file). Raises CovariateError naming the first bad row (and how many more).
+    then appear in the file). ``skip_unknown``: ignore rows of patients not in the project instead
+    of refusing the file. ``settings``: project settings written in the same transaction. Lines
+    starting with ``#`` before the header are comments. Raises CovariateError naming the first bad
+    row (spreadsheet numbering: the file's first line is row 1) and how many more there are.
     """
     path = Path(path)
-    header, body, delim = _read_csv(path)
+    header, body, delim, skipped = _read_csv(path)
     name = path.name
     known = fields(project)
     by_name = {f.name: f for f in known}
@@ -459,7 +468,8 @@ def import_csv(project, path, define=()) -> ImportSummary:
     problems: list[tuple[int, str]] = []
     seen: dict[str, int] = {}
     writes = []
-    for i, row in enumerate(body, start=2):  # spreadsheet row numbers: the header is row 1
+    skipped_rows = 0
+    for i, row in enumerate(body, start=2 + skipped):  # spreadsheet row numbers: the header is row 1 + skipped
         if not any(cell.strip() for cell in row):
             continue
         if len(row) > len(header) and any(cell.strip() for cell in row[len(header):]):
@@ -468,6 +478,9 @@ def import_csv(project, path, define=()) -> ImportSummary:
         pid = row[id_col].strip() if id_col < len(row) else ""
         if not pid:
             problems.append((i, f"row {i}: no {ID_COLUMN}"))
+            continue
+        if pid not in ids and skip_unknown:
+            skipped_rows += 1
             continue
         if pid not in ids:
             problems.append((i, f"row {i}: unknown patient ID {pid!r} (not in this project)"))
@@ -504,8 +517,11 @@ def import_csv(project, path, define=()) -> ImportSummary:
             _write(c, pid, f, value, now)
             n_set += value is not None
             n_clear += value is None
+        for key, value in (settings or {}).items():
+            c.execute("INSERT OR REPLACE INTO settings (key, value) VALUES (?, ?)", (key, json.dumps(value)))
     return ImportSummary(rows=len(seen), values_set=n_set, values_cleared=n_clear,
-                         columns=[f.name for _, f in cols], defined=[f.name for f in new_fields])
+                         columns=[f.name for _, f in cols], defined=[f.name for f in new_fields],
+                         skipped_rows=skipped_rows)
 
 
 def export_csv(project, path, field_names=None) -> int:
@@ -535,3 +551,28 @@ def export_csv(project, path, field_names=None) -> int:
     except OSError as exc:
         raise CovariateError(f"cannot write {path} ({exc.strerror or exc})") from None
     return len(data)
+
+
+# ---------------------------------------------------------------- the demo's synthetic file
+#: The synthetic covariates shipped beside the demo project (resources/demo).
+DEMO_FILE = "covariates_synthetic.csv"
+#: Project setting that marks a project's covariates as synthetic (reports and the GUI say so).
+SYNTHETIC_SETTING = "covariates_synthetic"
+
+
+def load_synthetic_demo(root, csv_path) -> ImportSummary | None:
+    """Load the demo's synthetic covariates into the project at ``root`` once (marking them synthetic).
+
+    Does nothing (returns None) when the file is missing or the project already has covariates or
+    the mark: a user's own edits of the demo are kept. Rows of patients the demo lacks are skipped.
+    """
+    from laa_core.cohort.store import Project
+
+    csv_path = Path(csv_path)
+    if not csv_path.is_file():
+        return None
+    with Project.open(root) as project:
+        if project.get_setting(SYNTHETIC_SETTING) or project._q("SELECT 1 FROM covariates LIMIT 1"):
+            return None
+        return import_csv(project, csv_path, skip_unknown=True,
+                          settings={SYNTHETIC_SETTING: {"file": csv_path.name}})

@@ -26,6 +26,7 @@ import sys
 import time
 from pathlib import Path
 
+from laa_core.cohort.covariates import DEMO_FILE, load_synthetic_demo
 from laa_core.cohort.store import DB_NAME, Project, ProjectError
 
 #: Environment variable that points at another shipped demo folder (packaging, tests).
@@ -70,6 +71,7 @@ def demo_project_path(data_dir=None, source=None, refresh: bool = False) -> Path
         data_dir = user_dir("data")
     dest = Path(data_dir) / "demo" / f"demo-{_tag(src)}"
     if (dest / DB_NAME).is_file() and not refresh:
+        load_synthetic_demo(dest, src / DEMO_FILE)
         return dest
     tmp = dest.with_name(dest.name + f".tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -78,6 +80,7 @@ def demo_project_path(data_dir=None, source=None, refresh: bool = False) -> Path
     if dest.exists():
         shutil.rmtree(dest)
     os.replace(tmp, dest)
+    load_synthetic_demo(dest, src / DEMO_FILE)   # synthetic covariates: into the copy, never the shipped file
     return dest
 
 

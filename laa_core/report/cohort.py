@@ -54,13 +54,14 @@ def cluster_measurements(project, members) -> list[list[str]]:
     return rows
 
 
-def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX) -> Path:
+def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covariates: bool = False) -> Path:
     """Write the cohort report of ``project`` (a :class:`laa_core.cohort.store.Project`) to ``out``.
 
     Needs the project's latest clustering (``laa-studio cluster``) and its
     distances; raises :class:`ReportError` naming the missing step. ``date``:
     the date printed (default: the clustering run's date), so two builds of
-    the same project give identical bytes. Returns the output path.
+    the same project give identical bytes. ``covariates``: add the clinical covariates pages
+    (:mod:`laa_core.report.covariates`; sensitive, so only when asked). Returns the output path.
     """
     from reportlab.lib.units import mm
     from reportlab.platypus import KeepTogether, PageBreak, Paragraph, Spacer
@@ -208,6 +209,10 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX) -> Pa
                                       col_widths=[70 * mm, 90 * mm])]),
                   Spacer(1, 6 * mm)]
 
+    if covariates:
+        from .covariates import covariate_section
+
+        story += [PageBreak()] + covariate_section(project, result, W)
     doc, on_page = make_doc(out, f"LAA Studio cohort report: {name}",
                             f"LAA Studio {laa_core.__version__} | {name} | {when} | research tool, not a diagnosis")
     doc.build(story, onFirstPage=on_page, onLaterPages=on_page)

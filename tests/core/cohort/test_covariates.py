@@ -198,3 +198,59 @@ def test_cli_import_export_define_and_errors(proj, tmp_path, capsys, caplog):
     assert "paroxysmal" not in logged and "64.5" not in logged               # never in logs
     with Project.open(root) as p:
         assert cov.get_values(p, "P2")["age"] == 64.5
+
+
+def test_comment_lines_keep_the_row_numbers_and_unknown_rows_can_be_skipped(proj, tmp_path):
+    text = "# synthetic\n# second comment\npatient_id,age\nP1,70\nP9,60\nP2,200\n"
+    with pytest.raises(cov.CovariateError, match=r"row 5: unknown patient ID 'P9'.*in row 6"):
+        cov.import_csv(proj, _write(tmp_path / "c.csv", text))
+    with pytest.raises(cov.CovariateError, match=r"^c.csv row 6 \(patient P2\): age is out of range"):
+        cov.import_csv(proj, _write(tmp_path / "c.csv", text), skip_unknown=True)
+    s = cov.import_csv(proj, _write(tmp_path / "c.csv", text.replace("200", "61")), skip_unknown=True,
+                       settings={"flag": {"x": 1}})
+    assert (s.rows, s.skipped_rows) == (2, 1) and proj.get_setting("flag") == {"x": 1}
+
+
+def test_the_demo_gets_its_synthetic_covariates_once(tmp_path):
+    from pathlib import Path
+
+    from laa_core.cohort import demo
+
+    shipped = Path(demo.__file__).resolve().parents[2] / "resources" / "demo"
+    src = tmp_path / "shipped"
+    with Project.create(src) as p:                          # a stand-in for the shipped demo folder
+        for i in range(1, 4):
+            p.add_patient(f"LAA-{i:04d}")
+    (src / cov.DEMO_FILE).write_bytes((shipped / cov.DEMO_FILE).read_bytes())
+    copy = demo.demo_project_path(data_dir=tmp_path / "user", source=src)
+    with Project.open(copy) as p:
+        assert p.get_setting(cov.SYNTHETIC_SETTING) == {"file": cov.DEMO_FILE}
+        assert cov.counts(p)["prior_stroke_tia"] == 3 and cov.get_values(p, "LAA-0001")["age"] == 80.0
+        cov.set_values(p, "LAA-0001", {"age": 81})          # the user's edit of the copy ...
+    assert demo.demo_project_path(data_dir=tmp_path / "user", source=src) == copy
+    with Project.open(copy) as p:
+        assert cov.get_values(p, "LAA-0001")["age"] == 81.0  # ... survives reopening the demo
+    with Project.open(src) as p:                             # the shipped project is never written
+        assert cov.counts(p)["age"] == 0 and p.get_setting(cov.SYNTHETIC_SETTING) is None
+
+
+def test_the_shipped_synthetic_file_is_marked_and_matches_the_demo():
+    from pathlib import Path
+
+    from laa_core.cohort.demo import shipped_demo_dir
+
+    path = shipped_demo_dir() / cov.DEMO_FILE
+    text = path.read_text()
+    assert text.startswith("# SYNTHETIC")
+    ids = [line.split(",")[0] for line in text.splitlines() if line and not line.startswith("#")][1:]
+    assert len(ids) == 20 and ids[0] == "LAA-0001"
+    if (Path(shipped_demo_dir()) / "project.sqlite").is_file():
+        import shutil
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as d:
+            shutil.copy(shipped_demo_dir() / "project.sqlite", Path(d) / "project.sqlite")
+            with Project.open(d) as p:                        # every row is a demo patient
+                assert set(ids) <= set(p.patient_ids())
+                s = cov.import_csv(p, path)
+                assert s.rows == 20 and s.skipped_rows == 0
