@@ -6,22 +6,26 @@ stores the result and returns a small summary dict.
 from __future__ import annotations
 
 
-def segment_patient(project_dir: str, pid: str, device: str = "cpu", progress=None,
-                    cancel=None) -> dict:
-    """Run the CNN on patient ``pid``'s scan and store the mask as kind ``model``."""
+def segment_patient(project_dir: str, pid: str, device: str = "cpu", weights: str | None = None,
+                    progress=None, cancel=None) -> dict:
+    """Run the CNN on patient ``pid``'s scan and store the mask as kind ``model``.
+
+    ``weights``: a weights file (default: the installed network, ``segmentation.weights_path``).
+    """
     import numpy as np
     import SimpleITK as sitk
 
-    from app.core_api import open_project, segment
+    from laa_core.cohort.store import Project
+    from laa_core.segmentation import segment
 
-    project = open_project(project_dir)
+    project = Project.open(project_dir)
     try:
         scan = project.get_scan(pid)
         if scan is None:
             raise ValueError(f"patient {pid} has no CT scan: import one first (File > Import CT…).")
         if progress:
             progress(0.02, "loading the network")
-        mask = segment(scan, progress=progress, cancel=cancel)
+        mask = segment(scan, device=device, weights=weights, progress=progress, cancel=cancel)
         if cancel is not None and cancel():
             return {"cancelled": True}
         project.set_mask(pid, "model", mask)
@@ -52,9 +56,8 @@ def self_test(steps: int = 5, delay_s: float = 0.1, fail: bool = False, progress
 
 def train_segmenter(out: str, max_minutes: float = 30.0, progress=None, cancel=None) -> dict:
     """Train the segmentation network on synthetic phantoms into ``out`` (a user folder)."""
-    from app.core_api import core
+    from laa_core.segmentation.training import train
 
-    train = core("segmentation.training", "train", what="Network training")
     summary = train(out=out, max_minutes=float(max_minutes), progress=progress, cancel=cancel)
     keep = {k: v for k, v in (summary or {}).items() if isinstance(v, (int, float, str, bool))}
     keep["weights"] = str(out)

@@ -35,6 +35,8 @@ import traceback
 
 from PySide6 import QtCore
 
+from app.core_api import user_message
+
 LOG = logging.getLogger("laa_studio.jobs")
 
 CANCEL_GRACE_S = 10.0
@@ -163,8 +165,6 @@ class ThreadJob(Job):
                 self._relay.ended.emit("cancelled", None)
             else:
                 LOG.error("job %s failed:\n%s", self.name, traceback.format_exc())
-                from app.core_api import user_message
-
                 self._relay.ended.emit("failed", user_message(exc))
 
     def wait(self, timeout: float = 30.0) -> bool:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from laa_core.io.mesh import MeshError, TriMesh, load_mesh, save_mesh
+from laa_core.io.mesh_check import check_mesh
 from laa_core.surface.errors import SurfaceError
 
 log = logging.getLogger(__name__)
@@ -59,15 +60,9 @@ def _ensure_patient(project, pid: str, meta: dict | None = None) -> str:
 
 
 def _checked_atrium(mesh: TriMesh) -> tuple[TriMesh, list[str]]:
-    """Repair/check the atrium with ``laa_core.io.mesh_check`` when available."""
-    notes: list[str] = []
-    try:
-        from laa_core.io.mesh_check import check_mesh
-    except ImportError:
-        return mesh, notes
+    """Repair/check the atrium with :func:`laa_core.io.mesh_check.check_mesh`."""
     mesh, report = check_mesh(mesh, repair=True)
-    notes += [f"atrium repaired: {r}" for r in getattr(report, "repairs", [])]
-    return mesh, notes
+    return mesh, [f"atrium repaired: {r}" for r in report.repairs]
 
 
 def clip_and_store(project, pid: str, atrium: TriMesh, plane, target_edge_mm=None) -> dict:
@@ -170,6 +165,29 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
         out["warnings"] = list(scan.meta.get("warnings", [])) + out["warnings"]
     report(1.0, "done")
     return out
+
+
+def accept_mask(project, pid: str, mask) -> dict:
+    """Store ``mask`` as patient ``pid``'s reviewed segmentation and mesh its atrium surface.
+
+    ``mask``: a uint8 label ``sitk.Image`` (1 atrial body, 2 appendage) in the stored scan's
+    geometry. Stores the mask as kind ``user``, marks the patient reviewed and replaces the
+    atrium surface (:func:`laa_core.surface.mask_to_mesh`). Returns
+    ``{"patient_id", "atrium": TriMesh}``. An empty mask raises :class:`PipelineError`
+    before anything is stored.
+    """
+    import SimpleITK as sitk
+
+    from laa_core.surface import mask_to_mesh
+
+    if not sitk.GetArrayViewFromImage(mask).any():
+        raise PipelineError(f"the mask of patient {pid} is empty: segment or paint the atrium first")
+    with _project(project) as p:
+        p.set_mask(pid, "user", mask)
+        p.set_reviewed(pid, True)
+        atrium = mask_to_mesh(mask)
+        p.set_mesh(pid, "atrium", atrium)
+    return {"patient_id": pid, "atrium": atrium}
 
 
 def reclip(project, pid: str, origin, normal, source: str = "user", target_edge_mm=None) -> dict:

@@ -15,13 +15,12 @@ import logging
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
-from app import core_api
+from app.core_api import PLACED_KEY, user_message
 from app.views import cohort_plots as plots
 from app.views.panel import Panel
 from app.views.viewer3d import NEW_COLOUR, cluster_colour
 
 LOG = logging.getLogger("laa_studio.cohort")
-PLACED_KEY = "gui.placements"
 
 
 def mds_layout(result: dict, sizes: dict) -> tuple[dict, float]:
@@ -42,6 +41,8 @@ def mds_layout(result: dict, sizes: dict) -> tuple[dict, float]:
 
 class CohortPanel(Panel):
     title = "Cohort"
+    shows = frozenset({"laa", "distances"})
+    per_patient = False
 
     def __init__(self, window, parent=None):
         super().__init__(window, parent)
@@ -150,14 +151,14 @@ class CohortPanel(Panel):
             self._clear_plots()
             return
         try:
-            self.key, self.ids, self.D = core_api.cohort_matrix(self.project)
+            self.key, self.ids, self.D = self.project.complete_matrix()
             if len(self.ids) < 3:
                 raise ValueError(f"only {len(self.ids)} patients have all their distances; "
                                  "the cohort map needs at least 3 (Jobs > Compute pairwise "
                                  "distances).")
         except Exception as exc:
             self.result = None
-            self.viewer.show_message(core_api.user_message(exc))
+            self.viewer.show_message(user_message(exc))
             self._clear_plots()
             self.info.setText("")
             return
@@ -234,22 +235,20 @@ class CohortPanel(Panel):
         """Re-run ``analyse`` with the K of the controls (fast: MDS + K-means on n points)."""
         if self.D is None or not self.ids:
             return
+        from laa_core import analysis
+
         k = "auto" if self.auto_k.isChecked() else int(self.k_spin.value())
-        QtWidgets.QApplication.setOverrideCursor(QtCore.Qt.WaitCursor)
-        try:
+        with self.busy_and_report("Clustering") as outcome:
             if k != "auto" and k > len(self.ids) - 1:
                 raise ValueError(f"K = {k} is too large for {len(self.ids)} patients.")
             self.k_spin.setMaximum(max(2, len(self.ids) - 1))
-            result = core_api.analyse(self.D, self.ids, k=k, m=int(self.m_spin.value()))
+            result = analysis.analyse(self.D, self.ids, k=k, m=int(self.m_spin.value()))
             result["key"] = self.key
             result["method"] = self.method
-        except Exception as exc:
-            self.window_.show_error("Clustering", exc)
+        if not outcome.ok:
             if self.result is None:
-                self.viewer.show_message(core_api.user_message(exc))
+                self.viewer.show_message(user_message(outcome.error))
             return
-        finally:
-            QtWidgets.QApplication.restoreOverrideCursor()
         self.result = result
         if self.auto_k.isChecked():
             self.k_spin.blockSignals(True)
@@ -405,13 +404,11 @@ class CohortPanel(Panel):
         project_dir = str(self.window_.project_dir)
 
         def work(progress, cancel):
-            Project = core_api.project_class()
-            pr = Project.open(project_dir)
-            try:
-                mesh = pr.get_mesh(pid, "laa")
-                return core_api.place(pr, mesh, progress=progress, cancel=cancel)
-            finally:
-                pr.close()
+            from laa_core import analysis
+            from laa_core.cohort.store import Project
+
+            with Project.open(project_dir) as pr:
+                return analysis.place(pr, pr.get_mesh(pid, "laa"), progress=progress, cancel=cancel)
 
         from app.workers import ThreadJob
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
-from app import core_api
+from app.core_api import user_message
 from app.views.panel import Panel
 
 LOG = logging.getLogger("laa_studio.geodesic")
@@ -47,6 +47,8 @@ def has_mp4() -> bool:
 
 class GeodesicPanel(Panel):
     title = "Geodesic"
+    shows = frozenset({"laa", "distances"})
+    per_patient = False
 
     def __init__(self, window, parent=None):
         super().__init__(window, parent)
@@ -163,13 +165,13 @@ class GeodesicPanel(Panel):
             return False
         reverse = False
         try:
-            key = core_api.distance_key(self.project)
+            key = self.project.current_key()
             got = self.project.load_path(src, tgt, key) or self.project.load_path(src, tgt)
             if got is None:  # only one direction stored: play the other one backwards
                 got = self.project.load_path(tgt, src, key) or self.project.load_path(tgt, src)
                 reverse = got is not None
         except Exception as exc:
-            v.show_message(core_api.user_message(exc))
+            v.show_message(user_message(exc))
             return False
         if got is None:
             v.show_message(f"No stored path from {src} to {tgt}: compute the distances first "
@@ -288,8 +290,7 @@ class GeodesicPanel(Panel):
         playing = self.playing
         self.set_playing(False)
         frames = []
-        try:
-            QtWidgets.QApplication.setOverrideCursor(QtCore.Qt.WaitCursor)
+        with self.busy_and_report("Export animation") as outcome:
             for t in np.linspace(0.0, 1.0, n_frames):
                 self.set_time(t)
                 frames.append(self.viewer.screenshot())
@@ -302,12 +303,9 @@ class GeodesicPanel(Panel):
                 if path.suffix.lower() != ".gif":
                     path = path.with_suffix(".gif")
                 imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)
-        except Exception as exc:
-            self.window_.show_error("Export animation", exc)
+        self.set_playing(playing)
+        if not outcome.ok:
             return None
-        finally:
-            QtWidgets.QApplication.restoreOverrideCursor()
-            self.set_playing(playing)
         self.status(f"Animation written to {path}")
         return path
 

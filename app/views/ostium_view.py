@@ -15,10 +15,10 @@ import logging
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
-from app import core_api
 from app.views.panel import Panel
 from app.views.patient_view import format_measurements
 from app.workers import ThreadJob
+from laa_core.surface import Plane
 
 LOG = logging.getLogger("laa_studio.ostium")
 DEBOUNCE_MS = 250
@@ -30,9 +30,11 @@ def boundary_polyline(laa):
     """The LAA's longest boundary loop as a closed pyvista line (its ostium contour), or None."""
     import pyvista as pv
 
+    from laa_core.surface.topology import boundary_loops
+
     try:
-        loops = core_api.core("surface.topology", "boundary_loops")(laa)
-    except Exception:
+        loops = boundary_loops(laa)
+    except Exception:  # noqa: BLE001 - a pinched boundary: no contour drawn
         return None
     if not loops:
         return None
@@ -43,6 +45,7 @@ def boundary_polyline(laa):
 
 class OstiumPanel(Panel):
     title = "Ostium"
+    shows = frozenset({"atrium"})
 
     def __init__(self, window, parent=None):
         super().__init__(window, parent)
@@ -177,8 +180,10 @@ class OstiumPanel(Panel):
         atrium, pid, gen = self.atrium, self.patient_id, self._load_gen
 
         def work(progress, cancel):
+            from laa_core.surface import propose_plane
+
             progress(0.1, "finding the appendage")
-            plane = core_api.propose_plane(atrium)
+            plane = propose_plane(atrium)
             return np.asarray(plane.origin, float), np.asarray(plane.normal, float)
 
         def done(res):
@@ -279,9 +284,11 @@ class OstiumPanel(Panel):
         self.preview_status.setText("clipping…")
 
         def work(progress, cancel):
-            plane = core_api.make_plane(origin, normal)
-            laa = core_api.clip_laa(atrium, plane, remesh=False)
-            return laa, core_api.measure_laa(laa, plane)
+            from laa_core.surface import clip_laa, measure_laa
+
+            plane = Plane(origin, normal)
+            laa = clip_laa(atrium, plane, remesh=False)
+            return laa, measure_laa(laa, plane)
 
         job = ThreadJob("Ostium preview", work, kind="preview")
         job.finished.connect(lambda res, g=gen: self._on_preview(g, res))
@@ -335,33 +342,24 @@ class OstiumPanel(Panel):
         return self.propose()
 
     def accept(self):
-        """Clip with re-meshing, then store plane (user), LAA mesh and measurements."""
+        """Clip the stored atrium with re-meshing and store plane (user), LAA and measurements
+        (:func:`laa_core.pipeline.reclip`, as ``laa-studio clip`` does)."""
         if self.atrium is None or self.plane is None:
             return None
-        pid, atrium = self.patient_id, self.atrium
+        pid = self.patient_id
         origin, normal = self.plane
         project_dir = str(self.window_.project_dir)
 
         def work(progress, cancel):
-            plane = core_api.make_plane(origin, normal)
+            from laa_core.pipeline import reclip
+
             progress(0.2, "clipping and re-meshing")
-            laa = core_api.clip_laa(atrium, plane)
-            m = core_api.measure_laa(laa, plane)
-            pr = core_api.open_project(project_dir)
-            try:
-                pr.set_plane(pid, origin, normal, source="user")
-                pr.set_mesh(pid, "laa", laa)
-                pr.set_measurements(pid, m)
-            finally:
-                pr.close()
-            return m
+            return reclip(project_dir, pid, origin, normal, source="user")["measurements"]
 
         def done(m):
             self.status(f"LAA of {pid} accepted (volume {m.get('volume_ml', float('nan')):.2f} mL).")
             self.source_label.setText("Stored plane (user).")
-            self.window_.refresh_patients()
-            for name in ("Patient", "Cohort", "Geodesic"):
-                self.window_.panels[name].mark_dirty()
+            self.window_.patient_changed.emit(pid, "laa")
 
         job = ThreadJob(f"Accept LAA {pid}", work, kind="accept-laa")
         job.finished.connect(done)

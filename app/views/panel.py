@@ -2,7 +2,9 @@
 
 A panel is told ``set_project(project)`` and ``set_patient(pid)``; it only
 redraws (``refresh()``) when it is visible, or when it is next shown, so
-hidden tabs cost nothing. Its 3-D view is created on first use and closed by
+hidden tabs cost nothing. When a patient's stored data change, the window emits
+``patient_changed(pid, what)``; a panel redraws when ``what`` is in its
+``shows`` (what it draws). Its 3-D view is created on first use and closed by
 ``close_views()`` (the window calls it on exit).
 """
 from __future__ import annotations
@@ -16,6 +18,10 @@ LOG = logging.getLogger("laa_studio.views")
 
 class Panel(QtWidgets.QWidget):
     title = "Panel"
+    #: The ``what`` of ``MainWindow.patient_changed`` that this panel draws (see CHANGES there).
+    shows: frozenset = frozenset()
+    #: True: the panel draws the selected patient only (changes of others are ignored).
+    per_patient = True
 
     def __init__(self, window, parent=None):
         super().__init__(parent)
@@ -23,7 +29,9 @@ class Panel(QtWidgets.QWidget):
         self.project = None
         self.patient_id: str | None = None
         self._dirty = True
+        self._held = False
         self._viewers = []
+        window.patient_changed.connect(self._on_patient_changed)
 
     # -- context --------------------------------------------------------------------------
     def set_project(self, project):
@@ -36,14 +44,23 @@ class Panel(QtWidgets.QWidget):
             self.patient_id = pid
             self.mark_dirty()
 
+    def _on_patient_changed(self, pid, what: str):
+        mine = pid is None or not self.per_patient or pid == self.patient_id
+        if what in self.shows and mine:
+            self.mark_dirty()
+
+    def hold_refresh(self, on: bool):
+        """While held, changes only mark the panel dirty (the window opening a project)."""
+        self._held = on
+
     def mark_dirty(self):
         self._dirty = True
-        if self.isVisible() and not getattr(self.window_, "_batch", False):
+        if self.isVisible() and not self._held:
             self._do_refresh()
 
     def showEvent(self, event):  # noqa: N802
         super().showEvent(event)
-        if self._dirty and not getattr(self.window_, "_batch", False):
+        if self._dirty and not self._held:
             self._do_refresh()
 
     def refresh_if_dirty(self):
@@ -83,3 +100,7 @@ class Panel(QtWidgets.QWidget):
     # -- helpers --------------------------------------------------------------------------
     def status(self, text: str):
         self.window_.status(text)
+
+    def busy_and_report(self, title: str):
+        """The window's wait-cursor / error-box context manager (``MainWindow.busy_and_report``)."""
+        return self.window_.busy_and_report(title)

@@ -32,6 +32,7 @@ def format_measurements(m: dict | None) -> list[tuple[str, str]]:
 
 class PatientPanel(Panel):
     title = "Patient"
+    shows = frozenset({"scan", "mask", "atrium", "laa", "distances"})
 
     def __init__(self, window, parent=None):
         super().__init__(window, parent)

@@ -5,7 +5,8 @@ see ``slice_view``); edits go through ``laa_core.segmentation.editing.MaskEditor
 (brush, erase, fill, region grow, keep largest, undo/redo with sparse diffs).
 "Run CNN" runs ``segment`` in a worker process; "Accept segmentation" stores
 the corrected mask (kind ``user``, in the scan's own geometry), marks it
-reviewed and meshes the atrium surface (``mask_to_mesh``) for the Ostium tab.
+reviewed and meshes the atrium surface for the Ostium tab
+(``laa_core.pipeline.accept_mask``).
 A 3-D view shows that surface with the crosshair position.
 """
 from __future__ import annotations
@@ -15,7 +16,6 @@ import logging
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
-from app import core_api
 from app.views.panel import Panel
 from app.views.slice_view import ORIENTATIONS, SliceView
 from app.workers import ProcessJob, ThreadJob
@@ -28,6 +28,7 @@ TOOLS = ("Navigate", "Brush", "Erase", "Fill", "Region grow")
 
 class SegmentationPanel(Panel):
     title = "Segmentation"
+    shows = frozenset({"scan", "mask", "atrium"})
 
     def __init__(self, window, parent=None):
         super().__init__(window, parent)
@@ -182,24 +183,17 @@ class SegmentationPanel(Panel):
         self._show_surface()
 
     def _start_editor(self, mask_arr):
-        try:
-            self.editor = core_api.mask_editor(mask_arr)
-            self.mask = self._editor_mask()
-            self._enable_edit(True)
-        except core_api.NotAvailable as exc:
-            self.editor = None
-            self.mask = mask_arr
-            self._enable_edit(False)
-            self.accept_button.setEnabled(True)
-            self.status(str(exc))
-            self.tool_box.setToolTip(str(exc))
+        from laa_core.segmentation.editing import MaskEditor
 
-    def _editor_mask(self):
-        for name in ("mask", "array", "labels", "data"):
-            m = getattr(self.editor, name, None)
-            if isinstance(m, np.ndarray):
-                return m
-        raise RuntimeError("MaskEditor exposes no mask array")
+        self.editor = MaskEditor(mask_arr)
+        self.mask = self.editor.mask
+        self._enable_edit(True)
+
+    def _on_patient_changed(self, pid, what: str):
+        if what == "atrium" and pid == self.patient_id and self.image is not None and not self._dirty:
+            self._show_surface()  # a new surface: keep the slices, the edits and their history
+        else:
+            super()._on_patient_changed(pid, what)
 
     def _update_info(self):
         if self.mask is None:
@@ -343,7 +337,7 @@ class SegmentationPanel(Panel):
             self._mask_changed()
 
     def _mask_changed(self):
-        self.mask = self._editor_mask()
+        self.mask = self.editor.mask
         if self.mask_kind is None:
             self.mask_kind = "user"
         for v in self.views.values():
@@ -358,14 +352,13 @@ class SegmentationPanel(Panel):
             return None
         pid = self.patient_id
         job = ProcessJob(f"Segment {pid}", "app.job_targets:segment_patient",
-                         args=(str(self.window_.project_dir), pid), kind="segment")
+                         args=(str(self.window_.project_dir), pid),
+                         kwargs={"weights": self.window_.segmenter_weights}, kind="segment")
 
         def done(summary):
             self.status(f"CNN segmentation of {pid} done "
                         f"({summary.get('atrium_ml', 0):.1f} mL atrium).")
-            self.window_.refresh_patients()
-            if pid == self.patient_id:
-                self.mark_dirty()
+            self.window_.patient_changed.emit(pid, "mask")
 
         job.finished.connect(done)
         self.window_.jobs.submit(job)
@@ -391,25 +384,16 @@ class SegmentationPanel(Panel):
         project_dir = str(self.window_.project_dir)
 
         def work(progress, cancel):
-            pr = core_api.open_project(project_dir)
-            try:
-                pr.set_mask(pid, "user", mask_img)
-                pr.set_reviewed(pid, True)
-                progress(0.3, "meshing the atrium surface")
-                mesh = core_api.mask_to_mesh(mask_img)
-                pr.set_mesh(pid, "atrium", mesh)
-                return mesh.n_verts
-            finally:
-                pr.close()
+            from laa_core.pipeline import accept_mask
+
+            progress(0.3, "storing the mask and meshing the atrium surface")
+            return accept_mask(project_dir, pid, mask_img)["atrium"].n_verts
 
         def done(n):
             self.mask_kind = "user"
             self._update_info()
             self.status(f"Segmentation of {pid} accepted; atrium surface with {n} vertices.")
-            self.window_.refresh_patients()
-            self._show_surface()
-            for name in ("Patient", "Ostium"):
-                self.window_.panels[name].mark_dirty()
+            self.window_.patient_changed.emit(pid, "atrium")
 
         job = ThreadJob(f"Accept segmentation {pid}", work, kind="accept-seg")
         job.finished.connect(done)

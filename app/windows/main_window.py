@@ -1,10 +1,12 @@
 """The main window: menus, patient list, tab panels, jobs dock, status bar, session."""
 from __future__ import annotations
 
+import contextlib
 import logging
 import re
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
@@ -12,6 +14,7 @@ from app import core_api
 from app.settings import add_recent_project, app_settings, recent_projects
 from app.views.jobs_panel import JobsPanel
 from app.workers import JobManager, ThreadJob
+from laa_core.cohort.store import Project
 
 LOG = logging.getLogger("laa_studio")
 
@@ -21,6 +24,8 @@ STATE_COLUMNS = (("scan", "Scan", "CT scan imported"),
                  ("laa", "LAA", "LAA mesh ready"),
                  ("distances", "Dist.", "elastic distances to the cohort done"))
 TAB_NAMES = ("Patient", "Segmentation", "Ostium", "Cohort", "Geodesic")
+#: The ``what`` of ``MainWindow.patient_changed``: which stored data of a patient changed.
+CHANGES = ("scan", "mask", "atrium", "laa", "distances")
 SESSION_KEY = "gui.session"
 PENDING_KEY = "gui.pending_jobs"
 
@@ -30,6 +35,8 @@ class MainWindow(QtWidgets.QMainWindow):
 
     project_changed = QtCore.Signal(object)
     patient_selected = QtCore.Signal(object)
+    #: (patient id, or None for the whole cohort; one of CHANGES): stored data changed.
+    patient_changed = QtCore.Signal(object, str)
 
     def __init__(self, parent=None, ask=None):
         super().__init__(parent)
@@ -42,13 +49,15 @@ class MainWindow(QtWidgets.QMainWindow):
         self.patient_id: str | None = None
         self.jobs = JobManager(self)
         self.jobs.job_ended.connect(self._on_job_ended)
+        self._interrupted = set()  # jobs stopped by closing the project: still pending
+        # weights trained in this session, used by 'Run CNN' (None: the installed ones)
+        self.segmenter_weights: str | None = None
         self.last_error: str | None = None
         self.error_box: QtWidgets.QMessageBox | None = None
         # ask(title, text) -> bool: a yes/no question (tests replace it)
         self.ask = ask or self._ask_dialog
         self._closing = False
         self._restoring = False
-        self._batch = False
         self._build_panels()
         self._build_patient_dock()
         self._build_jobs_dock()
@@ -75,6 +84,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.tabs.addTab(self.panels[name], name)
         self.tabs.currentChanged.connect(lambda _i: self.save_session())
         self.setCentralWidget(self.tabs)
+        self.patient_changed.connect(lambda _pid, _what: self.refresh_patients())
 
     def _build_patient_dock(self):
         self.patient_list = QtWidgets.QTreeWidget()
@@ -180,6 +190,28 @@ class MainWindow(QtWidgets.QMainWindow):
         box.open()
         self.error_box = box
 
+    @contextlib.contextmanager
+    def busy_and_report(self, title: str):
+        """Wait cursor while the block runs; an exception goes to :meth:`show_error` (not raised).
+
+        Yields an outcome whose ``ok`` is True when the block finished::
+
+            with self.busy_and_report("Import CT") as outcome:
+                ...
+            if not outcome.ok:
+                return None
+        """
+        outcome = SimpleNamespace(ok=False, error=None)
+        QtWidgets.QApplication.setOverrideCursor(QtCore.Qt.WaitCursor)
+        try:
+            yield outcome
+            outcome.ok = True
+        except Exception as exc:  # noqa: BLE001 - every failure is shown to the user
+            outcome.error = exc
+            self.show_error(title, exc)
+        finally:
+            QtWidgets.QApplication.restoreOverrideCursor()
+
     def _ask_dialog(self, title: str, text: str) -> bool:
         r = QtWidgets.QMessageBox.question(self, title, text,
                                            QtWidgets.QMessageBox.Yes | QtWidgets.QMessageBox.No)
@@ -224,7 +256,7 @@ class MainWindow(QtWidgets.QMainWindow):
             path = Path(path)
             if core_api.is_project_dir(path):
                 raise ValueError(f"{path} already holds a project: use File > Open project.")
-            core_api.create_project(path)
+            Project.create(path).close()
         except Exception as exc:
             self.show_error("New project", exc)
             return False
@@ -239,7 +271,7 @@ class MainWindow(QtWidgets.QMainWindow):
         """Open a project folder (closing the current one); False with a message on failure."""
         t0 = time.perf_counter()
         try:
-            project = core_api.open_project(path)
+            project = Project.open(Path(path))
         except Exception as exc:
             self.show_error("Open project", exc)
             return False
@@ -247,7 +279,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.project, self.project_dir, self.demo = project, Path(path), demo
         if not demo:
             add_recent_project(path)
-        self._batch = True  # panels refresh once, after the session is restored
+        for panel in self.panels.values():  # panels refresh once, after the session is restored
+            panel.hold_refresh(True)
         try:
             for panel in self.panels.values():
                 panel.set_project(project)
@@ -256,7 +289,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self._update_title()
             self.restore_session()
         finally:
-            self._batch = False
+            for panel in self.panels.values():
+                panel.hold_refresh(False)
         self.tabs.currentWidget().refresh_if_dirty()
         self.project_changed.emit(project)
         self.status(f"Opened {self.project_dir} ({len(self.patient_ids())} patients) "
@@ -268,8 +302,8 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.project is None:
             return
         self.save_session()
-        for job in self.jobs.active():
-            job.keep_pending = True  # interrupted, not given up: offered again on reopening
+        # interrupted, not given up: offered again on reopening
+        self._interrupted.update(self.jobs.active())
         self.jobs.cancel_all(wait_s=5.0)
         for panel in self.panels.values():
             panel.set_project(None)
@@ -436,17 +470,15 @@ class MainWindow(QtWidgets.QMainWindow):
         """Import a CT (file or DICOM folder) as a patient's scan; returns the patient ID."""
         if not self._require_project("Import CT"):
             return None
-        try:
-            QtWidgets.QApplication.setOverrideCursor(QtCore.Qt.WaitCursor)
-            scan = core_api.load_scan(path)
+        from laa_core.io.scan import load_scan
+
+        with self.busy_and_report("Import CT") as outcome:
+            scan = load_scan(path)
             pid = self._patient_for(path, patient_id)
             self.project.set_scan(pid, scan.image)
-        except Exception as exc:
-            self.show_error("Import CT", exc)
+        if not outcome.ok:
             return None
-        finally:
-            QtWidgets.QApplication.restoreOverrideCursor()
-        self.refresh_patients()
+        self.patient_changed.emit(pid, "scan")
         self.select_patient(pid)
         self.show_tab("Segmentation")
         self.status(f"Imported CT {Path(path).name} as patient {pid}")
@@ -456,11 +488,13 @@ class MainWindow(QtWidgets.QMainWindow):
         """Import an LAA (open) or atrium (closed) mesh; ``kind=None`` guesses from its boundary."""
         if not self._require_project("Import mesh"):
             return None
+        from laa_core.io.mesh import load_mesh
+        from laa_core.io.mesh_check import check_mesh
+
         try:
-            mesh, report = core_api.check_mesh(core_api.load_mesh(path))
+            mesh, report = check_mesh(load_mesh(path), repair=True)
             if kind is None:
-                loops = getattr(report, "n_boundary_loops", None)
-                kind = "laa" if loops == 1 else "atrium"
+                kind = "laa" if report.n_boundary_loops == 1 else "atrium"
             if kind not in ("laa", "atrium"):
                 raise ValueError(f"unknown mesh kind {kind!r}: use 'laa' or 'atrium'.")
             pid = self._patient_for(path, patient_id)
@@ -468,12 +502,10 @@ class MainWindow(QtWidgets.QMainWindow):
         except Exception as exc:
             self.show_error("Import mesh", exc)
             return None
-        self.refresh_patients()
+        self.patient_changed.emit(pid, kind)
         self.select_patient(pid)
-        for panel in self.panels.values():
-            panel.mark_dirty()
         self.show_tab("Ostium" if kind == "atrium" else "Patient")
-        fixes = f" (repaired: {', '.join(report.repairs)})" if getattr(report, "repairs", None) else ""
+        fixes = f" (repaired: {', '.join(report.repairs)})" if report.repairs else ""
         self.status(f"Imported {kind} mesh {Path(path).name} for patient {pid}{fixes}")
         return pid
 
@@ -523,24 +555,14 @@ class MainWindow(QtWidgets.QMainWindow):
         if not self.patient_id:
             self.show_error("Export report", "Select a patient in the list first.")
             return False
-        from app.views.cohort_view import PLACED_KEY
+        from laa_core.report import build_patient_report
 
-        placement = (self.project.get_setting(PLACED_KEY, {}) or {}).get(self.patient_id)
-        return self._write_report("Export report", "Report", path, core_api.patient_report,
-                                  self.project, self.patient_id, Path(path), placement=placement)
-
-    def _write_report(self, title, what, path, writer, *args, **kwargs) -> bool:
-        """Run a report writer with a wait cursor; errors go to a message box."""
-        try:
-            QtWidgets.QApplication.setOverrideCursor(QtCore.Qt.WaitCursor)
-            writer(*args, **kwargs)
-        except Exception as exc:
-            self.show_error(title, exc)
-            return False
-        finally:
-            QtWidgets.QApplication.restoreOverrideCursor()
-        self.status(f"{what} written to {path}")
-        return True
+        with self.busy_and_report("Export report") as outcome:
+            build_patient_report(self.project, self.patient_id, Path(path),
+                                 placement=core_api.placement_of(self.project, self.patient_id))
+        if outcome.ok:
+            self.status(f"Report written to {path}")
+        return outcome.ok
 
     def export_cohort_report_dialog(self):
         if not self._require_project("Export cohort report"):
@@ -551,8 +573,13 @@ class MainWindow(QtWidgets.QMainWindow):
             self.export_cohort_report(path)
 
     def export_cohort_report(self, path) -> bool:
-        return self._write_report("Export cohort report", "Cohort report", path, core_api.cohort_report,
-                                  self.project, Path(path))
+        from laa_core.report import build_cohort_report
+
+        with self.busy_and_report("Export cohort report") as outcome:
+            build_cohort_report(self.project, Path(path))
+        if outcome.ok:
+            self.status(f"Cohort report written to {path}")
+        return outcome.ok
 
     # ---- jobs -------------------------------------------------------------------------------
     def start_distances(self, preset: str | None = None, workers: int = 2):
@@ -562,15 +589,12 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.jobs.active("distances"):
             self.status("The distance job is already running.")
             return self.jobs.active("distances")[0]
-        try:
-            run_distances = core_api.core("cohort.jobs", "run_distances", what="Distance jobs")
-        except Exception as exc:
-            self.show_error("Distances", exc)
-            return None
         preset = preset or self.project.get_setting("preset", None) or "laa"
         project_dir = str(self.project_dir)
 
         def work(progress, cancel):
+            from laa_core.cohort.jobs import run_distances
+
             def cb(done, total, eta, message=""):
                 progress(done / total if total else 1.0, f"{done}/{total} pairs {message}".strip(),
                          eta)
@@ -579,7 +603,14 @@ class MainWindow(QtWidgets.QMainWindow):
 
         job = ThreadJob("Pairwise distances", work, kind="distances",
                         resume={"kind": "distances", "preset": preset, "workers": workers})
-        job.project = self.project
+        project = self.project  # the job's end updates the project it was started for
+
+        def ended(_state):
+            if job.active or job in self._interrupted:
+                return
+            self._forget_pending(job.kind, project)
+
+        job.state_changed.connect(ended)
         self._remember_pending(job.resume)
         self.jobs.submit(job)
         self.jobs_dock.show()
@@ -594,9 +625,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def start_training(self, minutes: float = 30.0):
         """Train the CNN in a worker process; the weights go to the user's data folder and
-        are used by 'Run CNN' for the rest of this session (LAA_SEGMENTER_WEIGHTS)."""
-        import os
-
+        are used by 'Run CNN' for the rest of this session (:attr:`segmenter_weights`)."""
         from app.workers import ProcessJob
         from laa_core.system import user_dir
 
@@ -608,7 +637,7 @@ class MainWindow(QtWidgets.QMainWindow):
                          args=(str(out), float(minutes)), kind="train")
 
         def done(summary):
-            os.environ["LAA_SEGMENTER_WEIGHTS"] = summary.get("weights", str(out))
+            self.segmenter_weights = summary.get("weights", str(out))
             self.status(f"Network trained: weights in {summary.get('weights')}")
 
         job.finished.connect(done)
@@ -635,16 +664,12 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _on_job_ended(self, job):
         # a job interrupted by closing the project stays pending (offered again on reopening)
-        if job.resume and not getattr(job, "keep_pending", False):
-            self._forget_pending(job.kind, getattr(job, "project", None))
-        if job.state == "failed" and not self._closing and not getattr(job, "keep_pending", 0):
+        if job.state == "failed" and not self._closing and job not in self._interrupted:
             self.show_error(job.name, job.error)
         elif job.state == "done":
             self.status(f"{job.name}: done")
-            if job.kind == "distances":  # other jobs update their own panel when they finish
-                self.refresh_patients()
-                for panel in self.panels.values():
-                    panel.mark_dirty()
+            if job.kind == "distances":  # other jobs say what they changed when they finish
+                self.patient_changed.emit(None, "distances")
 
     def offer_resume(self):
         """Offer to resume jobs that were running when the project was last closed."""

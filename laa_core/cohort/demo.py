@@ -23,10 +23,12 @@ import os
 import shutil
 import sqlite3
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from laa_core.cohort.store import DB_NAME, Project, ProjectError
+from laa_core.elastic.presets import get_preset
 
 #: Environment variable that points at another shipped demo folder (packaging, tests).
 DEMO_DIR_ENV = "LAA_STUDIO_DEMO_DIR"
@@ -82,10 +84,8 @@ def demo_project_path(data_dir=None, source=None, refresh: bool = False) -> Path
 
 
 def _measure(mesh, origin, normal):
-    try:
-        from laa_core.surface import Plane, measure_laa
-    except ImportError:
-        return None
+    from laa_core.surface import Plane, measure_laa
+
     try:
         return measure_laa(mesh, Plane(origin=origin, normal=normal))
     except Exception:  # noqa: BLE001 - measurements are a bonus of the demo, never a blocker
@@ -99,6 +99,7 @@ def build(out_dir, n_per_family: int = 4, n_verts: int = 1200, preset="laa", wor
     Work happens in ``<out_dir>.building`` (rerunning resumes it); when every pair is done the
     folder replaces ``out_dir``. ``n_verts``: vertices per LAA (about). ``preset``: elastic preset.
     """
+    from laa_core.analysis import analyse
     from laa_core.cohort.jobs import run_distances
     from laa_core.synthetic import make_cohort
 
@@ -106,12 +107,7 @@ def build(out_dir, n_per_family: int = 4, n_verts: int = 1200, preset="laa", wor
     work = out.with_name(out.name + ".building")
     if isinstance(preset, str):
         # freeze the preset's parameters: the demo keeps matching its key even if a preset is retuned
-        try:
-            from laa_core.elastic.presets import get_preset
-
-            preset = get_preset(preset).to_dict()
-        except ImportError:
-            pass
+        preset = get_preset(preset).to_dict()
     t0 = time.monotonic()
     if not (work / DB_NAME).is_file():
         shutil.rmtree(work, ignore_errors=True)
@@ -137,11 +133,7 @@ def build(out_dir, n_per_family: int = 4, n_verts: int = 1200, preset="laa", wor
             p.drop_paths([(r["source"], r["target"]) for r in p.pair_results(key)
                           if order[r["source"]] > order[r["target"]]], key)
         clustering = None
-        try:
-            from laa_core.analysis import analyse
-        except ImportError:
-            analyse = None
-        if analyse is not None and p.latest_clustering() is None:
+        if p.latest_clustering() is None:
             # K by the elbow, run 1 in the paper's 2-D MDS map, run 2 (the latest, shown first) in
             # 3-D: in the plane the elbow rule cannot single out four equal clusters (docs/ANALYSIS.md)
             ids, D, _ = p.distance_matrix(key)
@@ -164,6 +156,24 @@ def build(out_dir, n_per_family: int = 4, n_verts: int = 1200, preset="laa", wor
               "dir": str(out)}
     write_readme(out, result)
     return result
+
+
+def standin_demo(folder=None) -> Path:
+    """A small demo project for an installation without the shipped one (made once, then reused).
+
+    Six synthetic LAAs of :mod:`laa_core.synthetic` whose distances come from the fast stand-in
+    matcher (:func:`laa_core.cohort.standin.fake_match`: simple shape descriptors, *not* elastic
+    H2 distances); the project's ``demo_note`` setting says so. ``folder``: default a folder in
+    the system's temporary directory.
+    """
+    from laa_core.cohort.standin import fake_match
+
+    folder = Path(folder) if folder else Path(tempfile.gettempdir()) / "laa-studio-standin-demo"
+    if not (folder / DB_NAME).is_file():
+        build(folder, n_per_family=2, n_verts=300, preset="test", workers=1, match_fn=fake_match)
+        with Project.open(folder) as p:
+            p.set_setting("demo_note", "Stand-in demo: descriptor distances, not elastic H2.")
+    return folder
 
 
 def _ari(patients, run) -> float:

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from laa_core.elastic.presets import preset_key
 from laa_core.io.mesh import TriMesh
 
 DB_NAME = "project.sqlite"
@@ -615,23 +616,27 @@ class Project:
 
     # ---------------------------------------------------------------- pair results
     def current_key(self) -> str | None:
-        """The parameter key of the project's preset (setting ``preset``, default ``laa``).
+        """The parameter key whose distances are current: the one rule the GUI, CLI and reports use.
 
-        If the last distance run recorded the key it used for this same ``preset`` setting
-        (setting ``distance_key``), that key is returned: a later change of the engine's key
-        function or preset schema then does not orphan the stored results. None when the
-        elastic engine is not available.
+        The key the last distance run recorded for the project's ``preset`` setting (setting
+        ``distance_key``; a later change of the engine's key function or preset schema then does
+        not orphan the stored results), else the preset's own key (:func:`preset_key`; preset
+        default ``laa``). When that key has no stored results but another key has, the key with
+        the most results. None for an unknown preset without any results.
         """
         preset = self.get_setting("preset", "laa")
         used = self.get_setting("distance_key")
         if isinstance(used, dict) and used.get("preset") == preset and used.get("key"):
-            return used["key"]
-        try:
-            from laa_core.cohort.jobs import resolve_key
-
-            return resolve_key(preset)
-        except Exception:  # noqa: BLE001 - an unknown preset or no engine: no current key
-            return None
+            key = used["key"]
+        else:
+            try:
+                key = preset_key(preset)
+            except (ValueError, TypeError):  # a preset this version does not know
+                key = None
+        counts = self.pair_keys()
+        if counts and not counts.get(key):
+            return max(counts, key=counts.get)
+        return key
 
     def laa_ids(self) -> list[str]:
         """IDs of the patients that have an LAA mesh (order of addition)."""
@@ -764,6 +769,27 @@ class Project:
             keep = (i >= 0) & (j >= 0)
             D[i[keep], j[keep]] = np.asarray(dist, dtype=float)[keep]
         return ids, (D + D.T) / 2.0, D
+
+    def complete_matrix(self, key: str | None = None):
+        """``(key, ids, D_sym)`` of the largest set of LAA patients whose distances are complete.
+
+        ``key`` None: :meth:`current_key`. The patient with the most missing or failed pairs is
+        left out, one at a time, until no pair of the rest is missing (the patients left out are
+        the LAA patients not in ``ids``). Raises ProjectError when there is no current key.
+        """
+        key = key or self.current_key()
+        if key is None:
+            raise ProjectError("no distances have been computed in this project yet: "
+                               "compute the pairwise distances first (Jobs > Compute pairwise distances, "
+                               "or 'laa-studio distances').")
+        ids, D, _ = self.distance_matrix(key)
+        keep = list(range(len(ids)))
+        while keep:
+            bad = (~np.isfinite(D[np.ix_(keep, keep)])).sum(axis=1)
+            if bad.max() == 0:
+                break
+            keep.pop(int(np.argmax(bad)))
+        return key, [ids[j] for j in keep], D[np.ix_(keep, keep)]
 
     def load_path(self, src: str, tgt: str, key: str | None = None):
         """``(path (T+1, n, 3) float32 mm, faces (f, 3) int)`` of the src -> tgt geodesic, or None.

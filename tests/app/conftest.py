@@ -23,17 +23,18 @@ def _user_config(tmp_path, monkeypatch):
 def cohort_template(tmp_path_factory) -> Path:
     """A small cohort project (8 synthetic LAAs, all pairs, one clustering), built once.
 
-    The bundled demo is used when it is installed, else the app's fallback demo
-    builder (stand-in distances). Tests copy it before changing it.
+    The bundled demo is used when it is installed, else the stand-in demo
+    (``laa_core.cohort.demo.standin_demo``: descriptor distances). Tests copy it before
+    changing it.
     """
-    from app.demo_fallback import build_fallback_demo
+    from laa_core.cohort.demo import standin_demo
 
     root = tmp_path_factory.mktemp("cohort")
     shipped = Path(__file__).resolve().parents[2] / "resources" / "demo"
     if (shipped / "project.sqlite").is_file():
         shutil.copytree(shipped, root / "demo")
         return root / "demo"
-    return build_fallback_demo(root / "demo", n_per_family=2, n_verts=300)
+    return standin_demo(root / "demo")
 
 
 @pytest.fixture

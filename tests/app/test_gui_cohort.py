@@ -111,7 +111,7 @@ def test_new_patient_placed_is_marked_new(make_window, cohort_dir, artifacts, qt
     from laa_core.cohort.standin import fake_match
 
     real_place = placement.place
-    monkeypatch.setattr("app.core_api.place",
+    monkeypatch.setattr("laa_core.analysis.place",
                         lambda project, m, **kw: real_place(project, m, match_fn=fake_match, **kw))
     win = make_window(project=cohort_dir)
     win.show_tab("Cohort")

@@ -143,20 +143,14 @@ def test_export_patient_report(make_window, cohort_dir, tmp_path, qtbot):
     assert out.read_bytes()[:5] == b"%PDF-" and out.stat().st_size > 2000
 
 
-def test_missing_core_piece_gives_a_clear_message(make_window, cohort_dir, qtbot, monkeypatch):
-    """A core function that this build lacks: the panel says so, the window keeps working."""
-    from app import core_api
+def test_failing_core_step_gives_a_clear_message(make_window, cohort_dir, qtbot, monkeypatch):
+    """A core function that fails: the panel says so in one sentence, the window keeps working."""
+    from laa_core.analysis import AnalysisError
 
-    with pytest.raises(core_api.NotAvailable, match="not available yet"):
-        core_api.core("no_such_module", "thing", what="The thing")
-    real = core_api.core
+    def fail(*args, **kwargs):
+        raise AnalysisError("the clustering is not available yet for this cohort.")
 
-    def fake(module, name=None, what=None):
-        if module == "analysis":
-            raise core_api.NotAvailable("Cohort analysis is not available yet in this build.")
-        return real(module, name, what)
-
-    monkeypatch.setattr(core_api, "core", fake)
+    monkeypatch.setattr("laa_core.analysis.analyse", fail)
     win = make_window(project=cohort_dir)
     panel = win.panels["Cohort"]
     panel._dirty_params = True
