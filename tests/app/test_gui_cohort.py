@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore
 
-from gui_helpers import assert_view_renders, save_shot, wait_for
+from gui_helpers import actor_points, assert_view_renders, hue_fraction, pixels_at, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 
@@ -18,15 +18,14 @@ def test_cohort_map_renders_and_click_selects(make_window, cohort_dir, artifacts
     n = win.patient_list.topLevelItemCount()
     assert n == len(panel.ids) >= 6
     assert set(panel.actors) == set(panel.ids)            # one mesh per patient in the map
-    assert_view_renders(panel.viewer, "cohort map")
-    # the mesh colours are the cluster colours
+    # every mesh is drawn, in its cluster's colour (read back from the rendered pixels)
     from app.views.viewer3d import cluster_colour
-    import matplotlib.colors as mc
 
     labels = panel.labels()
-    for pid, actor in panel.actors.items():
-        want = mc.to_rgb(cluster_colour(labels[pid] - 1))
-        assert np.allclose(actor.GetProperty().GetColor(), want, atol=1e-3)
+    img = assert_view_renders(panel.viewer, "cohort map", {
+        pid: (actor, cluster_colour(labels[pid] - 1)) for pid, actor in panel.actors.items()})
+    for k in set(labels.values()):                  # each cluster's colour covers part of the map
+        assert hue_fraction(img, cluster_colour(k - 1)) > 0.002, f"cluster {k} is not drawn"
     # click on a mesh (press + release at its projected centre) selects that patient
     target = panel.ids[-1]
     centre = np.asarray(panel.positions[target])
@@ -97,22 +96,43 @@ def test_cohort_k_and_method_rerun_analysis(make_window, cohort_dir, artifacts, 
 
 
 def test_new_patient_placed_is_marked_new(make_window, cohort_dir, artifacts, qtbot, monkeypatch):
-    """A patient added after clustering is placed (stand-in matcher) and drawn as new."""
+    """A patient added after clustering is placed and drawn as new. Its matcher returns the stored
+    distances of a cohort member (``twin``, the one nearest its own cluster's centre), so the
+    new patient must land in the twin's cluster, next to it."""
+    from types import SimpleNamespace
+
     from laa_core.cohort.store import Project
 
     pr = Project.open(cohort_dir)
-    ids = pr.laa_ids()
-    mesh = pr.get_mesh(ids[0], "laa")
-    mesh.verts *= 1.1
+    model = pr.latest_clustering()
+    members = list(model["mds"])
+    X = np.array([model["mds"][i] for i in members])
+    lab = np.array([int(model["labels"][i]) for i in members])
+    cent = {c: X[lab == c].mean(0) for c in set(lab.tolist())}
+    twin = min(members, key=lambda i: np.linalg.norm(np.asarray(model["mds"][i]) - cent[int(model["labels"][i])]))
+    ids, D, _ = pr.distance_matrix()
+    row = {pid: float(D[ids.index(twin), ids.index(pid)]) for pid in ids}
+    meshes = {pid: pr.get_mesh(pid, "laa") for pid in ids}
+    mesh = pr.get_mesh(twin, "laa")
+    mesh.verts = mesh.verts * 1.02 + 5.0
     pr.add_patient(patient_id="NEW-1")
     pr.set_mesh("NEW-1", "laa", mesh)
     pr.close()
+
+    def who(m):
+        return next((pid for pid, o in meshes.items() if o.n_verts == m.n_verts
+                     and np.array_equal(o.verts, m.verts)), "NEW-1")
+
+    def twin_match(a, b, **_):
+        pa, pb = who(a), who(b)
+        other = pb if pa == "NEW-1" else pa
+        return SimpleNamespace(distance=row[other])
+
     from laa_core.analysis import placement
-    from laa_core.cohort.standin import fake_match
 
     real_place = placement.place
     monkeypatch.setattr("app.core_api.place",
-                        lambda project, m, **kw: real_place(project, m, match_fn=fake_match, **kw))
+                        lambda project, m, **kw: real_place(project, m, match_fn=twin_match, **kw))
     win = make_window(project=cohort_dir)
     win.show_tab("Cohort")
     panel = win.panels["Cohort"]
@@ -122,12 +142,20 @@ def test_new_patient_placed_is_marked_new(make_window, cohort_dir, artifacts, qt
     assert panel.place_button.isEnabled()
     qtbot.mouseClick(panel.place_button, QtCore.Qt.LeftButton)
     wait_for(qtbot, lambda: "NEW-1" in panel.placed, 60, "the placement")
-    assert panel.placed["NEW-1"]["cluster"] in set(panel.labels().values())
-    assert "NEW-1" in panel.actors                     # drawn in the 3-D map ...
+    placed = panel.placed["NEW-1"]
+    assert placed["cluster"] == int(model["labels"][twin])
+    assert placed["distances"][twin] == pytest.approx(0.0, abs=1e-9)
+    assert np.allclose(placed["position"][:2], model["mds"][twin][:2], atol=0.1 * np.ptp(X[:, 0]))
+    assert win.project.get_setting("gui.placements")["NEW-1"]["cluster"] == placed["cluster"]
     ax = panel.figs["MDS map"].axes[0]
-    assert any(t.get_text().startswith("NEW-1 (new") for t in ax.texts)   # ... and on the 2-D map
-    assert win.project.get_setting("gui.placements")["NEW-1"]["cluster"] >= 1
-    assert_view_renders(panel.viewer, "cohort map with new patient")
+    assert any(t.get_text().startswith("NEW-1 (new") for t in ax.texts)   # on the 2-D map ...
+    # ... and drawn in the 3-D map, in the "new" colour (dark) where its vertices project
+    from app.views.viewer3d import NEW_COLOUR
+
+    actor = panel.actors["NEW-1"]
+    img = assert_view_renders(panel.viewer, "cohort map with new patient", {"NEW-1": (actor, None)})
+    at = pixels_at(panel.viewer, img, actor_points(actor))
+    assert (at.max(axis=1) < 110).mean() >= 0.5, f"NEW-1 is not drawn in {NEW_COLOUR}"
     save_shot(win, artifacts, "gui_cohort_new_patient")
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore
 
-from gui_helpers import assert_view_renders, save_shot, wait_for
+from gui_helpers import actor_by_colour, assert_view_renders, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 
@@ -34,12 +34,17 @@ def test_geodesic_play_scrub_export(make_window, cohort_dir, artifacts, qtbot, t
     assert path.ndim == 3 and path.shape[2] == 3 and path.shape[0] >= 2
     assert panel.play_button.isEnabled()
     assert np.allclose(panel.moving.points, path[0], atol=1e-4)
-    assert_view_renders(panel.viewer, "geodesic")
+    deforming = actor_by_colour(panel.viewer, "#f2b447")
+    assert_view_renders(panel.viewer, "geodesic", {"deforming shape": (deforming, "#f2b447"),
+                                                   "target": (actor_by_colour(panel.viewer, "#e15759"),
+                                                              None)})
     # scrub to the end with the keyboard (End key on the slider)
     panel.slider.setFocus()
     qtbot.keyClick(panel.slider, QtCore.Qt.Key_End)
     assert panel.t == 1.0
     assert np.allclose(panel.moving.points, path[-1], atol=1e-4)
+    # the view draws the shape at the path's end (its vertices show the deforming colour)
+    assert_view_renders(panel.viewer, "geodesic end", {"deforming shape": (deforming, "#f2b447")})
     panel.slider.setValue(500)
     from app.views.geodesic_view import interpolate_path
 

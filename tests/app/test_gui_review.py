@@ -5,15 +5,15 @@ import numpy as np
 import pytest
 from PySide6 import QtCore
 
-from gui_helpers import assert_view_renders, save_shot, wait_for
+from gui_helpers import actor_by_colour, assert_view_renders, hue_match, pixels_at, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 
 
 @pytest.fixture(scope="module")
 def phantom(tmp_path_factory):
-    """(CT image, label image, atrium mesh file, true ostium (origin, normal)) of a synthetic
-    LA + LAA phantom (2 mm voxels)."""
+    """(CT image, label image, atrium mesh file, true ostium (origin, normal), true LAA volume
+    (mL)) of a synthetic LA + LAA phantom (2 mm voxels)."""
     from laa_core.io.mesh import save_mesh
     from laa_core.segmentation.phantoms import make_phantom
     from laa_core.surface import mask_to_mesh
@@ -22,7 +22,25 @@ def phantom(tmp_path_factory):
     path = tmp_path_factory.mktemp("phantom") / "PH1_atrium.vtp"
     save_mesh(mask_to_mesh(label), path)
     ostium = (np.asarray(truth.meta["ostium_origin"], float), np.asarray(truth.meta["ostium_normal"], float))
-    return image, label, path, ostium
+    return image, label, path, ostium, float(truth.meta["volume_ml"])
+
+
+def section_area(mesh, origin, normal, half=30.0, step=0.25) -> float:
+    """Area (mm²) of the cross-section of a closed mesh with a plane, by counting points of a
+    ``step`` mm grid in the plane (within ``half`` mm of ``origin``) that lie inside the mesh.
+    Independent of the clipping code; its error is about perimeter x step / 4 (< 1 %% here)."""
+    import pyvista as pv
+
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(n, u)
+    g = np.arange(-half, half + step / 2, step)
+    a, b = np.meshgrid(g, g)
+    pts = np.asarray(origin, float) + a.reshape(-1, 1) * u + b.reshape(-1, 1) * w
+    sel = pv.PolyData(pts).select_interior_points(mesh.to_pyvista(), method="cell_locator",
+                                                  check_surface=False)
+    return float(np.asarray(sel["selected_points"]).astype(bool).sum() * step * step)
 
 
 def _grey(view):
@@ -32,7 +50,7 @@ def _grey(view):
 def test_segmentation_review_edit_undo_accept(make_window, phantom, tmp_path, artifacts, qtbot):
     from laa_core.cohort.store import Project
 
-    image, label, _, _ = phantom
+    image, label, _, _, _ = phantom
     pr = Project.create(tmp_path / "p")
     pr.add_patient(patient_id="PH1")
     pr.set_scan("PH1", image)
@@ -92,7 +110,14 @@ def test_segmentation_review_edit_undo_accept(make_window, phantom, tmp_path, ar
     p = win.project.get_patient("PH1")
     assert p.state["reviewed"] and p.state["atrium"]
     wait_for(qtbot, lambda: panel.viewer.has_plotter and panel._marker is not None, 20, "3-D view")
-    assert_view_renders(panel.viewer, "segmentation 3-D")
+    # the accepted surface and the cursor marker are drawn, each in its colour, the marker where
+    # the cursor voxel is
+    surface = actor_by_colour(panel.viewer, "#d98880")
+    img = assert_view_renders(panel.viewer, "segmentation 3-D", {"atrium": (surface, "#d98880"),
+                                                                 "cursor": (panel._marker, "#1f77b4")})
+    z, y, x = panel.cursor
+    at = pixels_at(panel.viewer, img, [image.TransformIndexToPhysicalPoint((int(x), int(y), int(z)))])
+    assert hue_match(at[None], "#1f77b4")[0].all(), "the cursor marker is not at the cursor voxel"
     save_shot(win, artifacts, "gui_segmentation_accepted")
 
 
@@ -103,7 +128,8 @@ def test_ostium_plane_widget_preview_accept(make_window, phantom, tmp_path, arti
     from laa_core.cohort.store import Project
     from laa_core.io.mesh import load_mesh
 
-    _, _, atrium_path, (origin0, normal0) = phantom
+    _, _, atrium_path, (origin0, normal0), _ = phantom
+    phantom_truth_volume = phantom[4]
     pr = Project.create(tmp_path / "p")
     pid = pr.add_patient(patient_id="PH1")
     pr.set_mesh(pid, "atrium", load_mesh(atrium_path))
@@ -114,9 +140,21 @@ def test_ostium_plane_widget_preview_accept(make_window, phantom, tmp_path, arti
     win.show_tab("Ostium")
     panel = win.panels["Ostium"]
     wait_for(qtbot, lambda: panel.measurements is not None, 30, "the LAA preview")
-    assert_view_renders(panel.viewer, "ostium")
+    from app.views.ostium_view import LAA_COLOUR
+
+    assert_view_renders(panel.viewer, "ostium", {"LAA": (panel._laa_actor, LAA_COLOUR),
+                                                 "ostium contour": (panel._contour_actor, "#d62728")})
+    # the ostium shown is the atrium's cross-section at the true plane (about 290 mm² on this
+    # phantom), measured independently; within 3 %: the area-derived diameter then agrees to
+    # about 0.3 mm, a fraction of a CT voxel and far below the 2.5 mm reader spread (CLINICAL.md)
+    atrium = load_mesh(atrium_path)
+    true_area = section_area(atrium, origin0, normal0)
     area0 = panel.measurements["ostium_area_mm2"]
-    assert 20 < area0 < 2000
+    assert area0 == pytest.approx(true_area, rel=0.03)
+    # the LAA behind it is the phantom's appendage: within 15 % of its true volume (what a
+    # 1 mm shift of the plane changes, CLINICAL.md; 2 mm voxels blur the rest)
+    vol0 = panel.measurements["volume_ml"]
+    assert vol0 == pytest.approx(phantom_truth_volume, rel=0.15)
     label = panel.measure_labels["Ostium area"].text()
     assert label.endswith("mm²") and float(label.split()[0]) == pytest.approx(area0, abs=0.05)
     assert panel._contour_actor is not None and panel._laa_actor is not None
@@ -129,8 +167,12 @@ def test_ostium_plane_widget_preview_accept(make_window, phantom, tmp_path, arti
     assert np.allclose([f.value() for f in panel.origin_fields], origin0 + 3 * normal0, atol=0.06)
     wait_for(qtbot, lambda: panel.measurements is not None
              and panel.measurements["ostium_area_mm2"] != area0, 30, "the new preview")
-    assert panel.measurements["volume_ml"] < panel.measurements["volume_ml"] + 1  # finite
+    area3 = panel.measurements["ostium_area_mm2"]
+    assert area3 == pytest.approx(section_area(atrium, origin0 + 3 * normal0, normal0), rel=0.03)
+    # 3 mm deeper removes the slab between the planes: about mean area x 3 mm (trapezoid rule;
+    # 15 %: the section changes non-linearly over 3 mm and the mesh is at 2 mm voxels)
     vol_deeper = panel.measurements["volume_ml"]
+    assert vol0 - vol_deeper == pytest.approx(0.5 * (area0 + area3) * 3.0 / 1000.0, rel=0.15)
     # tilt it by typing a normal component into a field
     field = panel.normal_fields[0]
     field.lineEdit().selectAll()

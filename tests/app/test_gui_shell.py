@@ -102,8 +102,16 @@ def test_session_restored_and_projects_reopened(make_window, cohort_dir, tmp_pat
     wait_for(qtbot, lambda: cohort.result is not None, 30, "the cohort")
     cohort.viewer.plotter.camera.Azimuth(25.0)           # the user turns the cohort map
     camera = cohort.viewer.camera()
+    cohort.method_box.setCurrentIndex(1)                  # ... picks agglomerative clustering
+    assert cohort.method == "agglomerative"
+    cohort.plot_tabs.setCurrentIndex(2)                   # ... looks at the dendrogram
     win.tabs.setCurrentIndex(4)
     assert win.current_tab() == "Geodesic"
+    geo = win.panels["Geodesic"]
+    geo.speed_box.setCurrentIndex(4)                      # ... and sets the player to 4x, no loop
+    geo.loop_box.setChecked(False)
+    pair = (geo.src_box.currentText(), geo.tgt_box.currentText())
+    assert all(pair)
     win.close()
     assert all(v.closed for p in win.panels.values() for v in p._viewers)
     assert str(cohort_dir.resolve()) in recent_projects()
@@ -111,9 +119,17 @@ def test_session_restored_and_projects_reopened(make_window, cohort_dir, tmp_pat
     win2 = make_window(project=cohort_dir)
     assert win2.patient_id == ids[2] and win2.current_tab() == "Geodesic"
     assert win2.patient_list.currentItem().text(0) == ids[2]
+    geo2 = win2.panels["Geodesic"]
+    assert geo2.speed_box.currentIndex() == 4 and not geo2.loop_box.isChecked()
+    assert (geo2.src_box.currentText(), geo2.tgt_box.currentText()) == pair
     win2.show_tab("Cohort")
-    wait_for(qtbot, lambda: win2.panels["Cohort"].result is not None, 30, "the cohort")
-    assert np.allclose(win2.panels["Cohort"].viewer.camera(), camera, atol=1e-3)
+    cohort2 = win2.panels["Cohort"]
+    wait_for(qtbot, lambda: cohort2.result is not None, 30, "the cohort")
+    assert np.allclose(cohort2.viewer.camera(), camera, atol=1e-3)
+    # the clustering method and the plot tab come back, and the map is coloured by that method
+    assert cohort2.method == "agglomerative" and cohort2.method_box.currentIndex() == 1
+    assert cohort2.plot_tabs.currentIndex() == 2
+    assert cohort2.labels() == {k: int(v) for k, v in cohort2.result["agglomerative"]["labels"].items()}
     # open/close projects repeatedly in one window (views are kept, cleared, and still render)
     from laa_core.cohort.store import Project
 
@@ -129,8 +145,8 @@ def test_session_restored_and_projects_reopened(make_window, cohort_dir, tmp_pat
     assert_view_renders(win2.panels["Cohort"].viewer, "cohort after reopening")
     win2.close_project()
     assert win2.project is None and win2.windowTitle() == "LAA Studio"
+    assert win2.patient_list.topLevelItemCount() == 0 and not win2.act_import_ct.isEnabled()
     save_shot(win2, artifacts, "gui_no_project")
-    assert cohort is not None
 
 
 def test_export_patient_report(make_window, cohort_dir, tmp_path, qtbot):
