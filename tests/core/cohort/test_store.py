@@ -255,13 +255,19 @@ def test_a_crash_while_writing_a_file_leaves_the_old_state(project, monkeypatch)
     good = cup()
     project.set_mesh(pid, "laa", good)
 
-    def boom(*a, **k):
+    written = []
+
+    def boom(path, *a, **k):              # the disk fills up half-way through the temporary file
+        with open(path, "wb") as fh:
+            fh.write(b"PK\x03\x04 half a mesh")
+        written.append(path)
         raise OSError("disk full")
 
     monkeypatch.setattr(store_mod.np, "savez", boom)
     with pytest.raises(OSError, match="disk full"):
         project.set_mesh(pid, "laa", cup(radius=3))
     monkeypatch.undo()
+    assert written and ".tmp-" in str(written[0])     # the failure happened in the temporary file
     np.testing.assert_array_equal(project.get_mesh(pid, "laa").verts, good.verts)
     assert not [p for p in (project.root / "arrays").rglob(".tmp-*")]  # no temp file left behind
     assert project.check() == [] and project.remove_orphan_files(min_age_s=0) == 0
