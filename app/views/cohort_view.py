@@ -17,6 +17,7 @@ from PySide6 import QtCore, QtWidgets
 
 from app.core_api import PLACED_KEY, user_message
 from app.views import cohort_plots as plots
+from app.views.covariates_panel import CovariateTools
 from app.views.panel import Panel
 from app.views.viewer3d import NEW_COLOUR, cluster_colour
 
@@ -91,6 +92,9 @@ class CohortPanel(Panel):
         for w in (self.auto_k, self.k_spin, self.m_spin, QtWidgets.QLabel("Method:"), self.method_box,
                   self.save_button, self.dist_button, self.place_button):
             bar.addWidget(w)
+        self.covariates = CovariateTools(self)   # "Colour by" box and the Covariates page
+        self.covariates.colour_changed.connect(self._recolour)
+        bar.addWidget(self.covariates.colour_box)
         bar.addStretch(1)
         bar.addWidget(self.info)
         lay.addLayout(bar)
@@ -120,6 +124,7 @@ class CohortPanel(Panel):
         self.table.verticalHeader().hide()
         self.table.setEditTriggers(QtWidgets.QAbstractItemView.NoEditTriggers)
         self.plot_tabs.addTab(self.table, "Quality")
+        self.plot_tabs.addTab(self.covariates.page, "Covariates")
         self._stale: set = set()
         self.plot_tabs.currentChanged.connect(lambda _i: self._draw_current_plot())
         split.addWidget(self.plot_tabs)
@@ -226,7 +231,7 @@ class CohortPanel(Panel):
         if self.result is not None:
             self.result["method"] = self.method
             self._recolour()
-            self._stale = {"MDS map", "Elbow", "Dendrogram", "Heat maps", "Quality"}
+            self._stale = {"MDS map", "Elbow", "Dendrogram", "Heat maps", "Quality", "Covariates"}
             self._draw_current_plot()
             self._update_info()
             self.window_.save_session()
@@ -280,7 +285,7 @@ class CohortPanel(Panel):
     def _draw_all(self):
         """Redraw the 3-D map and the visible plot; the other plots when their tab is shown."""
         self._draw_3d()
-        self._stale = {"MDS map", "Elbow", "Dendrogram", "Heat maps", "Quality"}
+        self._stale = {"MDS map", "Elbow", "Dendrogram", "Heat maps", "Quality", "Covariates"}
         self._draw_current_plot()
         self._update_info()
 
@@ -306,6 +311,8 @@ class CohortPanel(Panel):
             for r, row in enumerate(rows):
                 for c, text in enumerate(row):
                     self.table.setItem(r, c, QtWidgets.QTableWidgetItem(text))
+        elif name == "Covariates":
+            self.covariates.draw(self.project, self.labels())
 
     def _update_info(self):
         counts = np.bincount(list(self.labels().values()))[1:]
@@ -317,9 +324,11 @@ class CohortPanel(Panel):
         labels = self.labels()
         import matplotlib.colors as mc
 
+        colours = self.covariates.colours(self.project, {p: cluster_colour(c - 1) for p, c in labels.items()})
         for pid, actor in self.actors.items():
             if pid in labels:
-                actor.GetProperty().SetColor(mc.to_rgb(cluster_colour(labels[pid] - 1)))
+                actor.GetProperty().SetColor(mc.to_rgb(colours[pid]))
+        self.covariates.draw_legend(self.viewer)
         self.viewer.render()
 
     def _draw_scatter(self):
@@ -337,13 +346,14 @@ class CohortPanel(Panel):
         pos, scale = mds_layout(self.result, sizes)
         self.positions = pos
         labels = self.labels()
+        colours = self.covariates.colours(self.project, {p: cluster_colour(c - 1) for p, c in labels.items()})
         for pid, m in self.meshes.items():
             if pid not in pos:
                 continue
             pd = m.to_pyvista()
             pd.points = pd.points - pd.points.mean(axis=0) + np.asarray(pos[pid])
-            self.actors[pid] = v.add_mesh(pd, key=pid, color=cluster_colour(labels[pid] - 1),
-                                          specular=0.3)
+            self.actors[pid] = v.add_mesh(pd, key=pid, color=colours[pid], specular=0.3)
+        self.covariates.draw_legend(v)
         for pid, pl in self.placed.items():
             m = self.project.get_mesh(pid, "laa") if self.project else None
             if m is None or "position" not in pl:

@@ -5,6 +5,7 @@ import html
 
 from PySide6 import QtCore, QtWidgets
 
+from app.views.covariates_panel import CovariateEditor
 from app.views.panel import Panel
 
 STEPS = (("scan", "CT scan imported", "File > Import CT…"),
@@ -46,9 +47,12 @@ class PatientPanel(Panel):
         scroll = QtWidgets.QScrollArea()
         scroll.setWidgetResizable(True)
         scroll.setWidget(self.text)
-        lay.addWidget(scroll)
+        lay.addWidget(scroll, 1)
+        self.editor = CovariateEditor(window)   # the patient's clinical fields
+        lay.addWidget(self.editor)
 
     def refresh(self):
+        self.editor.load(self.project, self.patient_id)
         if self.project is None:
             self.text.setText("<h2>No project open</h2><p>Use File &gt; Open project…, "
                               "File &gt; New project…, or start with <code>--demo</code>.</p>")

@@ -25,7 +25,7 @@ STATE_COLUMNS = (("scan", "Scan", "CT scan imported"),
                  ("distances", "Dist.", "elastic distances to the cohort done"))
 TAB_NAMES = ("Patient", "Segmentation", "Ostium", "Cohort", "Geodesic")
 #: The ``what`` of ``MainWindow.patient_changed``: which stored data of a patient changed.
-CHANGES = ("scan", "mask", "atrium", "laa", "distances")
+CHANGES = ("scan", "mask", "atrium", "laa", "distances", "covariates")
 SESSION_KEY = "gui.session"
 PENDING_KEY = "gui.pending_jobs"
 

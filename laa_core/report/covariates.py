@@ -34,7 +34,7 @@ def _count_cell(s: dict, level: str) -> str:
     return f"{s['counts'][level]}/{s['n']} ({s['percent'][level]:.0f}%)"
 
 
-def _note(test: dict) -> str:
+def note_text(test: dict) -> str:
     """The short method note of a test (the page's footnote explains them)."""
     if not test.get("test"):
         return test.get("reason", "")
@@ -43,7 +43,7 @@ def _note(test: dict) -> str:
             "monte_carlo": f"Monte Carlo p ({shape} table)"}.get(test.get("method"), test.get("note", ""))
 
 
-def _effect(test: dict) -> str:
+def effect_text(test: dict) -> str:
     if not test.get("test"):
         return ""
     name = "ε²" if test["effect_name"] == "epsilon²" else test["effect_name"]
@@ -138,8 +138,8 @@ def covariate_section(project, run: dict, width) -> list:
     test_rows = [wrap(["Field", "Test", "p", "Effect size", "Patients with data", "Note"])]
     for f in tested:
         t = f["test"]
-        test_rows.append(wrap([f["label"], t.get("test") or "not tested", fmt_p(t.get("p")), _effect(t),
-                               f"{f['n_with_data']} of {n}", _note(t)]))
+        test_rows.append(wrap([f["label"], t.get("test") or "not tested", fmt_p(t.get("p")), effect_text(t),
+                               f"{f['n_with_data']} of {n}", note_text(t)]))
     story += [Spacer(1, 3 * mm),
               KeepTogether([Paragraph("Tests of association with the cluster", st["h2"]),
                             Paragraph(esc(stats["p_value_sentence"]), st["body"]), Spacer(1, 2 * mm),
