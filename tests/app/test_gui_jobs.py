@@ -83,3 +83,36 @@ def test_distances_cancel_close_and_resume(make_window, tmp_path, qtbot, monkeyp
     assert job2.result["already"] == done_before and job2.result["pending"] == 0
     assert win2.project.get_setting("gui.pending_jobs") == []
     wait_for(qtbot, lambda: win2.patient_list.topLevelItem(0).text(5) == "✓", 10, "the list")
+
+
+def test_distances_cancel_in_the_jobs_panel_stops_and_keeps_the_done_pairs(make_window, tmp_path, qtbot,
+                                                                          monkeypatch):
+    """Cancel in the Jobs dock: the run stops (pairs left undone, no worker still writing), what was
+    computed stays, the job is not offered for resume, and the next run computes only the rest."""
+    from laa_core.cohort.store import Project
+    from laa_core.synthetic import make_laa
+
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", "laa_core.cohort.standin:fake_match")
+    monkeypatch.setenv("LAA_STUDIO_STANDIN_DELAY", "0.5")
+    pr = Project.create(tmp_path / "p")
+    for k, fam in enumerate(("windsock", "cactus", "cauliflower", "chicken_wing")):
+        pr.add_patient(patient_id=f"P{k}")
+        pr.set_mesh(f"P{k}", "laa", make_laa(fam, k, n_verts=200))
+    pr.close()
+    win = make_window(project=tmp_path / "p")
+    job = win.start_distances(preset="test", workers=1)
+    wait_for(qtbot, lambda: job.fraction > 0, 90, "the first pair")
+    row = win.jobs_panel.row_for(job)
+    qtbot.mouseClick(row.cancel_button, QtCore.Qt.LeftButton)
+    wait_for(qtbot, lambda: not job.active, 30, "the cancel")
+    assert job.state == "cancelled" and row.info.text() == "cancelled"
+    key = win.project.current_key()
+    done = len(win.project.pair_results(key))
+    assert 1 <= done < 12                                  # it stopped, and kept what it had
+    qtbot.wait(1500)                                       # no worker goes on writing afterwards
+    assert len(win.project.pair_results(key)) == done and win.project.check() == []
+    assert win.project.get_setting("gui.pending_jobs") == []
+    again = win.start_distances(preset="test", workers=1)
+    wait_for(qtbot, lambda: not again.active, 120, "the second run")
+    assert again.state == "done" and again.result["already"] == done
+    assert again.result["computed"] == 12 - done and again.result["pending"] == 0

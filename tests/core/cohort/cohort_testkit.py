@@ -35,3 +35,16 @@ def cohort_meshes(n=4):
     """``n`` distinct cups (different sizes, resolutions and bends)."""
     return [cup(radius=8 + 1.5 * i, depth=12 + 2 * i, n_around=10 + i, n_rings=5 + (i % 2), bend=2.0 * i)
             for i in range(n)]
+
+
+def stubborn_match(source, target, fast_target_n_verts=None, delay=1.5, **kw):
+    """A matcher that ignores the cancel hook (an engine stuck in native code): ``delay`` s per pair,
+    except pairs whose target has ``fast_target_n_verts`` vertices, which return at once."""
+    import time
+
+    from laa_core.cohort.standin import fake_match
+
+    kw.pop("cancel", None)
+    if target.n_verts != fast_target_n_verts:
+        time.sleep(delay)
+    return fake_match(source, target, delay=0.0, **kw)

@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 import pytest
-from cohort_testkit import cohort_meshes, cup
+from cohort_testkit import cohort_meshes, cup, stubborn_match
 
 from laa_core.cohort.jobs import format_progress, resolve_key, run_distances
 from laa_core.cohort.standin import fake_distance, fake_match
@@ -92,6 +92,60 @@ def test_cancel_stops_cleanly_and_a_rerun_completes(cohort_project):
         assert len(p.pair_results()) == s["computed"] and p.check() == []
     s2 = run_distances(cohort_project, workers=2, preset="test", match_fn=fake_match)
     assert s2["computed"] == 12 - s["computed"] and s2["pending"] == 0
+
+
+def test_results_in_flight_at_cancel_are_discarded(cohort_project):
+    """Cancel after the first result while a second pair is still running in the other worker, in a
+    matcher that ignores the cancel hook: that late result must not be stored."""
+    with Project.open(cohort_project) as p:
+        ids = p.laa_ids()
+        n1 = p.get_mesh(ids[1], "laa").n_verts
+    stop = threading.Event()
+    stored_at_cancel = []
+
+    def cancel():
+        if stop.is_set() and not stored_at_cancel:
+            with Project.open(cohort_project) as q:
+                stored_at_cancel.append(len(q.pair_results()))
+        return stop.is_set()
+
+    fn = functools.partial(stubborn_match, fast_target_n_verts=n1, delay=1.5)
+    s = run_distances(cohort_project, workers=2, preset="test", match_fn=fn,
+                      progress=lambda done, *a: stop.set() if done >= 1 else None, cancel=cancel)
+    assert s["cancelled"] and stored_at_cancel == [1]
+    with Project.open(cohort_project) as p:
+        rows = p.pair_results()
+        assert [(r["source"], r["target"]) for r in rows] == [(ids[0], ids[1])]   # (0 -> 2) was discarded
+        assert p.check() == [] and not list((p.root / "arrays" / "paths").glob("*LAA-0001-LAA-0003*"))
+    assert (s["computed"], s["pending"]) == (1, 11)
+
+
+def test_a_mesh_replaced_during_the_run_discards_its_old_results(cohort_project):
+    """The user re-clips patient 4's LAA while distances run: results computed on the old mesh are
+    not stored; a rerun computes that patient's pairs on the new mesh."""
+    with Project.open(cohort_project) as p:
+        ids = p.laa_ids()
+    new_mesh = cup(radius=20, depth=30, n_around=14, n_rings=7, bend=6.0)
+    replaced = []
+
+    def progress(done, total, eta, msg):
+        if done >= 1 and not replaced:
+            with Project.open(cohort_project) as q:
+                q.set_mesh(ids[3], "laa", new_mesh)
+            replaced.append(done)
+
+    s = run_distances(cohort_project, workers=1, preset="test", match_fn=fake_match, progress=progress)
+    assert replaced and s["discarded"] == 6 and s["pending"] == 6
+    key = resolve_key("test")
+    with Project.open(cohort_project) as p:
+        involved = [r for r in p.pair_results(key) if ids[3] in (r["source"], r["target"])]
+        assert involved == []
+        assert sorted(p.missing_pairs(key)) == sorted([(ids[3], i) for i in ids[:3]] + [(i, ids[3]) for i in ids[:3]])
+    s2 = run_distances(cohort_project, workers=1, preset="test", match_fn=fake_match)
+    assert s2["computed"] == 6 and s2["pending"] == 0
+    with Project.open(cohort_project) as p:
+        _, _, Dd = p.distance_matrix(key)
+        assert Dd[3, 0] == pytest.approx(fake_distance(new_mesh, p.get_mesh(ids[0], "laa")))
 
 
 def test_empty_and_single_patient_projects_and_bad_arguments(tmp_path):
