@@ -38,13 +38,24 @@ def test_cli_plain_prints_a_number(two_files, capsys):
     assert float(capsys.readouterr().out.split()[0]) < 1e-3
 
 
+def _one_line(capsys) -> str:
+    """stderr of the last command: exactly one non-empty line (no traceback), returned."""
+    out, err = capsys.readouterr()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, f"expected one error line, got {len(lines)}:\n{err}"
+    assert "Traceback" not in err and out == ""
+    return lines[0]
+
+
 def test_cli_errors_are_one_line(two_files, tmp_path, capsys):
     a, _ = two_files
+    capsys.readouterr()
     assert main(["distance", str(a), str(tmp_path / "missing.ply")]) == 2
-    assert "error" in capsys.readouterr().err
+    line = _one_line(capsys)
+    assert "error" in line and "missing.ply" in line
     assert main(["distance", str(a), str(a), "--preset", "nope"]) == 2
-    assert "unknown elastic preset" in capsys.readouterr().err
+    assert "unknown elastic preset" in _one_line(capsys)
     v, f = tube(12, 10)
     metres = save_mesh(TriMesh(v / 1000.0, f), tmp_path / "m.ply")
     assert main(["distance", str(a), str(metres), "--preset", "test"]) == 2
-    assert "different units" in capsys.readouterr().err
+    assert "different units" in _one_line(capsys)

@@ -82,7 +82,17 @@ def test_presets_and_keys():
     assert preset_key(custom) != preset_key("test")
     with pytest.raises(ValueError, match="unknown elastic preset"):
         get_preset("nope")
-    with pytest.raises(ValueError, match="CUDA"):
-        if torch.cuda.is_available():
-            raise ValueError("CUDA present: nothing to check")
-        match(TriMesh(*tube(8, 6)), TriMesh(*tube(8, 6)), preset="test", device="cuda")
+
+
+def test_cuda_device_is_used_or_refused_clearly():
+    """device='cuda': on a machine without a CUDA GPU, a clear error; with one, the match runs
+    on the GPU and converges to the CPU's distance (float64 on both; 1e-4 relative allows for
+    the GPU's summation order over the L-BFGS iterations, far below shape-to-shape differences)."""
+    a, b = TriMesh(*tube(8, 6)), TriMesh(*tube(9, 6))
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="CUDA was asked for but no CUDA GPU"):
+            match(a, b, preset="test", device="cuda")
+        return
+    preset = {"base": "test", "dtype": "float64"}
+    gpu, cpu = match(a, b, preset=preset, device="cuda"), match(a, b, preset=preset, device="cpu")
+    assert str(gpu.device).startswith("cuda") and gpu.distance == pytest.approx(cpu.distance, rel=1e-4)

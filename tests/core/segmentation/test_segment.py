@@ -124,16 +124,37 @@ def test_import_ct_of_the_real_scan_clips_the_labelled_appendage(shared_data, tm
     assert np.all(side >= -1.0)
 
 
-def test_cli_segment_writes_mask(tmp_path, phantom):
+def test_cli_segment_writes_mask(tmp_path, phantom, capsys):
+    """The command writes the network's labels on the scan's grid, and reports their volumes."""
     from laa_core.cli import main
 
     img, lab, _ = phantom
     sitk.WriteImage(img, str(tmp_path / "ct.nii.gz"))
+    capsys.readouterr()
     rc = main(["segment", str(tmp_path / "ct.nii.gz"), "--out", str(tmp_path / "m.nii.gz"), "--quiet"])
     assert rc == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     m = sitk.ReadImage(str(tmp_path / "m.nii.gz"))
-    assert m.GetSize() == img.GetSize() and sitk.GetArrayFromImage(m).max() >= 1
+    assert m.GetSize() == img.GetSize() and m.GetPixelID() == sitk.sitkUInt8
+    np.testing.assert_allclose(m.GetOrigin(), img.GetOrigin())
+    np.testing.assert_allclose(m.GetSpacing(), img.GetSpacing())
+    np.testing.assert_allclose(m.GetDirection(), img.GetDirection())
+    a, t = sitk.GetArrayFromImage(m), sitk.GetArrayFromImage(lab)
+    assert set(np.unique(a).tolist()) == {0, 1, 2}            # background, atrial body, appendage
+    # the same requirement as the library call on held-out phantoms (test_dice_on_held_out_phantom)
+    assert dice(a > 0, t > 0) >= 0.9
+    # the appendage label: two experts agree at ~93 % Dice (CLINICAL.md); 0.8 leaves room for the
+    # 1.5 mm grid, a network that misses or mislabels the appendage scores below 0.5
+    assert dice(a == 2, t == 2) >= 0.8
+    vox_ml = float(np.prod(m.GetSpacing())) / 1000
+    assert report["atrium_ml"] == pytest.approx((a > 0).sum() * vox_ml, abs=0.01)
+    assert report["appendage_ml"] == pytest.approx((a == 2).sum() * vox_ml, abs=0.01)
+    # atrium volume within 10 % of the truth: one 1.5 mm voxel layer is ~15 % of a 30 mm atrium
+    assert report["atrium_ml"] == pytest.approx((t > 0).sum() * vox_ml, rel=0.10)
     assert main(["segment", str(tmp_path / "missing.nii.gz"), "--out", str(tmp_path / "x.nii.gz")]) == 2
+    err = capsys.readouterr().err
+    assert "missing.nii.gz" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.nii.gz").exists()
 
 
 def test_training_smoke_step_writes_weights_and_recipe(tmp_path):

@@ -70,13 +70,23 @@ def test_clip_replaces_the_laa_and_export_writes_files(project, tmp_path, capsys
 
 
 def test_cli_errors_are_one_line(project, capsys):
+    def one_line():
+        out, err = capsys.readouterr()
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and "Traceback" not in err, f"expected one error line:\n{err}"
+        return lines[0]
+
     capsys.readouterr()
     assert main(["clip", str(project), "--id", "PAT-1", "--origin", "0", "0", "500", "--normal", "0", "0", "1"]) == 2
-    err = capsys.readouterr().err
-    assert "misses the atrium" in err and len(err.strip().splitlines()) == 1
+    assert "misses the atrium" in one_line()
     assert main(["export", str(project), "--id", "PAT-1", "--what", "mask", "--out", "x.nii.gz"]) == 2
-    assert "no segmentation mask" in capsys.readouterr().err
+    assert "no segmentation mask" in one_line()
     assert main(["clip", str(project), "--id", "NOPE", "--origin", "0", "0", "0", "--normal", "0", "0", "1"]) == 2
+    assert "NOPE" in one_line()
+    from laa_core.cohort.store import Project
+
+    with Project.open(project) as p:                 # nothing the user had was lost
+        assert p.get_mesh("PAT-1", "laa") is not None and p.check() == []
 
 
 @pytest.fixture(scope="module")
