@@ -55,6 +55,16 @@ def value_colours(field, values: dict) -> tuple[dict, list[tuple[str, str]]]:
     return colours, legend
 
 
+def ask_include_covariates(window) -> bool:
+    """Ask whether a cohort report gets the covariates pages (False without a question when the
+    project has no covariate recorded). They are sensitive, so the default answer is the user's."""
+    if window.project is None or not any(cov.counts(window.project).values()):
+        return False
+    return bool(window.ask("Cohort report", "Add the clinical covariates pages (totals per cluster and the "
+                                            "tests of association)? Clinical data are sensitive: include them "
+                                            "only if the report may carry them."))
+
+
 # ---------------------------------------------------------------------------- Patient tab
 class CovariateEditor(QtWidgets.QGroupBox):
     """One input per clinical field of the selected patient; Save stores them all at once."""

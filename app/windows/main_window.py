@@ -572,11 +572,15 @@ class MainWindow(QtWidgets.QMainWindow):
         if path:
             self.export_cohort_report(path)
 
-    def export_cohort_report(self, path) -> bool:
+    def export_cohort_report(self, path, covariates: bool | None = None) -> bool:
+        """``covariates``: add the clinical covariates pages (None: ask, when the project has any)."""
+        from app.views.covariates_panel import ask_include_covariates
         from laa_core.report import build_cohort_report
 
+        if covariates is None:
+            covariates = ask_include_covariates(self)
         with self.busy_and_report("Export cohort report") as outcome:
-            build_cohort_report(self.project, Path(path))
+            build_cohort_report(self.project, Path(path), covariates=covariates)
         if outcome.ok:
             self.status(f"Cohort report written to {path}")
         return outcome.ok

@@ -107,7 +107,8 @@ def contingency_test(table, seed: int = 0) -> dict:
                         f"{CHI2_MIN_EXPECTED:g} (smallest {expected.min():.1f})"}
     res = stats.fisher_exact(t, method=stats.MonteCarloMethod(n_resamples=FISHER_RESAMPLES,
                                                               rng=np.random.default_rng(seed)))
-    return {**out, "test": "Fisher's exact test", "p": float(res.pvalue), "method": "monte_carlo",
+    p = float(np.ravel(res.pvalue)[0])  # scipy returns some of these p-values as a (1,) array
+    return {**out, "test": "Fisher's exact test", "p": p, "method": "monte_carlo",
             "resamples": FISHER_RESAMPLES, "seed": seed,
             "note": f"{t.shape[0]}×{t.shape[1]} table: p estimated from {FISHER_RESAMPLES:,} random tables "
                     f"with the observed margins (seed {seed})"}

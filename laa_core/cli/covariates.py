@@ -22,6 +22,9 @@ def register(subparsers) -> None:
                         "rhythm:category:sinus|af (repeatable; with --import, in the same transaction)")
     p.add_argument("--remove-field", action="append", default=[], metavar="NAME",
                    help="delete a user field and all its values")
+    p.add_argument("--stats", action="store_true",
+                   help="print the per-cluster table and the tests of association for the latest clustering "
+                        "(totals per cluster only)")
     p.set_defaults(func=_run)
 
 
@@ -46,10 +49,49 @@ def _run(args) -> int:
         if args.export_csv is not None:
             n = cov.export_csv(project, args.export_csv)
             print(f"exported {n} patients to {args.export_csv}")
-        if args.import_csv is None and args.export_csv is None and not defs and not args.remove_field:
+        if args.stats:
+            _print_stats(project)
+        elif args.import_csv is None and args.export_csv is None and not defs and not args.remove_field:
             n_pat = len(project.patient_ids())
             counts = cov.counts(project)
             print(f"{'field':<20} {'kind':<9} {'with data':>9}  allowed")
             for f in cov.fields(project):
                 print(f"{f.name:<20} {f.kind:<9} {counts[f.name]:>4}/{n_pat:<4}  {f.describe()}")
     return 0
+
+
+def _print_stats(project) -> None:
+    from laa_core.analysis.covariate_stats import project_covariates
+    from laa_core.report.covariates import effect_text, fmt_p, note_text, summary_rows
+
+    stats = project_covariates(project)
+    clusters = [str(c) for c in stats["clusters"]]
+    n = stats["n_patients"]
+    head = ["field"] + [f"cluster {c} (n={stats['sizes'][c]})" for c in clusters] + [f"all (n={n})"]
+    rows, empty = summary_rows(stats)
+    _print_table(head, rows)
+    if empty:
+        print(f"no data: {', '.join(empty)}")
+    print()
+    tests = [[f["label"], f["test"].get("test") or "not tested", fmt_p(f["test"].get("p")), effect_text(f["test"]),
+              f"{f['n_with_data']}/{n}", note_text(f["test"])] for f in stats["fields"] if f["n_with_data"]]
+    _print_table(["field", "test", "p", "effect size", "with data", "note"], tests)
+    lm = stats["logistic"]
+    print()
+    if lm["fitted"]:
+        print(f"logistic model of prior stroke/TIA adjusted for CHA2DS2-VASc ({lm['n']} patients, {lm['events']} "
+              f"events, reference cluster {lm['reference']}): {lm['cluster_test']} p = {fmt_p(lm['cluster_p'])}")
+        for t in lm["terms"]:
+            print(f"  {t['term']}: odds ratio {t['odds_ratio']:.2f} (95% CI {t['ci_low']:.2f}-{t['ci_high']:.2f}), "
+                  f"p = {fmt_p(t['p'])}")
+    else:
+        print(f"logistic model of prior stroke/TIA not fitted: {lm['reason']}")
+    print()
+    print(stats["p_value_sentence"])
+
+
+def _print_table(head, rows) -> None:
+    widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) if rows else len(str(h)) for i, h in enumerate(head)]
+    print("  ".join(str(h).ljust(w) for h, w in zip(head, widths)))
+    for r in rows:
+        print("  ".join(str(v).ljust(w) for v, w in zip(r, widths)))

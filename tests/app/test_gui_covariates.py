@@ -97,3 +97,22 @@ def test_covariates_page_and_colour_by(make_window, cohort_dir, artifacts, qtbot
     assert not tools.import_csv(bad)
     assert "row 3" in win.last_error and "nothing was imported" in win.last_error
     assert "age" not in cov.get_values(win.project, ids[0])
+
+
+def test_cohort_report_asks_before_adding_covariates(make_window, cohort_dir, tmp_path):
+    import subprocess
+
+    from gui_helpers import Answers
+
+    ask = Answers(False)
+    win = make_window(project=cohort_dir, ask=ask)
+    assert win.export_cohort_report(tmp_path / "none.pdf")
+    assert ask.asked == []                                   # no covariates: nothing to ask
+    cov.set_values(win.project, win.patient_ids()[0], {"prior_stroke_tia": True})
+    assert win.export_cohort_report(tmp_path / "no.pdf")
+    assert len(ask.asked) == 1 and "sensitive" in ask.asked[0][1]
+    ask.answer = True
+    assert win.export_cohort_report(tmp_path / "yes.pdf")
+    texts = {name: subprocess.run(["pdftotext", str(tmp_path / name), "-"], capture_output=True, text=True,
+                                  check=True).stdout for name in ("no.pdf", "yes.pdf")}
+    assert "Clinical covariates" not in texts["no.pdf"] and "Clinical covariates" in texts["yes.pdf"]

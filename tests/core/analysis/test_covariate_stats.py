@@ -50,6 +50,8 @@ def test_tea_tasting_and_the_exact_rxc_p_value():
     big = cs.contingency_test([[10, 20], [20, 10], [15, 15]])
     assert big["test"] == "chi-square test" and "expected count" in big["note"]
     assert big["p"] == pytest.approx(stats.chi2_contingency([[10, 20], [20, 10], [15, 15]])[1])
+    tiny = cs.contingency_test([[1, 1, 0], [0, 0, 1]])        # scipy gives this p-value as an array
+    assert isinstance(tiny["p"], float) and tiny["p"] == pytest.approx(1.0)
     assert cs.contingency_test([[4, 0], [6, 0]])["test"] is None                  # one value only
     assert "same value" in cs.contingency_test([[4, 0], [6, 0]])["reason"]
     assert "two clusters" in cs.contingency_test([[4, 3], [0, 0]])["reason"]

@@ -254,3 +254,15 @@ def test_the_shipped_synthetic_file_is_marked_and_matches_the_demo():
                 assert set(ids) <= set(p.patient_ids())
                 s = cov.import_csv(p, path)
                 assert s.rows == 20 and s.skipped_rows == 0
+
+
+def test_cli_stats(proj, tmp_path, capsys):
+    assert main(["covariates", str(proj.root), "--stats"]) == 2
+    assert "no clustering" in capsys.readouterr().err
+    cov.import_csv(proj, _write(tmp_path / "in.csv", GOOD))
+    proj.save_clustering({"labels": {"P1": 1, "P2": 1, "P3": 2, "P4": 2}})
+    assert main(["covariates", str(proj.root), "--stats"]) == 0
+    out = capsys.readouterr().out
+    assert "cluster 1 (n=2)" in out and "Prior stroke/TIA: yes" in out and "Fisher's exact test" in out
+    assert "1/2 (50%)" in out and "not fitted" in out and "A p-value is" in out
+    assert "P1" not in out                                   # totals only, no patient
