@@ -225,8 +225,11 @@ class CovariateTools(QtCore.QObject):
         self.import_button = QtWidgets.QPushButton("Import CSV…")
         self.export_button = QtWidgets.QPushButton("Export CSV…")
         self.import_button.setToolTip("Covariates keyed by patient_id; every row is checked, all or nothing")
+        self.field_button = QtWidgets.QPushButton("Add field…")
+        self.field_button.setToolTip("A user-defined field: lvef:number:0-100, smoker:yesno, rhythm:category:sinus|af")
         bar.addWidget(self.import_button)
         bar.addWidget(self.export_button)
+        bar.addWidget(self.field_button)
         bar.addStretch(1)
         lay.addLayout(bar)
         self.banner = QtWidgets.QLabel("")
@@ -246,6 +249,7 @@ class CovariateTools(QtCore.QObject):
         lay.addWidget(self.footer)
         self.import_button.clicked.connect(self.import_dialog)
         self.export_button.clicked.connect(self.export_dialog)
+        self.field_button.clicked.connect(self.field_dialog)
         return page
 
     def draw(self, project, labels: dict):
@@ -295,7 +299,26 @@ class CovariateTools(QtCore.QObject):
             model = f"<b>Logistic model of prior stroke/TIA not fitted</b>: {html.escape(lm['reason'])}."
         self.footer.setText(f"{model}<br><span style='color:#555'>{html.escape(stats['p_value_sentence'])}</span>")
 
-    # -- CSV ------------------------------------------------------------------------------
+    # -- fields and CSV -------------------------------------------------------------------
+    def field_dialog(self):
+        spec, ok = QtWidgets.QInputDialog.getText(
+            self.page, "Add a covariate field", "NAME:KIND[:DETAIL], e.g. lvef:number:0-100, nyha:number:1-4:int, "
+            "smoker:yesno, rhythm:category:sinus|af")
+        if ok and spec.strip():
+            self.add_field(spec)
+
+    def add_field(self, spec: str) -> bool:
+        """Define a user field from its ``NAME:KIND[:DETAIL]`` text (see laa_core's parse_field_spec)."""
+        project = self.panel.project
+        if project is None:
+            return False
+        with self.panel.busy_and_report("Add field") as outcome:
+            f = cov.define_field(project, cov.parse_field_spec(spec))
+        if outcome.ok:
+            self.panel.status(f"Field {f.name} added ({f.describe()}).")
+            self.panel.window_.patient_changed.emit(None, "covariates")
+        return outcome.ok
+
     def import_dialog(self):
         path, _ = QtWidgets.QFileDialog.getOpenFileName(self.page, "Import covariates", "", "CSV (*.csv *.txt)")
         if path:

@@ -457,9 +457,9 @@ def import_csv(project, path, define=(), skip_unknown: bool = False, settings: d
         if j == id_col or (not h and all(j >= len(r) or not r[j].strip() for r in body)):
             continue
         if h not in by_name and h.lower() not in by_name:
-            raise CovariateError(f"{name}: column {h!r} is not a covariate field; define it first (e.g. "
-                                 f"--define {h.lower() or 'name'}:number) or remove the column. Fields: "
-                                 + ", ".join(by_name))
+            raise CovariateError(f"{name}: column {h!r} is not a covariate field; define it first (Add field… "
+                                 f"in the Covariates page, or --define {h.lower() or 'name'}:number) or remove "
+                                 "the column. Fields: " + ", ".join(by_name))
         f = by_name.get(h) or by_name[h.lower()]
         if any(f is g for _, g in cols):
             raise CovariateError(f"{name}: column {f.name!r} appears twice in the header")

@@ -91,12 +91,24 @@ def test_covariates_page_and_colour_by(make_window, cohort_dir, artifacts, qtbot
 
     assert tuple(panel.actors[ids[0]].GetProperty().GetColor()) == pytest.approx(
         tuple(rgb(cluster_colour(labels[ids[0]] - 1))), abs=1e-3)
+    # a user-defined field: added on the page, then in the Patient tab's form
+    assert tools.add_field("lvef:number:10-80")
+    assert not tools.add_field("lvef:yesno") and "already exists" in win.last_error
+    win.select_patient(ids[0])
+    win.show_tab("Patient")
+    ed = win.panels["Patient"].editor
+    wait_for(qtbot, lambda: "lvef" in ed.inputs, 10, "the new field in the form")
+    ed.inputs["lvef"].setText("55")
+    ed.save_button.click()
+    assert cov.get_values(win.project, ids[0]) == {"lvef": 55.0}
     # a bad file: one line, nothing imported
     bad = tmp_path / "bad.csv"
     bad.write_text(f"patient_id,age\n{ids[0]},70\nNOBODY,50\n")
     assert not tools.import_csv(bad)
     assert "row 3" in win.last_error and "nothing was imported" in win.last_error
     assert "age" not in cov.get_values(win.project, ids[0])
+    bad.write_text(f"patient_id,bmi\n{ids[0]},25\n")
+    assert not tools.import_csv(bad) and "Add field" in win.last_error
 
 
 def test_cohort_report_asks_before_adding_covariates(make_window, cohort_dir, tmp_path):
