@@ -23,6 +23,7 @@ from .errors import ElasticInputError, MatchCancelled, UnitsMismatchError
 from .geometry import interior_vertex_mask
 from .metric import path_energy
 from .multires import decimate, resample_time, transfer_matrix, upsample_displacements
+from .precondition import MAX_DENSE, StepBasis
 from .presets import get_preset, preset_key
 from .result import MatchResult, _json_safe  # noqa: F401  (torch-free, shared with the stand-in)
 from .varifold import face_features, kernel_sum
@@ -131,11 +132,13 @@ def _objective(q0, F, interior, D, coeffs, target, sigma, lam, kind, sigma_n):
     return e + lam * g, e, g
 
 
-def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report):
-    """L-BFGS on displacements D (T, n, 3). Returns (D, info dict, energy list)."""
+def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, basis=None):
+    """L-BFGS on displacements D (T, n, 3), or on the variables of ``basis`` (a
+    :class:`~laa_core.elastic.precondition.StepBasis`) when given. Returns (D, info dict, energy list)."""
     interior = interior_vertex_mask(F, q0.shape[0])
     coeffs, kind, sn = preset.coeffs, preset.kernel, preset.sigma_n
-    D = D0.clone().requires_grad_(True)
+    to_disp = basis.to_disp if basis is not None else (lambda X: X)
+    D = (basis.from_disp(D0) if basis is not None else D0).clone().requires_grad_(True)
     curve, last = [], {}
 
     def make_opt(lr=1.0):
@@ -145,7 +148,7 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report):
     def closure():
         check_cancel()
         opt.zero_grad()
-        loss, e, g = _objective(q0, F, interior, D, coeffs, target, sigma, stage.lam, kind, sn)
+        loss, e, g = _objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn)
         if not torch.isfinite(loss):
             raise _NonFinite()
         loss.backward()
@@ -186,9 +189,13 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report):
         if prev is not None and (prev - cur) <= preset.rtol * abs(cur) * done:
             converged = True
             break
+        if stage.stop_residual is not None and last.get("varifold", 1.0) <= stage.stop_residual:
+            converged = True  # close enough for this (coarse) stage: the next one refines
+            break
         prev = cur
     with torch.no_grad():
         D.copy_(good)
+        D = to_disp(D)
     info = {"iterations": iters, "evaluations": len(curve), "energy": last.get("energy", float("nan")),
             "varifold": last.get("varifold", float("nan")), "converged": bool(converged and retries <= 2),
             "retries": retries}
@@ -292,12 +299,15 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
         F = torch.as_tensor(qf, device=dev)
         tgt = _target_data(yv, yf, sigma, p.kernel, p.sigma_n, dt, dev)
         D0 = torch.as_tensor(disp, dtype=dt, device=dev)
+        basis = None
+        if p.precondition and qv.shape[0] <= MAX_DENSE:
+            basis = StepBasis(qv, qf, p.coeffs, dtype=dt, device=dev)
         base, wk = done_w, weights[k] * 0.93
 
         def report(frac, k=k, base=base, wk=wk):
             say(base + wk * frac, f"stage {k + 1}/{len(p.stages)}")
 
-        D, info, c = _run_stage(q0, F, D0, tgt, st, sigma, p, check_cancel, report)
+        D, info, c = _run_stage(q0, F, D0, tgt, st, sigma, p, check_cancel, report, basis)
         done_w += wk
         info.update(stage=k + 1, n_verts=int(qv.shape[0]), n_faces=int(qf.shape[0]), target_faces=int(yf.shape[0]),
                     sigma_mm=float(sigma), lam=st.lam, time_steps=st.time_steps,
@@ -345,12 +355,14 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
 
 
 def parametrised_geodesic(q0, q1, faces, preset="laa", time_steps=None, max_iter=200, device="cpu",
-                          dtype=torch.float64):
+                          dtype=torch.float64, precondition=True):
     """Geodesic between two meshes *with* a known correspondence (same faces): both ends fixed.
 
     q0, q1: (n, 3) mm on the same connectivity ``faces`` (f, 3). The interior points of a
     path of ``time_steps`` (default: the preset's last stage) steps are optimised by L-BFGS
-    from the straight line. Returns (energy, path (T+1, n, 3) float64). This is the
+    from the straight line (in the metric's variables when ``precondition``: the offsets
+    from the line are C⁻ᵀ z, precondition.py; without it L-BFGS on raw coordinates stops
+    far from the optimum). Returns (energy, path (T+1, n, 3) float64). This is the
     parametrised distance squared, an upper bound of the unparametrised one.
     """
     p = get_preset(preset)
@@ -361,19 +373,26 @@ def parametrised_geodesic(q0, q1, faces, preset="laa", time_steps=None, max_iter
     F = torch.as_tensor(np.asarray(faces, np.int64), device=dev)
     interior = interior_vertex_mask(F, a.shape[0])
     s = torch.linspace(0, 1, T + 1, dtype=dtype, device=dev)[1:-1, None, None]
-    X = ((1 - s) * a + s * b).clone().requires_grad_(True)
-    opt = torch.optim.LBFGS([X], lr=1, max_iter=max_iter, history_size=30, line_search_fn="strong_wolfe",
+    line = (1 - s) * a + s * b
+    CT = None
+    if precondition and a.shape[0] <= MAX_DENSE:
+        CT = StepBasis(a.cpu().numpy(), faces, p.coeffs, dtype=dtype, device=dev).CT
+    Z = torch.zeros_like(line).requires_grad_(True)
+    opt = torch.optim.LBFGS([Z], lr=1, max_iter=max_iter, history_size=30, line_search_fn="strong_wolfe",
                             tolerance_grad=1e-12, tolerance_change=1e-14)
+
+    def inner():
+        return line + (torch.linalg.solve_triangular(CT, Z, upper=True) if CT is not None else Z)
 
     def closure():
         opt.zero_grad()
-        e = path_energy(torch.cat([a[None], X, b[None]]), F, p.coeffs, interior)
+        e = path_energy(torch.cat([a[None], inner(), b[None]]), F, p.coeffs, interior)
         e.backward()
         return e
 
     if T > 1:
         opt.step(closure)
     with torch.no_grad():
-        path = torch.cat([a[None], X, b[None]])
+        path = torch.cat([a[None], inner(), b[None]])
         e = float(path_energy(path, F, p.coeffs, interior))
     return e, path.cpu().numpy().astype(np.float64)

@@ -66,6 +66,7 @@ class Stage:
     time_steps: int
     max_iter: int
     target_max_faces: int | None = None
+    stop_residual: float | None = None  # also stop once the relative residual is this small
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,7 @@ class Preset:
     align_sigma: float = 0.25  # varifold width (fraction of diameter) for rigid alignment
     align_iter: int = 30
     max_diameter_ratio: float = 8.0
+    precondition: bool = False  # optimise in the metric's variables (precondition.py)
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -83,3 +83,106 @@ def tube(n_around: int = 16, n_along: int = 12, radius: float = 5.0, length: flo
         for j in range(n_around):
             faces.append([base + j, base + (j + 1) % n_around, t])
     return verts, np.array(faces, dtype=np.int64)
+
+
+# ----------------------------------------------------------------------------- known correspondence
+def capsule(radius: float = 9.0, length: float = 60.0, edge: float = 2.5):
+    """An LAA-sized open capsule along +z (mm): a cylinder of ``radius`` closed by a hemisphere.
+
+    The base ring (z = 0) is open, like an ostium; the tip of the hemisphere is at
+    z = ``length``. About ``edge`` mm between neighbouring vertices. Returns verts (n, 3),
+    faces (f, 3), normals outward.
+    """
+    n_around = max(int(round(2 * np.pi * radius / edge)), 8)
+    cyl = length - radius
+    n_cyl = max(int(round(cyl / edge)), 1)
+    n_cap = max(int(round(0.5 * np.pi * radius / edge)), 2)
+    th = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
+    rings = [np.stack([radius * np.cos(th), radius * np.sin(th), np.full(n_around, cyl * k / n_cyl)], 1)
+             for k in range(n_cyl + 1)]
+    for k in range(1, n_cap):
+        a = 0.5 * np.pi * k / n_cap
+        off = (k % 2) * np.pi / n_around  # stagger the cap rings a little: better triangles
+        rings.append(np.stack([radius * np.cos(a) * np.cos(th + off), radius * np.cos(a) * np.sin(th + off),
+                               np.full(n_around, cyl + radius * np.sin(a))], 1))
+    verts = np.concatenate(rings + [np.array([[0.0, 0.0, length]])])
+    faces = []
+    for k in range(len(rings) - 1):
+        for j in range(n_around):
+            a, b = k * n_around + j, k * n_around + (j + 1) % n_around
+            faces += [[a, b, b + n_around], [a, b + n_around, a + n_around]]
+    tip, base = len(verts) - 1, (len(rings) - 1) * n_around
+    faces += [[base + j, base + (j + 1) % n_around, tip] for j in range(n_around)]
+    return verts, np.array(faces, dtype=np.int64)
+
+
+def bend_map(verts: np.ndarray, angle: float, length: float, start: float = 0.0) -> np.ndarray:
+    """Bend the z axis (from z = ``start`` over ``length`` mm) into a circular arc of ``angle`` rad.
+
+    A point (x, y, z) with the axis at arc length z goes to the arc point plus x along the
+    arc's normal and y unchanged (in the x-z plane; x > 0 is the inside of the bend).
+    Beyond the bent section the shape continues straight along the arc's end tangent.
+    Smooth and length-preserving along the axis for x = 0.
+    """
+    v = np.asarray(verts, float)
+    if angle == 0:
+        return v.copy()
+    R = length / angle
+    s = np.clip(v[:, 2] - start, 0, length)
+    rest = v[:, 2] - start - s  # > 0 beyond the bend, < 0 before it
+    a = s / R
+    centre = np.stack([R * (1 - np.cos(a)), np.zeros_like(a), start + R * np.sin(a)], 1)
+    tang = np.stack([np.sin(a), np.zeros_like(a), np.cos(a)], 1)
+    nrm = np.stack([-np.cos(a), np.zeros_like(a), np.sin(a)], 1)
+    out = centre + rest[:, None] * tang - v[:, :1] * nrm
+    out[:, 1] = v[:, 1]
+    return out
+
+
+def twist_map(verts: np.ndarray, angle: float, length: float) -> np.ndarray:
+    """Rotate each cross-section z = c about the z axis by ``angle`` x clip(c / length, 0, 1) rad."""
+    v = np.asarray(verts, float)
+    a = angle * np.clip(v[:, 2] / length, 0, 1)
+    c, s = np.cos(a), np.sin(a)
+    return np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1], v[:, 2]], 1)
+
+
+def stretch_map(verts: np.ndarray, factor: float, length: float) -> np.ndarray:
+    """Stretch along z, smoothly more at the tip: z -> z (1 + (factor - 1) (z / length)), x, y kept."""
+    v = np.asarray(verts, float).copy()
+    zn = np.clip(v[:, 2] / length, 0, None)
+    v[:, 2] = v[:, 2] * (1 + (factor - 1) * zn)
+    return v
+
+
+def lobe_map(verts: np.ndarray, centre, height: float, width: float) -> np.ndarray:
+    """Grow a smooth lobe: push points radially away from the z axis by a Gaussian bump.
+
+    centre (3,) mm: where the bump is highest; height mm; width mm (Gaussian radius).
+    """
+    v = np.asarray(verts, float)
+    c = np.asarray(centre, float)
+    bump = height * np.exp(-((v - c) ** 2).sum(1) / width**2)
+    radial = v.copy()
+    radial[:, 2] = 0
+    radial /= np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-9)
+    return v + bump[:, None] * radial
+
+
+def smooth_warp(verts: np.ndarray, amplitude: float, scale: float, seed: int = 0) -> np.ndarray:
+    """A smooth, seeded non-rigid map R^3 -> R^3: v + amplitude * (a sum of 3 random sine waves).
+
+    Wavelength about ``scale`` mm; the displacement is at most ``amplitude`` mm per axis. A
+    diffeomorphism when amplitude * 2π / scale < 1.
+    """
+    rng = np.random.default_rng(seed)
+    v = np.asarray(verts, float)
+    out = v.copy()
+    for _ in range(3):
+        k = rng.normal(size=3)
+        k *= 2 * np.pi / scale / np.linalg.norm(k)
+        phase = rng.uniform(0, 2 * np.pi)
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        out += (amplitude / 3) * np.sin(v @ k + phase)[:, None] * d
+    return out

@@ -1,0 +1,147 @@
+"""Does relaxed matching converge? Known-correspondence pairs, cohort asymmetry, CPU time.
+
+For each preset (default: today's ``laa`` and the new default), one table:
+
+- known pairs (laa_core.elastic.known_pairs: capsule bends 30/90/120°, twist 60°, stretch,
+  growing lobe; synthetic LAAs under smooth known maps; the source re-meshed): endpoint to
+  target surface distance (mean, p95, mm), relative varifold residual, and the energy ratio
+  to the parametrised geodesic (both ends fixed on the known correspondence, same T,
+  optimised by L-BFGS in float64 — not the straight line);
+- a small synthetic cohort (laa_core.synthetic.make_cohort, both directions, alignment on):
+  mean directed asymmetry |d(A,B) − d(B,A)| / mean, median residual;
+- CPU seconds per pair (time.process_time, one torch thread) at 1k and 3k vertices.
+
+The machine is shared (2 cores, several engineers): CPU time, not wall time, is reported.
+
+    .venv/bin/python benchmarks/bench_elastic_converge.py --presets laa laa2 --cohort 2
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+torch.set_num_threads(1)
+
+from laa_core.elastic import get_preset, match  # noqa: E402
+from laa_core.elastic.fit import surface_distance  # noqa: E402
+from laa_core.elastic.known_pairs import known_pairs  # noqa: E402
+from laa_core.elastic.matching import parametrised_geodesic  # noqa: E402
+
+_REF: dict = {}
+
+
+def reference_energy(pair, preset) -> float:
+    """Energy of the parametrised geodesic (float64 L-BFGS, 600 iterations at most), cached."""
+    p = get_preset(preset)
+    T = p.stages[-1].time_steps
+    key = (pair.name, T, p.coeffs)
+    if key not in _REF:
+        _REF[key] = parametrised_geodesic(pair.source[0], pair.source_image, pair.source[1], preset=p,
+                                          time_steps=T, max_iter=600)[0]
+    return _REF[key]
+
+
+def known_rows(preset, n_verts, names=None):
+    rows = []
+    for pair in known_pairs(n_verts, names):
+        c0 = time.process_time()
+        r = match(pair.source, pair.target, preset=preset, align=False)
+        cpu = time.process_time() - c0
+        fit = surface_distance(r.path[-1], r.faces, *pair.target)
+        e_ref = reference_energy(pair, preset)
+        rows.append({"pair": pair.name, "n_verts": int(pair.source[0].shape[0]), "mean_mm": fit["mean_mm"],
+                     "p95_mm": fit["p95_mm"], "residual": r.varifold, "energy": r.energy, "energy_ref": e_ref,
+                     "ratio": r.energy / e_ref, "converged": r.converged, "iterations": r.iterations, "cpu_s": cpu})
+        print(f"  {pair.name:18s} mean {fit['mean_mm']:.3f} mm p95 {fit['p95_mm']:.3f} residual {r.varifold:.4f} "
+              f"E {r.energy:9.1f} / ref {e_ref:9.1f} = {r.energy / e_ref:.3f}  it {r.iterations:4d} "
+              f"conv {r.converged}  cpu {cpu:.1f} s", flush=True)
+    return rows
+
+
+def cohort_rows(preset, n_per_family, n_verts, seed=5):
+    from laa_core.synthetic import make_cohort
+
+    cohort = make_cohort(n_per_family, seed=seed, n_verts=n_verts)
+    n = len(cohort)
+    D, res, cpu = np.zeros((n, n)), [], []
+    for i, j in itertools.permutations(range(n), 2):
+        c0 = time.process_time()
+        r = match(cohort[i][2], cohort[j][2], preset=preset)
+        cpu.append(time.process_time() - c0)
+        D[i, j] = r.distance
+        res.append(r.varifold)
+    asym = [abs(D[i, j] - D[j, i]) / (0.5 * (D[i, j] + D[j, i])) for i, j in itertools.combinations(range(n), 2)]
+    print(f"  cohort {n} shapes: asymmetry mean {np.mean(asym):.3f} max {np.max(asym):.3f}, residual median "
+          f"{np.median(res):.4f} max {np.max(res):.4f}, cpu {np.mean(cpu):.1f} s/pair", flush=True)
+    return {"n": n, "asymmetry_mean": float(np.mean(asym)), "asymmetry_max": float(np.max(asym)),
+            "residual_median": float(np.median(res)), "residual_max": float(np.max(res)),
+            "cpu_s_mean": float(np.mean(cpu)), "D": D.tolist()}
+
+
+def timing_rows(preset, sizes=(1000, 3000)):
+    from laa_core.synthetic import make_laa
+
+    out = {}
+    for n in sizes:
+        a, b = make_laa("windsock", 1, n_verts=n), make_laa("chicken_wing", 2, n_verts=n)
+        c0 = time.process_time()
+        r = match(a, b, preset=preset)
+        out[n] = {"cpu_s": time.process_time() - c0, "distance": r.distance, "residual": r.varifold,
+                  "iterations": r.iterations, "converged": r.converged}
+        print(f"  timing {n} verts: cpu {out[n]['cpu_s']:.1f} s, d {r.distance:.2f}, residual {r.varifold:.4f}, "
+              f"it {r.iterations}, conv {r.converged}", flush=True)
+    return out
+
+
+def table(results) -> str:
+    lines = ["| preset | known pairs: mean fit mm (median / worst) | p95 mm (worst) | residual (median / worst) "
+             "| energy ratio (median / worst) | cohort asymmetry (mean / max) | cohort residual (median) "
+             "| CPU s 1k | CPU s 3k |", "|" + "---|" * 9]
+    for name, r in results.items():
+        k = r.get("known", [])
+        c = r.get("cohort") or {}
+        t = r.get("timing") or {}
+        f = lambda xs, fn: fn([x for x in xs]) if xs else float("nan")  # noqa: E731
+        m, p, s, q = ([x[key] for x in k] for key in ("mean_mm", "p95_mm", "residual", "ratio"))
+        lines.append(f"| `{name}` | {f(m, np.median):.2f} / {f(m, max):.2f} | {f(p, max):.2f} | "
+                     f"{f(s, np.median):.3f} / {f(s, max):.3f} | {f(q, np.median):.2f} / {f(q, max):.2f} | "
+                     f"{c.get('asymmetry_mean', float('nan')):.3f} / {c.get('asymmetry_max', float('nan')):.3f} | "
+                     f"{c.get('residual_median', float('nan')):.3f} | "
+                     f"{t.get(1000, t.get('1000', {})).get('cpu_s', float('nan')):.1f} | "
+                     f"{t.get(3000, t.get('3000', {})).get('cpu_s', float('nan')):.1f} |")
+    return "\n".join(lines)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--presets", nargs="+", default=["laa", "laa2"])
+    ap.add_argument("--n-verts", type=int, default=1000, help="vertices of the known pairs and the cohort")
+    ap.add_argument("--pairs", nargs="*", default=None, help="only these known pairs (names)")
+    ap.add_argument("--cohort", type=int, default=2, help="shapes per family of the cohort (0: skip)")
+    ap.add_argument("--timing", nargs="*", type=int, default=[1000, 3000], help="timing sizes (none: skip)")
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "elastic_converge.json"))
+    args = ap.parse_args()
+    results = {}
+    print("load average at start", os.getloadavg(), flush=True)
+    for name in args.presets:
+        print(f"preset {name}", flush=True)
+        r = results[name] = {"known": known_rows(name, args.n_verts, args.pairs)}
+        if args.cohort:
+            r["cohort"] = cohort_rows(name, args.cohort, args.n_verts)
+        if args.timing:
+            r["timing"] = timing_rows(name, args.timing)
+    print(table(results))
+    print("load average at end", os.getloadavg())
+    if args.out:
+        Path(args.out).write_text(json.dumps({"load_avg": os.getloadavg(), "results": results}, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()

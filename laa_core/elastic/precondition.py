@@ -1,0 +1,73 @@
+"""Metric preconditioning of the path optimisation: a change of variables (numpy / torch).
+
+The path energy is, to second order around the source q0, E ≈ T Σ_i u_iᵀ K u_i with u_i =
+q_{i+1} − q_i the steps and K the H2 metric at q0. We approximate K per coordinate by
+
+    K = a0 M + κ S + a2 Sᵀ P M⁻¹ P S
+
+(M the lumped vertex areas, S the cotangent stiffness matrix, P the interior-vertex
+selection of the Laplacian term, κ the mean of the four first-order coefficients), factor
+K = C Cᵀ (dense Cholesky, float64) and optimise z_i with u_i = C⁻ᵀ z_i: the energy's
+Hessian in z is then close to the identity for every frequency (the raw vertex coordinates
+have a condition number of ~10⁶ from the Laplacian term alone), so L-BFGS takes few
+iterations. The varifold gradient is smoothed by C⁻¹ in the same change of variables,
+which is the Sobolev gradient of the fidelity term.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+#: above this many vertices the dense factor is not built (memory n² · 8 bytes)
+MAX_DENSE = 6000
+
+
+def metric_operator(verts: np.ndarray, faces: np.ndarray, coeffs) -> sp.csr_matrix:
+    """The scalar approximation K (n, n) of the H2 metric at ``verts`` (see the module doc), sparse."""
+    v = np.asarray(verts, float)
+    f = np.asarray(faces, np.int64)
+    n = v.shape[0]
+    x = [v[f[:, k]] for k in range(3)]
+    cr = np.cross(x[1] - x[0], x[2] - x[0])
+    dbl = np.maximum(np.linalg.norm(cr, axis=1), 1e-12 * np.linalg.norm(cr, axis=1).mean())
+    rows, cols, vals = [], [], []
+    for k in range(3):
+        i, j = f[:, (k + 1) % 3], f[:, (k + 2) % 3]
+        a, b = x[(k + 1) % 3] - x[k], x[(k + 2) % 3] - x[k]
+        w = 0.5 * (a * b).sum(1) / dbl  # half the cotangent of the angle at corner k
+        rows += [i, j, i, j]
+        cols += [j, i, i, j]
+        vals += [-w, -w, w, w]
+    S = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsr()
+    mass = np.bincount(f.ravel(), np.repeat(dbl / 6, 3), minlength=n)
+    mass = np.maximum(mass, 1e-9 * mass.mean())
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e.sort(1)
+    uniq, cnt = np.unique(e, axis=0, return_counts=True)
+    interior = np.zeros(n, bool)
+    interior[f.ravel()] = True
+    interior[uniq[cnt == 1].ravel()] = False
+    PS = sp.diags(interior / mass) @ S
+    kappa = (coeffs.a1 + coeffs.b1 + coeffs.c1 + coeffs.d1) / 4
+    return (coeffs.a0 * sp.diags(mass) + kappa * S + coeffs.a2 * (S.T @ PS)).tocsr()
+
+
+class StepBasis:
+    """The change of variables between path displacements D (T, n, 3) and variables Z (T, n, 3).
+
+    D_k = q_k − q_0 = Σ_{i<k} u_i, u_i = C⁻ᵀ z_i with K = C Cᵀ (:func:`metric_operator`).
+    ``to_disp(Z)`` is differentiable (torch); ``from_disp(D)`` is its inverse (no gradient).
+    """
+
+    def __init__(self, verts, faces, coeffs, dtype=torch.float32, device="cpu"):
+        K = metric_operator(verts, faces, coeffs).toarray()
+        C = torch.linalg.cholesky(torch.as_tensor(K))  # lower, float64
+        self.CT = C.T.contiguous().to(dtype=dtype, device=device)  # upper
+
+    def to_disp(self, Z: torch.Tensor) -> torch.Tensor:
+        return torch.cumsum(torch.linalg.solve_triangular(self.CT, Z, upper=True), 0)
+
+    def from_disp(self, D: torch.Tensor) -> torch.Tensor:
+        U = torch.diff(D, dim=0, prepend=torch.zeros_like(D[:1]))
+        return self.CT @ U
