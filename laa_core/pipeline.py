@@ -113,7 +113,7 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None) -> di
 
 
 def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, cancel=None,
-              apex=None, segmenter=None) -> dict:
+              apex=None, segmenter=None, series_uid: str | None = None) -> dict:
     """Load a CT (DICOM folder or volume file), segment, mesh, clip; store all of it for ``pid``.
 
     Without ``apex``, the tip of the appendage label (2) of the segmentation is used when
@@ -122,6 +122,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
 
     ``segmenter``: a callable ``image -> label image`` replacing the CNN (tests, a
     user-corrected mask); default :func:`laa_core.segmentation.segment` on ``device``.
+    ``series_uid``: the DICOM series to load when the folder holds several.
     ``progress(fraction, message)`` reports the steps.
     """
     from laa_core.io.scan import load_scan
@@ -133,7 +134,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
             progress(float(f), msg)
 
     report(0.0, "loading the scan")
-    scan = load_scan(scan_path)
+    scan = load_scan(scan_path, series_uid=series_uid)
     with _project(project, create=True) as p:
         pid = _ensure_patient(p, pid, meta={"scan": scan.meta})
         p.set_scan(pid, scan.image)
@@ -187,22 +188,30 @@ def reclip(project, pid: str, origin, normal, source: str = "user", target_edge_
         return clip_and_store(p, pid, atrium, plane, target_edge_mm)
 
 
-def export(project, pid: str, what: str, out) -> Path:
+def export(project, pid: str, what: str, out, force: bool = False) -> Path:
     """Write one item of patient ``pid``: ``what`` in :data:`EXPORT_WHAT`.
 
     ``out``: a file (its suffix picks the format: meshes .stl/.ply/.vtp/..., masks
     .nii.gz/.nii/.nrrd/.mha, plane and measurements .json) or a folder (then
     ``<pid>_<what>.vtp|.nii.gz|.json``). Only the patient's pseudonymous ID reaches the
-    file, never a name. Returns the written path.
+    file, never a name. The file is written atomically (temporary file, then rename); it may
+    not be one of the project's own files (database, arrays/), and an existing file is
+    replaced only with ``force``. Returns the written path.
     """
+    from laa_core.cohort.store import ARRAYS, DB_NAME
+    from laa_core.io.files import atomic_write, check_output
+
     if what not in EXPORT_WHAT:
         raise PipelineError(f"cannot export {what!r}; choose one of {', '.join(EXPORT_WHAT)}")
     out = Path(out)
     default_suffix = {"laa": ".vtp", "atrium": ".vtp", "mask": ".nii.gz"}.get(what, ".json")
-    if out.is_dir() or not out.suffix:
+    if out.is_dir() or (not out.suffix and not out.exists()):
         out = out / f"{pid}_{what}{default_suffix}"
-    out.parent.mkdir(parents=True, exist_ok=True)
     with _project(project) as p:
+        root = p.root
+        protected = [root / DB_NAME, root / f"{DB_NAME}-wal", root / f"{DB_NAME}-shm",
+                     root / f"{DB_NAME}-journal", root / ARRAYS]
+        check_output(out, force=force, protected=protected)
         if pid not in p.patient_ids():
             raise PipelineError(f"no patient {pid!r} in the project")
         if what in ("laa", "atrium"):
@@ -212,7 +221,7 @@ def export(project, pid: str, what: str, out) -> Path:
             if out.suffix.lower() not in MESH_EXPORT_SUFFIXES:
                 raise PipelineError(f"{out.name}: a mesh is written as {', '.join(MESH_EXPORT_SUFFIXES)}")
             try:
-                save_mesh(TriMesh(mesh.verts, mesh.faces), out)
+                atomic_write(out, lambda tmp: save_mesh(TriMesh(mesh.verts, mesh.faces), tmp))
             except MeshError as exc:
                 raise PipelineError(str(exc)) from None
         elif what == "mask":
@@ -229,12 +238,13 @@ def export(project, pid: str, what: str, out) -> Path:
             clean = sitk.Image(mask)
             for key in clean.GetMetaDataKeys():
                 clean.EraseMetaData(key)
-            sitk.WriteImage(clean, str(out), True)
+            atomic_write(out, lambda tmp: sitk.WriteImage(clean, str(tmp), True))
         else:
             data = p.get_plane(pid) if what == "plane" else p.get_measurements(pid)
             if data is None:
                 raise PipelineError(f"patient {pid} has no {what} yet")
             data = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in data.items()}
             data = {"patient_id": pid, **data}
-            out.write_text(json.dumps(data, indent=2))
+            text = json.dumps(data, indent=2)
+            atomic_write(out, lambda tmp: tmp.write_text(text))
     return out

@@ -159,13 +159,21 @@ _REDACT_RE = re.compile(r"(\b(?:%s)\b['\"]?\s*[=:]\s*)('[^']*'|\"[^\"]*\"|[^,;\s
 
 
 class RedactFilter(logging.Filter):
-    """Masks the values of identifying DICOM keywords (``PatientName=...`` -> ``PatientName=<redacted>``)."""
+    """Masks the values of identifying DICOM keywords (``PatientName=...`` -> ``PatientName=<redacted>``)
+    and file paths (a folder may be named after a patient: :func:`laa_core.io.deid.redact_paths`),
+    in messages and in tracebacks."""
 
     def filter(self, record: logging.LogRecord) -> bool:
+        from laa_core.io.deid import redact_paths
+
         msg = record.getMessage()
-        red = _REDACT_RE.sub(r"\1<redacted>", msg)
+        red = redact_paths(_REDACT_RE.sub(r"\1<redacted>", msg))
         if red != msg:
             record.msg, record.args = red, ()
+        if record.exc_info and not record.exc_text:
+            record.exc_text = logging.Formatter().formatException(record.exc_info)
+        if record.exc_text:
+            record.exc_text = redact_paths(_REDACT_RE.sub(r"\1<redacted>", record.exc_text))
         return True
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import sqlite3
 import sys
 
 from laa_core import __version__
@@ -39,15 +40,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(exc: BaseException) -> str:
+    """The message of ``exc`` as one line (an OS error as 'reason: file')."""
+    if isinstance(exc, OSError) and exc.strerror:
+        text = f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
+    else:
+        text = str(exc) or type(exc).__name__
+    parts = [p.strip() for p in text.splitlines() if p.strip()]
+    return "; ".join(parts)
+
+
+#: Errors that are the input's or the environment's fault: their message is the whole story.
+EXPECTED_ERRORS = (CLIError, ValueError, OSError, RuntimeError, MemoryError, sqlite3.DatabaseError,
+                   InterruptedError)
+
+
 def main(argv=None) -> int:
+    """Run one command. Exit codes: 0 done; 1 done but incomplete (pairs still missing);
+    2 refused or failed (bad input, damaged project, any error: one line on stderr); 130 interrupted."""
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:  # the rotating log file in the user's log folder (never patient names)
-        from laa_core.system import setup_logging
+        from laa_core.system import RedactFilter, setup_logging
 
         setup_logging()
+        for h in logging.getLogger().handlers:  # the console too: library messages carry paths
+            if not any(isinstance(f, RedactFilter) for f in h.filters):
+                h.addFilter(RedactFilter())
     except Exception as exc:  # a read-only home must not stop the command
         logging.getLogger(__name__).warning("no log file: %s", exc)
     if not getattr(args, "func", None):
@@ -58,6 +79,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (CLIError, ValueError, FileNotFoundError, RuntimeError) as exc:
-        print(f"laa-studio {args.command}: error: {exc}", file=sys.stderr)
+    except EXPECTED_ERRORS as exc:
+        print(f"laa-studio {args.command}: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001 - a bug: still one line for the user, the trace to the log
+        logging.getLogger(__name__).error("internal error in %s", args.command, exc_info=True)
+        print(f"laa-studio {args.command}: internal error ({type(exc).__name__}: {one_line(exc)[:200]}); "
+              "the details are in the log file ('laa-studio info' shows where)", file=sys.stderr)
         return 2

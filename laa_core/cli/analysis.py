@@ -21,24 +21,28 @@ def register(subparsers) -> None:
                                                   "(default: the project's preset)")
     c.add_argument("--json", dest="json_out", type=Path, default=None, metavar="OUT",
                    help="also write the full result as JSON")
+    c.add_argument("--force", action="store_true", help="replace an existing JSON file")
     c.set_defaults(func=_cluster)
 
     p = subparsers.add_parser("place", help="place a new LAA against the clustered cohort (the cohort is "
                                             "not changed)")
     p.add_argument("dir", type=Path, help="project folder (clustered)")
     p.add_argument("mesh", type=Path, help="the new LAA mesh file (clipped at the ostium, mm)")
-    p.add_argument("--landmarks", default="20",
+    p.add_argument("--landmarks", default="20", metavar="N|all",
                    help="match against all members ('all') or at most N members: the medoids + "
-                        "farthest-point samples in the MDS map (default 20)")
+                        "farthest-point samples in the MDS map (default 20; N at least the number of "
+                        "clusters and the MDS dimension + 1)")
     p.add_argument("--preset", default=None, help="elastic preset (default: the clustering's)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     p.add_argument("--json", dest="json_out", nargs="?", const="-", default=None, metavar="OUT",
                    help="print the result as JSON (or write it to OUT)")
+    p.add_argument("--force", action="store_true", help="replace an existing JSON file")
     p.set_defaults(func=_place)
 
     r = subparsers.add_parser("report", help="write the cohort report, or one patient's report, as PDF")
     r.add_argument("dir", type=Path, help="project folder (clustered)")
     r.add_argument("--out", type=Path, required=True, help="output PDF")
+    r.add_argument("--force", action="store_true", help="replace an existing PDF")
     r.add_argument("--patient", default=None, metavar="ID", help="one patient's report instead of the cohort's")
     r.add_argument("--include-name", action="store_true",
                    help="print the patient's name if one was entered (default: pseudonymous ID only)")
@@ -52,6 +56,27 @@ def _open(dir_):
     from laa_core.cohort.store import Project
 
     return Project.open(dir_)
+
+
+def _out_ok(dir_, out, force: bool, suffix: str | None = None) -> Path:
+    """Check an output file of these commands before any work: not the project's own files, not a
+    folder, not over an existing file without ``--force``."""
+    from laa_core.cohort.store import ARRAYS, DB_NAME
+    from laa_core.io.files import check_output
+
+    out = Path(out)
+    if suffix and out.suffix.lower() != suffix and not out.is_dir():
+        raise ValueError(f"{out.name}: the output is written as {suffix}; give a {suffix} file name")
+    root = Path(dir_)
+    return check_output(out, force=force, protected=[root / DB_NAME, root / f"{DB_NAME}-wal",
+                                                       root / f"{DB_NAME}-shm", root / ARRAYS])
+
+
+def _write_json(out: Path, data: dict) -> None:
+    from laa_core.io.files import atomic_write
+
+    text = json.dumps(data, indent=1, sort_keys=True)
+    atomic_write(out, lambda tmp: tmp.write_text(text))
 
 
 def _key(project, preset):
@@ -70,7 +95,9 @@ def _cluster(args) -> int:
 
     from laa_core.analysis import MissingStepError, analyse, use_method
 
-    k = args.k if args.k == "auto" else _int(args.k, "--k")
+    k = args.k if args.k == "auto" else _int(args.k, "--k", "'auto'")
+    if args.json_out is not None:
+        _out_ok(args.dir, args.json_out, args.force)
     with _open(args.dir) as project:
         key, preset = _key(project, args.preset)
         if key is None:
@@ -92,8 +119,7 @@ def _cluster(args) -> int:
     result["run_id"] = run_id
     _print_cluster_summary(result)
     if args.json_out is not None:
-        args.json_out.parent.mkdir(parents=True, exist_ok=True)
-        args.json_out.write_text(json.dumps(result, indent=1, sort_keys=True))
+        _write_json(args.json_out, result)
         print(f"wrote {args.json_out}")
     return 0
 
@@ -115,13 +141,34 @@ def _print_cluster_summary(r: dict) -> None:
         print(f"  cluster {c}: {len(members)} members, medoid {r['medoids'][c]}")
 
 
-def _int(text, what):
+def _int(text, what, keyword):
     try:
         return int(text)
     except ValueError:
         from laa_core.analysis import AnalysisError
 
-        raise AnalysisError(f"{what} must be an integer or 'auto', got {text!r}") from None
+        raise AnalysisError(f"{what} must be an integer or {keyword}, got {text!r}") from None
+
+
+def _landmarks(text: str, result: dict | None) -> int | None:
+    """``--landmarks``: None for 'all', else N checked against the clustering: at least one landmark
+    per cluster (the medoids) and the MDS dimension + 1 (to place a point in the map)."""
+    from laa_core.analysis import AnalysisError
+
+    if text.strip().lower() == "all":
+        return None
+    n = _int(text, "--landmarks", "'all'")
+    if result:
+        k = len(result.get("medoids", {}))
+        mds = result.get("mds") or {}
+        m = len(next(iter(mds.values()))) if mds else 2
+        need = max(k, m + 1)
+        if n < need:
+            raise AnalysisError(f"--landmarks {n} is too few: the clustering has {k} clusters in a {m}-D map, "
+                                f"so at least {need} landmarks are needed (or 'all')")
+    elif n < 1:
+        raise AnalysisError(f"--landmarks must be a positive integer or 'all', got {n}")
+    return n
 
 
 def _place(args) -> int:
@@ -129,14 +176,19 @@ def _place(args) -> int:
     from laa_core.cohort import jobs
     from laa_core.io.mesh import load_mesh
 
-    mesh = load_mesh(args.mesh)
-    try:
-        from laa_core.io.mesh_check import check_mesh
+    from laa_core.io.mesh_check import check_mesh, fit_face_budget
 
-        mesh, _ = check_mesh(mesh, repair=True)
-    except ImportError:
-        pass
-    landmarks = None if args.landmarks == "all" else _int(args.landmarks, "--landmarks")
+    jobs.check_device(args.device)
+    if args.json_out not in (None, "-"):
+        _out_ok(args.dir, args.json_out, args.force)
+    with _open(args.dir) as project:
+        latest = project.latest_clustering()
+    landmarks = _landmarks(args.landmarks, latest)
+    mesh = load_mesh(args.mesh)
+    mesh, _ = check_mesh(mesh, repair=True)
+    mesh, note = fit_face_budget(mesh)
+    if note:
+        print(f"note: {args.mesh.name}: {note}", file=sys.stderr)
     quiet = args.json_out == "-"
 
     def progress(fraction, message):
@@ -148,7 +200,9 @@ def _place(args) -> int:
                     match_fn=jobs.default_match_fn(), progress=progress, device=args.device)
     if not quiet:
         print(file=sys.stderr)
-    out["mesh_file"] = args.mesh.name
+    from laa_core.cli.project import file_token
+
+    out["mesh_file"] = file_token(args.mesh)  # pseudonymous: the file's name may hold a patient's name
     if args.json_out == "-":
         print(json.dumps(out, indent=1, sort_keys=True))
         return 0
@@ -159,22 +213,29 @@ def _place(args) -> int:
     for c in sorted(out["medoid_distances"], key=int):
         print(f"  distance to the medoid of cluster {c}: {f3(out['medoid_distances'][c])}")
     if args.json_out is not None:
-        Path(args.json_out).write_text(json.dumps(out, indent=1, sort_keys=True))
+        _write_json(Path(args.json_out), out)
         print(f"wrote {args.json_out}")
     return 0
 
 
 def _report(args) -> int:
+    from laa_core.io.files import atomic_write
     from laa_core.report import build_cohort_report, build_patient_report
 
+    final = _out_ok(args.dir, args.out, args.force, suffix=".pdf")
+    placement = None
+    if args.placement is not None:
+        try:
+            placement = json.loads(Path(args.placement).read_text())
+        except ValueError as exc:
+            raise ValueError(f"{args.placement.name} is not the JSON of 'laa-studio place --json OUT' ({exc})") from None
     with _open(args.dir) as project:
         if args.patient is None:
             if args.include_name or args.placement:
                 print("note: --include-name and --placement apply to patient reports only", file=sys.stderr)
-            out = build_cohort_report(project, args.out, date=args.date)
+            atomic_write(final, lambda tmp: build_cohort_report(project, tmp, date=args.date))
         else:
-            placement = json.loads(args.placement.read_text()) if args.placement else None
-            out = build_patient_report(project, args.patient, args.out, include_name=args.include_name,
-                                       date=args.date, placement=placement)
-    print(f"wrote {out}")
+            atomic_write(final, lambda tmp: build_patient_report(
+                project, args.patient, tmp, include_name=args.include_name, date=args.date, placement=placement))
+    print(f"wrote {final}")
     return 0

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 
 def register(subparsers) -> None:
@@ -19,6 +20,7 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--path-out", metavar="FILE.npz", default=None,
                    help="save the geodesic path (path (T+1,n,3), faces (f,3)) to this .npz file")
+    p.add_argument("--force", action="store_true", help="replace an existing --path-out file")
     p.set_defaults(func=run)
 
 
@@ -28,13 +30,27 @@ def run(args) -> int:
     from laa_core.elastic import get_preset, match
     from laa_core.io.mesh import load_mesh
 
+    from laa_core.cohort.jobs import check_device
+    from laa_core.io.files import atomic_write, check_output
+    from laa_core.io.mesh_check import fit_face_budget
+
     preset = get_preset(args.preset)  # unknown names raise ValueError -> one-line error
-    a, b = load_mesh(args.source), load_mesh(args.target)
-    res = match(a, b, preset=preset, device=args.device, dtype=args.dtype, align=not args.no_align,
-                seed=args.seed)
+    check_device(args.device)
+    out = None
     if args.path_out:
-        out = args.path_out if str(args.path_out).endswith(".npz") else f"{args.path_out}.npz"
-        np.savez_compressed(out, path=res.path, faces=res.faces, distance=res.distance)
+        out = check_output(args.path_out if str(args.path_out).endswith(".npz") else f"{args.path_out}.npz",
+                           force=args.force)
+    meshes = []
+    for path in (args.source, args.target):
+        mesh, note = fit_face_budget(load_mesh(path))
+        if note:
+            print(f"note: {Path(path).name}: {note}", file=sys.stderr)
+        meshes.append(mesh)
+    res = match(*meshes, preset=preset, device=args.device, dtype=args.dtype, align=not args.no_align,
+                seed=args.seed)
+    if out is not None:
+        atomic_write(out, lambda tmp: np.savez_compressed(tmp, path=res.path, faces=res.faces,
+                                                          distance=res.distance))
     if args.json:
         d = res.to_dict()
         d.update(source=str(args.source), target=str(args.target), preset=preset.name)

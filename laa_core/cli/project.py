@@ -23,6 +23,18 @@ def register(subparsers) -> None:
     a.add_argument("--no-repair", action="store_true", help="reject meshes that need repair instead of repairing them")
     a.set_defaults(func=_add)
 
+    ck = sub.add_parser("check", help="check a project: database integrity, missing or damaged array files, "
+                                      "stale results")
+    ck.add_argument("dir", type=Path, help="project folder")
+    ck.add_argument("--quick", action="store_true", help="skip reading every geodesic path file")
+    ck.set_defaults(func=_check_cmd)
+
+    bk = sub.add_parser("backup", help="copy a project (a consistent snapshot, safe while it is in use)")
+    bk.add_argument("dir", type=Path, help="project folder")
+    bk.add_argument("--out", type=Path, default=None, metavar="FOLDER",
+                    help="new folder for the copy (default: DIR-backup-YYYYmmdd-HHMMSS beside DIR)")
+    bk.set_defaults(func=_backup_cmd)
+
     ls = sub.add_parser("list", help="patients and their state")
     ls.add_argument("dir", type=Path, help="project folder")
     ls.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -50,31 +62,38 @@ def _create(args) -> int:
 
 
 def _check(path: Path, repair: bool):
-    """Load and check one mesh file: ``(mesh, notes)``; raises MeshError/ProjectError naming the file."""
+    """Load and check one mesh file: ``(mesh, notes)``; raises MeshError/ProjectError naming the file.
+
+    Meshes above the elastic engine's face budget are decimated to it (a note says so).
+    """
     from laa_core.cohort.store import ProjectError, validate_mesh
     from laa_core.io.mesh import MeshError, load_mesh
+    from laa_core.io.mesh_check import check_mesh, fit_face_budget
 
     mesh = load_mesh(path)
-    notes = []
     try:
-        from laa_core.io.mesh_check import check_mesh
-    except ImportError:
-        check_mesh = None
-    if check_mesh is not None:
-        try:
-            fixed, report = check_mesh(mesh, repair=repair)
-        except MeshError as exc:
-            raise MeshError(f"{path.name}: {exc}") from None
-        problems = list(getattr(report, "problems", []) or [])
-        repairs = list(getattr(report, "repairs", []) or [])
-        if not repair and problems:
-            raise MeshError(f"{path.name}: {'; '.join(problems)} (run without --no-repair to repair)")
-        mesh, notes = fixed, repairs
-    try:
+        fixed, report = check_mesh(mesh, repair=repair)
+        if not repair and report.problems:
+            raise MeshError(f"{'; '.join(report.problems)} (run without --no-repair to repair)")
+        mesh, notes = fit_face_budget(fixed)
+        notes = list(report.repairs) + ([notes] if notes else [])
         validate_mesh(mesh, path.name)
-    except ProjectError as exc:
-        raise MeshError(str(exc)) from None
+    except (MeshError, ProjectError) as exc:
+        msg = str(exc)
+        raise MeshError(msg if msg.startswith(f"{path.name}: ") else f"{path.name}: {msg}") from None
     return mesh, notes
+
+
+def file_token(path: Path) -> str:
+    """A pseudonymous token for a source file (a hash of its content): the store never records a
+    file's name or folder, which may hold a patient's name."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return "file-" + h.hexdigest()[:12]
 
 
 def _add(args) -> int:
@@ -85,6 +104,8 @@ def _add(args) -> int:
                            "or none")
     rejected = 0
     with Project.open(args.dir) as project:
+        if project.read_only:
+            raise ProjectError(f"the project {args.dir} is read-only; copy it to a writable folder to add patients")
         for i, path in enumerate(args.meshes):
             try:
                 mesh, notes = _check(path, repair=not args.no_repair)
@@ -96,7 +117,7 @@ def _add(args) -> int:
                 continue
             try:
                 pid = project.add_patient(args.ids[i] if args.ids else None,
-                                          meta={"source_file": path.name})
+                                          meta={"source": file_token(path)})
             except ProjectError as exc:
                 print(f"rejected {path}: {exc}", file=sys.stderr)
                 rejected += 1
@@ -108,11 +129,55 @@ def _add(args) -> int:
                 print(f"rejected {path}: {exc}", file=sys.stderr)
                 rejected += 1
                 continue
-            extra = f" (repaired: {'; '.join(notes)})" if notes else ""
+            extra = f" ({'; '.join(notes)})" if notes else ""
             print(f"added {pid}: {path.name}, {mesh.n_verts} vertices, {mesh.n_faces} faces{extra}")
     if rejected:
-        print(f"{rejected} of {len(args.meshes)} meshes rejected", file=sys.stderr)
-    return 1 if rejected else 0
+        print(f"{rejected} of {len(args.meshes)} meshes rejected (the others were added)", file=sys.stderr)
+    return 2 if rejected else 0
+
+
+def _check_cmd(args) -> int:
+    from laa_core.cohort.store import Project
+
+    with Project.open(args.dir, allow_damaged=True) as project:
+        damage = list(project.damage)
+        problems = damage or project.check(deep=not args.quick)
+        orphans = [] if damage else project.orphan_files()
+        n_patients = len(project.patient_ids()) if not damage else None
+        ro = project.read_only
+    for p in problems:
+        print(f"problem: {p}")
+    if orphans:
+        print(f"note: {len(orphans)} array files no row points to (left by an interrupted write); they are "
+              "harmless and removed by the next clean-up")
+    if ro:
+        print(f"note: {args.dir} is read-only (opened read-only)")
+    if problems:
+        how = ("restore project.sqlite from a backup ('laa-studio project backup' copies a project)" if damage
+               else "set the affected meshes again or remove those patients, then recompute their distances")
+        raise ValueError(f"{args.dir}: {len(problems)} problems found; {how}")
+    print(f"{args.dir}: ok ({n_patients} patients; database, array files and results checked)")
+    return 0
+
+
+def _backup_cmd(args) -> int:
+    from datetime import datetime
+
+    from laa_core.cohort.store import Project
+
+    dest = args.out or args.dir.resolve().parent / f"{args.dir.resolve().name}-backup-" \
+        f"{datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    with Project.open(args.dir, allow_damaged=True) as project:
+        if project.damage:
+            print(f"warning: {args.dir} is damaged; the copy keeps the damage (restore an older backup "
+                  "if you have one)", file=sys.stderr)
+        info = project.backup(dest)
+    print(f"backed up {args.dir} to {info['dest']} ({info['files']} array files, "
+          f"{info['bytes'] / 1e6:.1f} MB)")
+    if info["missing"]:
+        raise ValueError(f"{len(info['missing'])} array files the database refers to are missing and were not "
+                         "copied; run 'laa-studio project check' on the project")
+    return 0
 
 
 _COLS = ("scan", "mask_model", "mask_user", "reviewed", "atrium", "plane", "laa", "distances")

@@ -17,6 +17,10 @@ def register(subparsers) -> None:
     c.add_argument("--id", required=True, help="pseudonymous patient ID")
     c.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     c.add_argument("--apex", type=float, nargs=3, metavar=("X", "Y", "Z"), help="LAA tip (mm), else automatic")
+    c.add_argument("--series", default=None, metavar="UID",
+                   help="DICOM series to use when the folder holds several (the error lists them)")
+    c.add_argument("--replace", action="store_true",
+                   help="replace the scan, segmentation, atrium, LAA and distances of an existing patient")
     c.add_argument("--json", action="store_true", help="print the result as JSON")
     c.set_defaults(func=_import_ct)
 
@@ -25,6 +29,8 @@ def register(subparsers) -> None:
     a.add_argument("mesh", type=Path, help="closed atrium surface (.ply .stl .obj .vtk .vtp .off), mm")
     a.add_argument("--id", required=True, help="pseudonymous patient ID")
     a.add_argument("--apex", type=float, nargs=3, metavar=("X", "Y", "Z"), help="LAA tip (mm), else automatic")
+    a.add_argument("--replace", action="store_true",
+                   help="replace the atrium, ostium plane, LAA and distances of an existing patient")
     a.add_argument("--json", action="store_true", help="print the result as JSON")
     a.set_defaults(func=_import_atrium)
 
@@ -43,7 +49,9 @@ def register(subparsers) -> None:
     who.add_argument("--id", help="patient ID")
     who.add_argument("--all", action="store_true", help="every patient (OUT must be a folder)")
     e.add_argument("--what", required=True, choices=("laa", "atrium", "mask", "plane", "measurements"))
-    e.add_argument("--out", required=True, type=Path, help="file (suffix picks the format) or folder")
+    e.add_argument("--out", required=True, type=Path, help="file (suffix picks the format) or folder "
+                                                            "(outside the project's database and arrays/)")
+    e.add_argument("--force", action="store_true", help="replace an existing file")
     e.set_defaults(func=_export)
 
 
@@ -66,14 +74,42 @@ def _print_result(res: dict, as_json: bool) -> None:
         print(f"  warning: {w}")
 
 
+def _guard_existing(dir_, pid: str, replace: bool, what: str) -> None:
+    """Refuse to overwrite an existing patient's data unless ``--replace``; say what is lost."""
+    from laa_core.cohort.store import DB_NAME, Project
+
+    if not (Path(dir_) / DB_NAME).is_file():
+        return
+    with Project.open(dir_) as p:
+        if pid not in p.patient_ids():
+            return
+        state = p.get_patient(pid).state
+        n_pairs = sum(1 for r in p.pair_results() if pid in (r["source"], r["target"]))
+    held = [k for k in ("scan", "mask_model", "mask_user", "atrium", "plane", "laa") if state.get(k)]
+    if not held:
+        return
+    lost = f"its {what}" + (f" and its {n_pairs} pair distances (recomputed by 'laa-studio distances')"
+                            if n_pairs else "")
+    if not replace:
+        raise ValueError(f"patient {pid} already exists (it has: {', '.join(held)}); pass --replace to "
+                         f"replace {lost}, or choose another --id")
+    print(f"replacing {lost} of patient {pid}", file=sys.stderr)
+
+
 def _import_ct(args) -> int:
+    from laa_core.cohort.jobs import check_device
     from laa_core.pipeline import import_ct
+
+    check_device(args.device)
+    _guard_existing(args.dir, args.id, args.replace, "scan, segmentation, atrium, ostium plane, LAA and "
+                                                       "measurements")
 
     def progress(f, msg):
         if sys.stderr.isatty():
             print(f"\r{100 * f:5.1f}% {msg:<60}", end="", file=sys.stderr, flush=True)
 
-    res = import_ct(args.dir, args.scan, args.id, device=args.device, progress=progress, apex=args.apex)
+    res = import_ct(args.dir, args.scan, args.id, device=args.device, progress=progress, apex=args.apex,
+                    series_uid=args.series)
     if sys.stderr.isatty():
         print(file=sys.stderr)
     _print_result(res, args.json)
@@ -81,9 +117,12 @@ def _import_ct(args) -> int:
 
 
 def _import_atrium(args) -> int:
+    from laa_core.io.mesh import load_mesh
     from laa_core.pipeline import import_atrium
 
-    _print_result(import_atrium(args.dir, args.id, args.mesh, apex=args.apex), args.json)
+    mesh = load_mesh(args.mesh)  # a damaged file is refused before the project is touched
+    _guard_existing(args.dir, args.id, args.replace, "atrium, ostium plane, LAA and measurements")
+    _print_result(import_atrium(args.dir, args.id, mesh, apex=args.apex), args.json)
     return 0
 
 
@@ -99,15 +138,17 @@ def _export(args) -> int:
     from laa_core.pipeline import export
 
     if args.all:
-        if args.out.suffix and not args.out.is_dir():
+        if args.out.exists() and not args.out.is_dir():
+            raise ValueError(f"--all writes one file per patient: give a folder for --out, not the file "
+                             f"{args.out.name}")
+        if args.out.suffix and not args.out.exists():
             raise ValueError(f"--all writes one file per patient: give a folder for --out, not {args.out.name}")
-        args.out.mkdir(parents=True, exist_ok=True)
         with Project.open(args.dir) as p:
             ids = p.patient_ids()
             written, skipped = [], []
             for pid in ids:
                 try:
-                    written.append(export(p, pid, args.what, args.out))
+                    written.append(export(p, pid, args.what, args.out, force=args.force))
                 except ValueError as exc:
                     skipped.append(f"{pid}: {exc}")
         for w in written:
@@ -115,7 +156,8 @@ def _export(args) -> int:
         for s in skipped:
             print(f"skipped {s}", file=sys.stderr)
         if not written:
-            raise ValueError(f"no patient has a {args.what} to export")
+            raise ValueError(f"nothing exported (first: {skipped[0]})" if skipped
+                             else "the project has no patients to export")
         return 0
-    print(export(args.dir, args.id, args.what, args.out))
+    print(export(args.dir, args.id, args.what, args.out, force=args.force))
     return 0

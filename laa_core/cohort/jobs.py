@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from laa_core.cohort.store import Project, ProjectError
+from laa_core.cohort.store import Project, ProjectError, RunLock
 
 log = logging.getLogger(__name__)
 
@@ -223,9 +223,23 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
     workers = int(workers)
     if workers < 1:
         raise ProjectError(f"workers must be at least 1 (got {workers})")
-    if device not in ("cpu", "cuda") and not str(device).startswith("cuda:"):
+    if scheduler is None:
+        check_device(device)
+    elif device not in ("cpu", "cuda") and not str(device).startswith("cuda:"):
         raise ProjectError(f"device {device!r} unknown; use 'cpu' or 'cuda'")
     project = Project.open(project_dir)
+    if project.read_only:
+        project.close()
+        raise ProjectError(f"the project {project.root} is read-only; distances cannot be stored in it. "
+                           "Copy it to a writable folder first")
+    lock = RunLock(project.root, "distances")
+    try:
+        lock.acquire()
+    except BaseException:
+        project.close()
+        raise
+    if lock.took_over:
+        log.warning("took over a stale distance-run lock of process %s", lock.took_over.get("pid"))
     try:
         key = resolve_key(preset)
         if isinstance(preset, dict):  # frozen parameters: keep the key their results were stored under
@@ -249,10 +263,17 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
         if match_fn is None:
             match_fn = default_match_fn()
         setting = preset if isinstance(preset, str) else params
-        project.set_setting("preset", setting)
-        project.set_setting("distance_key", {"preset": setting, "key": key})
         meshes = {pid: project.get_mesh(pid, "laa") for pid in ids}
         shas = project.mesh_shas("laa")
+        started = []
+
+        def mark_started():
+            """Record the run's preset and key once its first result is in: a run that cannot
+            start (no scheduler, a missing mesh) leaves the project's settings as they were."""
+            if not started:
+                project.set_setting("preset", setting)
+                project.set_setting("distance_key", {"preset": setting, "key": key})
+                started.append(True)
         prog.report(f"{len(todo)} pairs to compute on {workers if scheduler is None else 'Dask'} worker(s)")
 
         def store(pair, out):
@@ -267,6 +288,7 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
             if out.get("cancelled"):
                 summary["discarded"] += 1
                 return
+            mark_started()
             if "error" in out:
                 saved = project.save_failed_pair(src, tgt, key, out["error"], params=params,
                                                  seconds=out.get("seconds"), device=out.get("device"),
@@ -305,7 +327,40 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
             prog.report(f"cancelled; {summary['pending']} pairs left (run again to resume)")
         return summary
     finally:
+        lock.release()
         project.close()
+
+
+def check_device(device) -> str:
+    """Raise ProjectError unless ``device`` (``cpu``, ``cuda`` or ``cuda:N``) can be used here.
+
+    Checked before any work is scheduled, so that an unusable device is one clear error rather
+    than every pair stored as failed. Returns ``device``.
+    """
+    device = str(device)
+    if device == "cpu":
+        return device
+    if device != "cuda" and not (device.startswith("cuda:") and device[5:].isdigit()):
+        raise ProjectError(f"device {device!r} unknown; use 'cpu' or 'cuda' (or 'cuda:N')")
+    import torch
+
+    if not torch.cuda.is_available():
+        raise ProjectError(f"--device {device} was asked for but no CUDA GPU is usable here (torch "
+                           f"{torch.__version__}); use --device cpu")
+    index = int(device[5:]) if ":" in device else 0
+    if index >= torch.cuda.device_count():
+        raise ProjectError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA GPU(s) "
+                           f"(cuda:0..cuda:{torch.cuda.device_count() - 1})")
+    return device
+
+
+def _cuda_ok(device: str) -> bool:
+    """On a Dask worker: can it use ``device``?"""
+    try:
+        check_device(device)
+    except ProjectError:
+        return False
+    return True
 
 
 def _run_local(todo, task_args, store, workers, threads, cancel) -> bool:
@@ -410,6 +465,13 @@ def _run_dask(todo, task_args, store, scheduler, cancel, threads) -> bool:
     cancelled = False
     futures: dict = {}
     try:
+        device = task_args(todo[0])[3]
+        if str(device) != "cpu":
+            ok = client.run(_cuda_ok, device)
+            bad = [w for w, good in ok.items() if not good]
+            if not ok or bad:
+                raise ProjectError(f"--device {device}: {len(bad) if ok else 'no'} of the Dask cluster's "
+                                   f"{len(ok)} workers can use it; use --device cpu or workers with a GPU")
         remote = {}
         for pair in todo:
             for pid in pair:

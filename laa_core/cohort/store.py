@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from laa_core.io.files import atomic_write as _atomic_write
 from laa_core.io.mesh import TriMesh
 
 DB_NAME = "project.sqlite"
@@ -182,33 +183,171 @@ def mesh_sha(mesh: TriMesh) -> str:
     return h.hexdigest()[:16]
 
 
-def _fsync_dir(path: Path) -> None:
+
+def _writable(root: Path) -> bool:
+    """Can this process write the project folder and its database? (a probe file, not ``os.access``:
+    that ignores read-only mounts and is always True for root)."""
+    probe = root / f".write-probe-{os.getpid()}-{uuid.uuid4().hex[:6]}"
     try:
-        fd = os.open(path, os.O_RDONLY)
+        probe.write_bytes(b"")
+        probe.unlink()
     except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+        return False
+    db = root / DB_NAME
+    return not db.exists() or os.access(db, os.W_OK)
 
 
-def _atomic_write(final: Path, write) -> None:
-    """Write a file atomically: ``write(tmp_path)``, fsync, ``os.replace`` onto ``final``."""
-    final.parent.mkdir(parents=True, exist_ok=True)
-    # keep the real suffix at the end (SimpleITK picks the format from it)
-    tmp = final.with_name(f".tmp-{uuid.uuid4().hex[:8]}-{final.name}")
+def _sqlite_connect(db: Path, read_only: bool) -> sqlite3.Connection:
+    """Connect with the project's settings; read-only projects through a ``mode=ro`` URI (or
+    ``immutable=1`` when SQLite cannot create its shared-memory file in a read-only folder)."""
+    from urllib.parse import quote
+
+    def connect(uri):
+        conn = sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_MS / 1000, isolation_level=None,
+                               check_same_thread=False)
+        conn.row_factory = sqlite3.Row
+        conn.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
+        return conn
+
+    base = "file:" + quote(str(db.resolve()))
+    if not read_only:  # journal mode etc. are set by the caller once the file is known to be sound
+        return connect(base)
+    conn = connect(base + "?mode=ro")
     try:
-        write(tmp)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, final)
-        _fsync_dir(final.parent)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        conn.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
+    except sqlite3.OperationalError:
+        conn.close()
+        conn = connect(base + "?immutable=1")
+    return conn
+
+
+def _quick_check(conn: sqlite3.Connection) -> list[str]:
+    """Problems reported by ``PRAGMA quick_check`` ([] when the database is sound)."""
+    return [r[0] for r in conn.execute("PRAGMA quick_check").fetchall() if r[0] != "ok"]
+
+
+def _array_files(root: Path) -> list[Path]:
+    """The files under the project's ``arrays/`` folder (temporary ones excluded)."""
+    folder = root / ARRAYS
+    if not folder.is_dir():
+        return []
+    return [p for p in folder.rglob("*") if p.is_file() and not p.name.startswith(".tmp-")]
+
+
+LOCK_SUFFIX = ".lock"
+
+
+def _process_start(pid: int) -> str | None:
+    """A token of when process ``pid`` started (Linux ``/proc``), to tell a reused PID apart; None
+    where unknown."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat.rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: it exists
+        return True
+    except OSError:
+        return False
+    return True
+
+
+class RunLock:
+    """An exclusive lock file ``<name>.lock`` in the project folder, holding its owner's PID, host,
+    start time and command. A lock whose owner process is gone (same host) is stale and taken over.
+
+    Use as a context manager; :meth:`acquire` raises :class:`ProjectError` naming the holder.
+    """
+
+    def __init__(self, root, name: str):
+        self.path = Path(root) / f".{name}{LOCK_SUFFIX}"
+        self.name = name
+        self.took_over: dict | None = None   # the stale lock replaced, if any
+
+    def holder(self) -> dict | None:
+        """The lock's content (``pid``, ``host``, ``started``, ``command``), or None when free."""
+        try:
+            return json.loads(self.path.read_text() or "{}")
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError):
+            return {}
+
+    def _stale(self, info: dict) -> bool:
+        import socket
+        import time
+
+        if not info:  # empty or unreadable: a crash between creating and writing it
+            try:
+                return time.time() - self.path.stat().st_mtime > 60
+            except OSError:
+                return True
+        if info.get("host") != socket.gethostname():
+            return False  # another machine's process: cannot tell
+        pid = int(info.get("pid", -1))
+        if pid <= 0 or not _alive(pid):
+            return True
+        token = info.get("proc_start")
+        return token is not None and _process_start(pid) not in (None, token)
+
+    def acquire(self) -> "RunLock":
+        import socket
+        import sys
+
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "started": _now(),
+                "proc_start": _process_start(os.getpid()),
+                "command": " ".join(Path(sys.argv[0]).name.split() + sys.argv[1:2])[:80]}
+        for _ in range(3):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                held = self.holder()
+                if held is None:
+                    continue
+                if self._stale(held):
+                    self.took_over = held
+                    self.path.unlink(missing_ok=True)
+                    continue
+                who = (f"process {held.get('pid', '?')} on {held.get('host', '?')}, started "
+                       f"{held.get('started', '?')}") if held else "a process that is starting"
+                raise ProjectError(f"another {self.name} run holds the project {self.path.parent} ({who}); "
+                                   f"wait for it to finish or stop it. If no run is going on, delete "
+                                   f"{self.path}") from None
+            except OSError as exc:
+                raise ProjectError(f"cannot take the {self.name} lock in {self.path.parent} "
+                                   f"({exc.strerror or exc})") from None
+            with os.fdopen(fd, "w") as fh:
+                fh.write(json.dumps(info))
+            self._mine = info
+            return self
+        raise ProjectError(f"cannot take the {self.name} lock {self.path}: it keeps changing; try again")
+
+    def release(self) -> None:
+        if getattr(self, "_mine", None) and self.holder() == self._mine:
+            self.path.unlink(missing_ok=True)
+        self._mine = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def damage_message(root: Path, problems: list[str]) -> str:
+    """One sentence: the project's database is damaged, what was found, and how to recover."""
+    first = problems[0].splitlines()[0][:160] if problems else "unknown damage"
+    more = f" (and {len(problems) - 1} more problems)" if len(problems) > 1 else ""
+    return (f"the project database {Path(root) / DB_NAME} is damaged ({first}{more}); nothing was changed "
+            f"and no change will be written. Run 'laa-studio project check {root}' for details, then "
+            f"restore {DB_NAME} from a backup ('laa-studio project backup' copies a project)")
 
 
 def validate_mesh(mesh: TriMesh, what: str = "mesh") -> TriMesh:
@@ -235,10 +374,15 @@ class Project:
     Separate processes open their own ``Project`` on the same folder.
     """
 
-    def __init__(self, root: Path, conn: sqlite3.Connection):
+    def __init__(self, root: Path, conn: sqlite3.Connection, read_only: bool = False,
+                 damage: list[str] | None = None):
         self.root = Path(root)
         self._conn = conn
         self._lock = threading.RLock()
+        #: True when the folder or database is not writable: reads work, every write is refused.
+        self.read_only = bool(read_only)
+        #: Problems found on opening (``PRAGMA quick_check``); non-empty: every write is refused.
+        self.damage = list(damage or [])
 
     # ---------------------------------------------------------------- opening and closing
     @classmethod
@@ -249,40 +393,75 @@ class Project:
             raise ProjectError(f"{root} already holds a project; open it instead")
         if root.exists() and not root.is_dir():
             raise ProjectError(f"{root} is a file; choose a folder for the project")
-        root.mkdir(parents=True, exist_ok=True)
-        (root / ARRAYS).mkdir(exist_ok=True)
+        if root.is_dir() and (root / ARRAYS).is_dir() and _array_files(root):
+            raise ProjectError(f"{root} has no {DB_NAME} but its {ARRAYS}/ folder holds files: it is a "
+                               f"project whose database was lost; restore {DB_NAME} from a backup instead "
+                               "of creating a new project over it")
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            (root / ARRAYS).mkdir(exist_ok=True)
+        except OSError as exc:
+            raise ProjectError(f"cannot create the project folder {root} ({exc.strerror or exc})") from None
         return cls._connect(root)
 
     @classmethod
-    def open(cls, root) -> "Project":
-        """Open an existing project (migrating an older schema). Raises ProjectError."""
+    def open(cls, root, allow_damaged: bool = False) -> "Project":
+        """Open an existing project (migrating an older schema). Raises ProjectError.
+
+        The database is checked on opening (``PRAGMA quick_check``); a damaged one is refused
+        with a message that says how to recover, unless ``allow_damaged`` (``project check``
+        and ``project backup`` use it): then reads are attempted and every write is refused.
+        A folder or database that is not writable opens read-only (:attr:`read_only`).
+        """
         root = Path(root)
         if not (root / DB_NAME).is_file():
             raise ProjectError(f"{root} is not an LAA Studio project (no {DB_NAME}); create it with "
                                f"'laa-studio project create {root}'")
-        return cls._connect(root)
+        return cls._connect(root, allow_damaged=allow_damaged)
 
     @classmethod
-    def _connect(cls, root: Path) -> "Project":
+    def _connect(cls, root: Path, allow_damaged: bool = False) -> "Project":
+        db = root / DB_NAME
+        read_only = not _writable(root)
+        conn = None
         try:
-            conn = sqlite3.connect(root / DB_NAME, timeout=BUSY_TIMEOUT_MS / 1000,
-                                   isolation_level=None, check_same_thread=False)
-            conn.row_factory = sqlite3.Row
-            conn.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
-            conn.execute("PRAGMA journal_mode = WAL")
-            conn.execute("PRAGMA synchronous = NORMAL")
-            conn.execute("PRAGMA foreign_keys = ON")
+            conn = _sqlite_connect(db, read_only)
             version = conn.execute("PRAGMA user_version").fetchone()[0]
+            n_tables = conn.execute("SELECT COUNT(*) FROM sqlite_master WHERE type = 'table'").fetchone()[0]
+            damage = [] if version == 0 and n_tables == 0 else _quick_check(conn)
         except sqlite3.DatabaseError as exc:
-            raise ProjectError(f"{root / DB_NAME} cannot be read as a project database ({exc}); "
-                               "restore it from a backup") from None
+            if conn is not None:
+                conn.close()
+            raise ProjectError(f"{db} cannot be read as a project database ({exc}); nothing was changed. "
+                               f"Restore {DB_NAME} from a backup ('laa-studio project backup' makes one)") from None
+        if version == 0 and n_tables == 0 and _array_files(root):
+            conn.close()
+            raise ProjectError(
+                f"{db} is {'empty (0 bytes)' if db.stat().st_size == 0 else 'a database without the project tables'}"
+                f" but {ARRAYS}/ holds {len(_array_files(root))} files: the project database was lost or "
+                f"truncated. Nothing was changed; restore {DB_NAME} from a backup (do not add patients first)")
         if version > SCHEMA_VERSION:
             conn.close()
             raise ProjectError(f"{root} was written by a newer LAA Studio (schema v{version}, this "
                                f"one knows v{SCHEMA_VERSION}); update LAA Studio to open it")
-        project = cls(root, conn)
-        project._migrate(version)
-        (root / ARRAYS).mkdir(exist_ok=True)
+        if damage and not allow_damaged:
+            conn.close()
+            raise ProjectError(damage_message(root, damage))
+        if read_only and version < SCHEMA_VERSION:
+            conn.close()
+            raise ProjectError(f"{root} is read-only and was written by an older LAA Studio (schema "
+                               f"v{version}); copy it to a writable folder so that it can be upgraded")
+        project = cls(root, conn, read_only=read_only, damage=damage)
+        if not read_only and not damage:
+            try:
+                conn.execute("PRAGMA journal_mode = WAL")
+                conn.execute("PRAGMA synchronous = NORMAL")
+                conn.execute("PRAGMA foreign_keys = ON")
+            except sqlite3.DatabaseError as exc:
+                conn.close()
+                raise project._db_error(exc) from None
+            project._migrate(version)
+            (root / ARRAYS).mkdir(exist_ok=True)
         return project
 
     def _migrate(self, version: int) -> None:
@@ -297,7 +476,7 @@ class Project:
 
     @property
     def schema_version(self) -> int:
-        return int(self._conn.execute("PRAGMA user_version").fetchone()[0])
+        return int(self._q("PRAGMA user_version")[0][0])
 
     def close(self) -> None:
         with self._lock:
@@ -314,27 +493,61 @@ class Project:
     def __repr__(self):
         return f"Project({str(self.root)!r})"
 
+    def _writable_or_raise(self) -> None:
+        if self.damage:
+            raise ProjectError(damage_message(self.root, self.damage))
+        if self.read_only:
+            raise ProjectError(f"the project {self.root} is read-only (the folder or its database cannot be "
+                               "written): it was opened read-only and nothing was changed; copy it to a "
+                               "writable folder to change it")
+
+    def _db_error(self, exc: sqlite3.DatabaseError) -> ProjectError:
+        if isinstance(exc, sqlite3.OperationalError) and "readonly" in str(exc).replace(" ", ""):
+            return ProjectError(f"the project {self.root} cannot be written ({exc}); nothing was changed")
+        if isinstance(exc, sqlite3.OperationalError) and "locked" in str(exc):
+            return ProjectError(f"the project {self.root} is busy (another program holds a write lock for "
+                                f"more than {BUSY_TIMEOUT_MS // 1000} s); try again")
+        return ProjectError(damage_message(self.root, [str(exc)]))
+
     @contextmanager
     def _tx(self):
-        """One short write transaction (BEGIN IMMEDIATE ... COMMIT, rolled back on error)."""
+        """One short write transaction (BEGIN IMMEDIATE ... COMMIT, rolled back on error).
+
+        Refused on a read-only or damaged project; SQLite errors become ProjectError.
+        """
         with self._lock:
             if self._conn is None:
                 raise ProjectError(f"the project {self.root} is closed; open it again")
+            self._writable_or_raise()
             c = self._conn
-            c.execute("BEGIN IMMEDIATE")
+            try:
+                c.execute("BEGIN IMMEDIATE")
+            except sqlite3.DatabaseError as exc:
+                raise self._db_error(exc) from None
             try:
                 yield c
-            except BaseException:
-                c.execute("ROLLBACK")
+            except BaseException as exc:
+                try:
+                    c.execute("ROLLBACK")
+                except sqlite3.DatabaseError:
+                    pass
+                if isinstance(exc, sqlite3.DatabaseError) and not isinstance(exc, sqlite3.IntegrityError):
+                    raise self._db_error(exc) from None
                 raise
             else:
-                c.execute("COMMIT")
+                try:
+                    c.execute("COMMIT")
+                except sqlite3.DatabaseError as exc:
+                    raise self._db_error(exc) from None
 
     def _q(self, sql: str, args=()) -> list[sqlite3.Row]:
         with self._lock:
             if self._conn is None:
                 raise ProjectError(f"the project {self.root} is closed; open it again")
-            return self._conn.execute(sql, args).fetchall()
+            try:
+                return self._conn.execute(sql, args).fetchall()
+            except sqlite3.DatabaseError as exc:
+                raise self._db_error(exc) from None
 
     def _tuples(self, sql: str, args=()) -> list[tuple]:
         """Like :meth:`_q` but plain tuples (fast for the many rows of a large cohort's pairs)."""
@@ -343,7 +556,10 @@ class Project:
                 raise ProjectError(f"the project {self.root} is closed; open it again")
             cur = self._conn.cursor()
             cur.row_factory = None
-            return cur.execute(sql, args).fetchall()
+            try:
+                return cur.execute(sql, args).fetchall()
+            except sqlite3.DatabaseError as exc:
+                raise self._db_error(exc) from None
 
     def _file(self, rel: str | None) -> Path | None:
         return None if rel is None else self.root / rel
@@ -463,6 +679,7 @@ class Project:
         """
         if kind not in MESH_KINDS:
             raise ProjectError(f"mesh kind {kind!r} unknown; use one of {MESH_KINDS}")
+        self._writable_or_raise()
         self._require(pid)
         validate_mesh(mesh, f"{kind} mesh of {pid}")
         sha = mesh_sha(mesh)
@@ -515,6 +732,7 @@ class Project:
 
         if not isinstance(image, sitk.Image):
             raise ProjectError(f"{kind} of {pid}: expected a SimpleITK.Image, got {type(image).__name__}")
+        self._writable_or_raise()
         self._require(pid)
         old = self._q("SELECT file FROM images WHERE patient_id = ? AND kind = ?", (pid, kind))
         rel = self._new_rel("images", pid, kind, ".nii.gz")
@@ -665,6 +883,7 @@ class Project:
             return self.save_failed_pair(src, tgt, key, f"the distance is not finite ({distance})",
                                          params=get("params"), seconds=get("seconds"),
                                          device=get("device"), mesh_shas=mesh_shas)
+        self._writable_or_raise()
         path, faces = get("path"), get("faces")
         rel = None
         if path is not None:
@@ -843,34 +1062,138 @@ class Project:
         return self.get_clustering(rows[0][0]) if rows else None
 
     # ---------------------------------------------------------------- maintenance
-    def check(self) -> list[str]:
-        """Problems found: SQLite ``integrity_check`` and referenced files that are missing. [] = fine."""
-        problems = [r[0] for r in self._q("PRAGMA integrity_check") if r[0] != "ok"]
+    def _referenced_files(self) -> list[str]:
+        return [r[0] for r in self._q("SELECT file FROM meshes UNION ALL SELECT file FROM images UNION ALL "
+                                      "SELECT path_file FROM pairs WHERE path_file IS NOT NULL")]
+
+    def check(self, deep: bool = False) -> list[str]:
+        """Problems found ([] = fine): SQLite ``integrity_check``, foreign keys, referenced files that
+        are missing, mesh and image files that cannot be read, and pair results computed on a mesh
+        that has changed since (stale). ``deep`` also reads every geodesic path file."""
+        problems = [f"database: {r[0]}" for r in self._q("PRAGMA integrity_check") if r[0] != "ok"]
+        if problems:
+            return problems  # the rows below cannot be trusted
         problems += [f"foreign key violation in {r[0]}" for r in self._q("PRAGMA foreign_key_check")]
-        for r in self._q("SELECT file FROM meshes UNION ALL SELECT file FROM images UNION ALL "
-                         "SELECT path_file FROM pairs WHERE path_file IS NOT NULL"):
-            if not (self.root / r[0]).is_file():
-                problems.append(f"missing file {r[0]}")
+        for r in self._q("SELECT patient_id, kind, file FROM meshes"):
+            path = self.root / r[2]
+            if not path.is_file():
+                problems.append(f"missing file {r[2]} ({r[1]} mesh of {r[0]})")
+                continue
+            try:
+                with np.load(path) as z:
+                    TriMesh(z["verts"], z["faces"])
+            except Exception as exc:  # noqa: BLE001 - any failure means the file is damaged
+                problems.append(f"damaged file {r[2]} ({r[1]} mesh of {r[0]}: {type(exc).__name__})")
+        for r in self._q("SELECT patient_id, kind, file FROM images"):
+            path = self.root / r[2]
+            if not path.is_file():
+                problems.append(f"missing file {r[2]} ({r[1]} of {r[0]})")
+                continue
+            from laa_core.io.scan import ScanError, check_gzip_complete
+
+            try:
+                check_gzip_complete(path)
+            except ScanError:
+                problems.append(f"damaged file {r[2]} ({r[1]} of {r[0]}: truncated)")
+        for r in self._q("SELECT source, target, key, path_file FROM pairs WHERE path_file IS NOT NULL"):
+            path = self.root / r[3]
+            if not path.is_file():
+                problems.append(f"missing file {r[3]} (geodesic {r[0]} -> {r[1]})")
+            elif deep:
+                try:
+                    with np.load(path) as z:
+                        z["path"], z["faces"]
+                except Exception as exc:  # noqa: BLE001
+                    problems.append(f"damaged file {r[3]} (geodesic {r[0]} -> {r[1]}: {type(exc).__name__})")
+        stale = self._q("SELECT COUNT(*) FROM pairs p JOIN meshes a ON a.patient_id = p.source AND a.kind = 'laa' "
+                        "JOIN meshes b ON b.patient_id = p.target AND b.kind = 'laa' WHERE "
+                        "(p.source_sha IS NOT NULL AND p.source_sha != a.sha) OR "
+                        "(p.target_sha IS NOT NULL AND p.target_sha != b.sha)")[0][0]
+        if stale:
+            problems.append(f"{stale} stale pair results (computed on an LAA mesh that has changed since); "
+                            "recompute them with 'laa-studio distances --retry-failed' after removing them")
         return problems
+
+    def orphan_files(self) -> list[Path]:
+        """Array files that no row points to (left by a crash between file write and commit)."""
+        used = set(self._referenced_files())
+        return [p for p in _array_files(self.root) if p.relative_to(self.root).as_posix() not in used]
 
     def remove_orphan_files(self, min_age_s: float = 600.0) -> int:
         """Delete array files no row points to (left by a crash between file write and commit).
 
         Files younger than ``min_age_s`` are kept: another process may be about to commit them.
+        Refused on a damaged or read-only project, and when no row points to any file while
+        files exist (a lost database, not orphans).
         """
         import time
 
-        used = {r[0] for r in self._q("SELECT file FROM meshes UNION ALL SELECT file FROM images UNION ALL "
-                                      "SELECT path_file FROM pairs WHERE path_file IS NOT NULL")}
+        self._writable_or_raise()
+        orphans = self.orphan_files()
+        if orphans and not self._referenced_files():
+            raise ProjectError(f"no row of {self.root / DB_NAME} points to any of the {len(orphans)} array files: "
+                               "that is a lost database, not orphans; nothing was deleted")
         n = 0
         now = time.time()
-        for p in (self.root / ARRAYS).rglob("*"):
-            if not p.is_file() or p.relative_to(self.root).as_posix() in used:
-                continue
+        for p in orphans:
             if now - p.stat().st_mtime >= min_age_s:
                 p.unlink(missing_ok=True)
                 n += 1
         return n
+
+    def backup(self, dest) -> dict:
+        """Copy the project to a new folder ``dest``: a consistent snapshot of the database (SQLite
+        backup API, safe while other processes write) plus every array file it refers to.
+
+        Written under a temporary name and renamed when complete. Returns ``{"dest", "files",
+        "bytes", "missing"}`` (``missing``: referenced files that could not be copied).
+        """
+        import shutil
+
+        from laa_core.io.files import fsync_dir, is_within
+
+        dest = Path(dest)
+        if dest.exists():
+            raise ProjectError(f"{dest} exists; choose a new folder for the backup")
+        if is_within(dest, self.root):
+            raise ProjectError(f"{dest} is inside the project {self.root}; put the backup outside it")
+        try:
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            tmp = dest.with_name(f".tmp-backup-{uuid.uuid4().hex[:8]}-{dest.name}")
+            tmp.mkdir()
+        except OSError as exc:
+            raise ProjectError(f"cannot create the backup folder {dest} ({exc.strerror or exc})") from None
+        try:
+            copy = sqlite3.connect(tmp / DB_NAME)
+            try:
+                with self._lock:
+                    if self._conn is None:
+                        raise ProjectError(f"the project {self.root} is closed; open it again")
+                    self._conn.backup(copy)
+                used = [r[0] for r in copy.execute(
+                    "SELECT file FROM meshes UNION ALL SELECT file FROM images UNION ALL "
+                    "SELECT path_file FROM pairs WHERE path_file IS NOT NULL")]
+            finally:
+                copy.close()
+            n_bytes, missing = (tmp / DB_NAME).stat().st_size, []
+            for rel in used:
+                src = self.root / rel
+                if not src.is_file():
+                    missing.append(rel)
+                    continue
+                (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(src, tmp / rel)
+                n_bytes += src.stat().st_size
+            (tmp / ARRAYS).mkdir(exist_ok=True)
+            os.replace(tmp, dest)
+            fsync_dir(dest.parent)
+        except sqlite3.DatabaseError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise ProjectError(f"the database could not be copied ({exc}); copy the folder by hand") from None
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return {"dest": dest, "files": len(used) - len(missing), "bytes": n_bytes, "missing": missing}
 
 
 def _float(x):

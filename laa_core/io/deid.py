@@ -271,3 +271,28 @@ def safe_description(text: str | None, identifying: list[str] = ()) -> str | Non
     kept = [w for w in str(text).split() if w.lower().strip(".,;:()") not in words]
     s = _SAFE_TEXT.sub("", " ".join(kept)).strip()[:64]
     return s or None
+
+
+# Paths in library messages (VTK, ITK) can hold a patient's name (a folder named after them):
+# absolute POSIX / Windows / home paths, and bare names of scan and mesh files.
+_PATH_RE = re.compile(r"(?<![\w:/.~\-])(?:[A-Za-z]:[\\/]|~/|/)(?:[^\s'\"<>|,;()\[\]{}]+)")
+_FILE_RE = re.compile(r"(?<![\w\-])[\w.\-^]+\.(?:ply|stl|obj|vtk|vtp|off|nii\.gz|nii|nrrd|nhdr|mha|mhd|dcm|ima)\b",
+                      re.IGNORECASE)
+
+
+def redact_paths(text: str, *paths) -> str:
+    """``text`` with file-system paths and scan/mesh file names replaced by ``<path>`` / ``<file>``.
+
+    ``paths``: specific paths whose every appearance (whole, or its name alone) is also replaced.
+    """
+    text = str(text)
+    for p in paths:
+        p = str(p)
+        if p:
+            text = text.replace(p, "<path>")
+            name = os.path.basename(p.rstrip("/\\"))
+            if len(name) >= 3:
+                text = text.replace(name, "<file>")
+    # source files of a traceback (``.../laa_core/x.py``) are kept: they name code, not patients
+    text = _PATH_RE.sub(lambda m: m.group(0) if m.group(0).endswith(".py") else "<path>", text)
+    return _FILE_RE.sub("<file>", text)

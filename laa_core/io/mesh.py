@@ -6,6 +6,8 @@ closed ones are both allowed.
 """
 from __future__ import annotations
 
+import logging
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -92,37 +94,158 @@ class TriMesh:
         return cls(np.asarray(poly.points, dtype=np.float64), faces[:, 1:])
 
 
-def load_mesh(path) -> TriMesh:
-    """Read a triangle mesh (.ply .stl .obj .vtk .vtp .off). Raises MeshError on bad files."""
-    import pyvista as pv
+#: Formats read with meshio (numpy only: a damaged file raises, it cannot crash the process).
+_MESHIO_SUFFIXES = (".ply", ".stl", ".off")
+#: Formats read with VTK, in a child process: VTK's readers can crash (segmentation fault) on a
+#: damaged binary file, which must not take the CLI or the GUI down.
+_VTK_SUFFIXES = (".vtk", ".vtp", ".obj")
+#: Seconds a child process may take to read one mesh.
+READ_TIMEOUT_S = 120.0
 
+log = logging.getLogger(__name__)
+
+
+def load_mesh(path) -> TriMesh:
+    """Read a triangle mesh (.ply .stl .obj .vtk .vtp .off). Raises MeshError on bad files.
+
+    Damaged files (truncated, corrupt) are one MeshError, never a crash: PLY, STL and OFF are
+    read with numpy code (meshio); VTK, VTP and OBJ with VTK in a child process whose crash is
+    reported as damage. Messages of the readers go to the log with paths redacted.
+    ``mesh.meta["source"]`` is the path (in memory only; the store never records it).
+    """
     path = Path(path)
     if not path.is_file():
-        raise MeshError(f"{path}: no such file")
-    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise MeshError(f"{path}: no such file" if not path.is_dir() else f"{path} is a folder, not a mesh file")
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
         raise MeshError(f"{path.name}: unsupported mesh format (use one of {', '.join(MESH_SUFFIXES)})")
+    if path.stat().st_size == 0:
+        raise MeshError(f"{path.name}: the file is empty (0 bytes)")
     try:
-        if path.suffix.lower() == ".off":
-            import meshio
-
-            m = meshio.read(path)
-            tri = [c.data for c in m.cells if c.type == "triangle"]
-            if not tri:
-                raise MeshError(f"{path.name}: no triangles in the file")
-            mesh = TriMesh(m.points, np.vstack(tri))
+        if suffix in _MESHIO_SUFFIXES:
+            verts, faces = _read_meshio(path)
         else:
-            import warnings
-
-            with warnings.catch_warnings():  # a reader failure becomes the MeshError below
-                warnings.simplefilter("ignore")
-                data = pv.read(path)
-            mesh = TriMesh.from_pyvista(data)
+            verts, faces = _read_vtk_isolated(path)
+        mesh = TriMesh(verts, faces)
     except MeshError as exc:
         raise MeshError(f"{path.name}: {exc}") from None
     except Exception as exc:  # readers raise many types on corrupt files
-        raise MeshError(f"{path.name}: could not read the mesh ({type(exc).__name__}: {exc})") from None
+        from laa_core.io.deid import redact_paths
+
+        raise MeshError(f"{path.name}: could not read the mesh, the file is damaged or not a {suffix} mesh "
+                        f"({type(exc).__name__}: {redact_paths(str(exc), path)[:160]})") from None
+    if mesh.n_faces == 0:
+        raise MeshError(f"{path.name}: the mesh has no faces")
     mesh.meta["source"] = str(path)
     return mesh
+
+
+def _triangles(cells) -> np.ndarray:
+    """(f, 3) triangles from meshio cell blocks (triangles kept, quads and polygons fanned)."""
+    out = []
+    for c in cells:
+        data = np.asarray(c.data)
+        if c.type == "triangle":
+            out.append(data.reshape(-1, 3))
+        elif c.type == "quad" or (c.type.startswith("polygon") and data.ndim == 2 and data.shape[1] >= 3):
+            k = data.shape[1]
+            out += [data[:, [0, i, i + 1]] for i in range(1, k - 1)]
+    if not out:
+        raise MeshError("the file has no triangles or polygons (points or lines only)")
+    return np.vstack(out)
+
+
+def _read_meshio(path: Path):
+    import warnings
+
+    import meshio
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        # the format's own reader: meshio.read() prints and calls sys.exit on a file it cannot read
+        reader = {".ply": meshio.ply.read, ".stl": meshio.stl.read, ".off": meshio.off.read}[path.suffix.lower()]
+        try:
+            m = reader(str(path))
+        except (ValueError, IndexError, KeyError, EOFError, UnicodeDecodeError, meshio.ReadError) as exc:
+            raise MeshError(f"the file is truncated or damaged ({_first_line(exc)})") from None
+    pts = np.asarray(m.points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] not in (2, 3):
+        raise MeshError(f"the points have shape {pts.shape}; 3-D points are needed")
+    if pts.shape[1] == 2:
+        pts = np.c_[pts, np.zeros(len(pts))]
+    return pts, _triangles(m.cells)
+
+
+def _first_line(exc) -> str:
+    from laa_core.io.deid import redact_paths
+
+    text = str(exc).strip().splitlines()
+    return redact_paths(text[0] if text else type(exc).__name__)[:160]
+
+
+def _vtk_read_arrays(path: str, conn) -> None:
+    """Child process: read ``path`` with VTK, send ``("ok", verts, faces, messages)`` or
+    ``("error", message, messages)`` through ``conn``."""
+    messages = []
+    try:
+        from vtkmodules.vtkCommonCore import vtkLogger
+
+        vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
+        import pyvista as pv
+        from pyvista.core.utilities import VtkErrorCatcher
+
+        with VtkErrorCatcher(raise_errors=False) as catcher:
+            data = pv.read(path)
+            mesh = TriMesh.from_pyvista(data)
+        messages = [str(e.alert or e)[:300] for e in catcher.events]
+        if any("error" in m.lower() for m in messages):
+            conn.send(("error", "the file is truncated or damaged (the reader reported: "
+                       + next(m for m in messages if "error" in m.lower()).replace("\n", " ") + ")", messages))
+            return
+        conn.send(("ok", mesh.verts, mesh.faces, messages))
+    except MeshError as exc:
+        conn.send(("error", str(exc), messages))
+    except Exception as exc:  # noqa: BLE001 - any failure is sent back
+        conn.send(("error", f"could not read the mesh ({type(exc).__name__}: {str(exc)[:200]})", messages))
+    finally:
+        conn.close()
+
+
+def _read_vtk_isolated(path: Path):
+    """Read a VTK-format mesh in a child process (fork where safe, else spawn); a crash or a hang
+    of the reader becomes a MeshError."""
+    import multiprocessing as mp
+    import threading
+
+    from laa_core.io.deid import redact_paths
+
+    method = "fork" if (hasattr(os, "fork") and threading.active_count() == 1) else "spawn"
+    if method == "fork":  # import VTK once here: each forked reader then starts in milliseconds
+        import pyvista  # noqa: F401
+    ctx = mp.get_context(method)
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_vtk_read_arrays, args=(str(path), child), daemon=True)
+    proc.start()
+    child.close()
+    try:
+        if not parent.poll(READ_TIMEOUT_S):
+            raise MeshError(f"reading took more than {READ_TIMEOUT_S:.0f} s; the file is damaged or too large")
+        try:
+            msg = parent.recv()
+        except EOFError:
+            proc.join(5)
+            raise MeshError(f"the file is damaged: the VTK reader crashed on it (exit {proc.exitcode}); "
+                            "export the mesh again") from None
+    finally:
+        if proc.is_alive():
+            proc.terminate()
+        proc.join(5)
+        parent.close()
+    for m in msg[-1]:
+        log.warning("VTK: %s", redact_paths(m.replace("\n", " "), path))
+    if msg[0] != "ok":
+        raise MeshError(redact_paths(msg[1], path))
+    return msg[1], msg[2]
 
 
 def save_mesh(mesh: TriMesh, path) -> Path:

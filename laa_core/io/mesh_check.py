@@ -520,3 +520,23 @@ def check_mesh(mesh: TriMesh, repair: bool = True, name: str | None = None) -> t
     report.n_boundary_loops = count_boundary_loops(out)
     report.n_components = len(comps) if out is mesh else 1
     return out, report
+
+
+# ----------------------------------------------------------------------------- size budget
+#: Most faces an LAA mesh may have for the elastic engine. The laa preset's last stage runs at the
+#: source's full resolution: past ~10k faces a pair costs minutes and adds no detail at its
+#: kernel width (5 % of the diameter); an LAA clipped from a CT at 1 mm has 2k-6k faces.
+LAA_FACE_BUDGET = 10_000
+
+
+def fit_face_budget(mesh: TriMesh, max_faces: int = LAA_FACE_BUDGET) -> tuple[TriMesh, str | None]:
+    """``(mesh, note)``: ``mesh`` decimated (quadric edge collapse, boundary kept) to at most
+    ``max_faces`` faces, with a sentence saying so; unchanged with ``note`` None when it fits."""
+    if mesh.n_faces <= max_faces:
+        return mesh, None
+    out = decimate(mesh, int(0.95 * max_faces))
+    if out.n_faces > max_faces:
+        raise MeshError(f"the mesh has {mesh.n_faces} faces and could not be reduced to the elastic engine's "
+                        f"budget of {max_faces}; re-mesh it coarser (about 1 mm edges) first")
+    return out, (f"decimated from {mesh.n_faces} to {out.n_faces} faces (the elastic engine's budget is "
+                 f"{max_faces} faces)")

@@ -134,18 +134,53 @@ def _check_complete(path: Path, img: sitk.Image) -> None:
     """
     with path.open("rb") as fh:
         head = fh.read(4096)
-    if head[:2] == b"\x1f\x8b":
-        return  # gzip: a truncated stream fails in the reader
+    need = int(np.prod(img.GetSize())) * img.GetNumberOfComponentsPerPixel() * \
+        np.dtype(sitk.GetArrayViewFromImage(img).dtype).itemsize
+    if head[:2] == b"\x1f\x8b":  # gzip (.nii.gz): SimpleITK zero-fills a truncated stream
+        size = check_gzip_complete(path)
+        if size < need:
+            raise ScanError(f"{path.name} is truncated: it unpacks to {size} bytes but its header describes "
+                            f"{need} bytes of pixels; copy the file again")
+        return
     text = head.decode("latin-1").lower()
     if _suffix(path) in (".nrrd", ".nhdr", ".mhd", ".mha") and (
             "encoding: gzip" in text or "encoding: gz" in text or "compresseddata = true" in text
             or "datafile" in text and _suffix(path) in (".nhdr", ".mhd")):
         return  # compressed or detached data: the reader checks those
-    need = int(np.prod(img.GetSize())) * img.GetNumberOfComponentsPerPixel() * \
-        np.dtype(sitk.GetArrayViewFromImage(img).dtype).itemsize
     if path.stat().st_size < need:
         raise ScanError(f"{path.name} is truncated: it holds {path.stat().st_size} bytes but its header "
                         f"describes {need} bytes of pixels; copy the file again")
+
+
+def check_gzip_complete(path) -> int:
+    """Read a gzip file to its end; returns the unpacked size in bytes.
+
+    Raises ScanError when the stream stops early (a truncated copy) or is corrupt (bad data
+    or checksum). Memory stays small (1 MiB chunks); it costs about one decompression.
+    """
+    import zlib
+
+    path = Path(path)
+    total, fed, members = 0, False, 0
+    d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+    with path.open("rb") as fh:
+        while chunk := fh.read(1 << 20):
+            while chunk:
+                try:
+                    total += len(d.decompress(chunk))
+                except zlib.error as exc:
+                    raise ScanError(f"{path.name} is damaged: its compressed data is corrupt ({exc}); "
+                                    "copy the file again") from None
+                fed = True
+                if not d.eof:
+                    break
+                members += 1  # one gzip member complete; another may follow (or zero padding)
+                chunk = d.unused_data if d.unused_data.startswith(b"\x1f\x8b") else b""
+                d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+                fed = False
+    if fed or members == 0:
+        raise ScanError(f"{path.name} is truncated: its compressed data ends early; copy the file again")
+    return total
 
 
 def _read_header(f):
@@ -166,8 +201,8 @@ def _load_dicom(folder: Path, series_uid: str | None, salt) -> Scan:
     if series_uid is None:
         if len(series) > 1:
             listing = "\n  ".join(str(s) for s in series)
-            raise ScanError(f"{folder} holds {len(series)} DICOM series; choose one with series_uid "
-                            f"(--series UID):\n  {listing}")
+            raise ScanError(f"{folder} holds {len(series)} DICOM series; choose one with --series UID "
+                            f"(series_uid= in Python):\n  {listing}")
         chosen = series[0]
     else:
         match = [s for s in series if s.uid == series_uid]

@@ -34,11 +34,11 @@ def test_create_add_list(tmp_path, capsys):
     capsys.readouterr()
     rc = main(["project", "add", str(root), str(good[0]), str(corrupt), str(lines_only), str(good[1])])
     out, err = capsys.readouterr()
-    assert rc == 1
+    assert rc == 2                              # one exit code for every rejection
     assert "rejected" in err and "broken.ply" in err and "lines.vtk" in err
     assert "added LAA-0001" in out and "added LAA-0002" in out
     assert main(["project", "add", str(root), str(good[0]), "--id", "P-9"]) == 0
-    assert main(["project", "add", str(root), str(good[0]), "--id", "P-9"]) == 1   # duplicate ID
+    assert main(["project", "add", str(root), str(good[0]), "--id", "P-9"]) == 2   # duplicate ID
     assert "already exists" in capsys.readouterr().err
     assert main(["project", "add", str(root), str(good[0]), str(good[1]), "--id", "X"]) == 2  # 1 id, 2 meshes
     capsys.readouterr()
