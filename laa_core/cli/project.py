@@ -131,7 +131,7 @@ def _add(args) -> int:
                 continue
             extra = f" ({'; '.join(notes)})" if notes else ""
             print(f"added {pid}: {path.name}, {mesh.n_verts} vertices, {mesh.n_faces} faces{extra}")
-    if rejected:
+    if rejected and len(args.meshes) > 1:
         print(f"{rejected} of {len(args.meshes)} meshes rejected (the others were added)", file=sys.stderr)
     return 2 if rejected else 0
 
@@ -187,6 +187,8 @@ def _list(args) -> int:
     from laa_core.cohort.store import Project
 
     with Project.open(args.dir) as project:
+        if project.read_only:
+            print(f"note: {args.dir} is read-only: opened read-only (nothing can be changed)", file=sys.stderr)
         patients = project.patients()
         info = project.mesh_sizes("laa")
         if args.json:

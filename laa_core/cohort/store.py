@@ -345,7 +345,8 @@ def damage_message(root: Path, problems: list[str]) -> str:
     """One sentence: the project's database is damaged, what was found, and how to recover."""
     first = problems[0].splitlines()[0][:160] if problems else "unknown damage"
     more = f" (and {len(problems) - 1} more problems)" if len(problems) > 1 else ""
-    return (f"the project database {Path(root) / DB_NAME} is damaged ({first}{more}); nothing was changed "
+    return (f"the project database {Path(root) / DB_NAME} cannot be read: it is damaged ({first}{more}); "
+            "nothing was changed "
             f"and no change will be written. Run 'laa-studio project check {root}' for details, then "
             f"restore {DB_NAME} from a backup ('laa-studio project backup' copies a project)")
 
@@ -430,10 +431,11 @@ class Project:
             n_tables = conn.execute("SELECT COUNT(*) FROM sqlite_master WHERE type = 'table'").fetchone()[0]
             damage = [] if version == 0 and n_tables == 0 else _quick_check(conn)
         except sqlite3.DatabaseError as exc:
-            if conn is not None:
-                conn.close()
-            raise ProjectError(f"{db} cannot be read as a project database ({exc}); nothing was changed. "
-                               f"Restore {DB_NAME} from a backup ('laa-studio project backup' makes one)") from None
+            if conn is None or not allow_damaged:
+                if conn is not None:
+                    conn.close()
+                raise ProjectError(damage_message(root, [str(exc)])) from None
+            version, n_tables, damage = SCHEMA_VERSION, -1, [str(exc)]
         if version == 0 and n_tables == 0 and _array_files(root):
             conn.close()
             raise ProjectError(

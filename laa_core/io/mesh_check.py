@@ -33,6 +33,7 @@ __all__ = [
     "MeshReport", "check_mesh", "boundary_loops", "boundary_edges", "count_boundary_loops",
     "connected_components",
     "largest_component", "signed_volume", "orient_outward", "resample_mesh", "remesh_isotropic", "decimate",
+    "LAA_FACE_BUDGET", "fit_face_budget",
 ]
 
 
@@ -529,9 +530,11 @@ def check_mesh(mesh: TriMesh, repair: bool = True, name: str | None = None) -> t
 LAA_FACE_BUDGET = 10_000
 
 
-def fit_face_budget(mesh: TriMesh, max_faces: int = LAA_FACE_BUDGET) -> tuple[TriMesh, str | None]:
+def fit_face_budget(mesh: TriMesh, max_faces: int | None = None) -> tuple[TriMesh, str | None]:
     """``(mesh, note)``: ``mesh`` decimated (quadric edge collapse, boundary kept) to at most
-    ``max_faces`` faces, with a sentence saying so; unchanged with ``note`` None when it fits."""
+    ``max_faces`` faces (default :data:`LAA_FACE_BUDGET`), with a sentence saying so; unchanged
+    with ``note`` None when it fits."""
+    max_faces = LAA_FACE_BUDGET if max_faces is None else int(max_faces)
     if mesh.n_faces <= max_faces:
         return mesh, None
     out = decimate(mesh, int(0.95 * max_faces))

@@ -1,0 +1,397 @@
+"""One test per bad input of issue 14: each builds its damaged input, then checks the refusal
+(one line, exit 2) and that nothing the user had was lost or changed."""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sqlite3
+
+import numpy as np
+import pytest
+from bad_inputs_kit import (cohort_project, corrupt_binary_vtk, error_lines, file_checksum, good_ply, run,
+                            store_checksum, truncated_binary_ply, truncated_nii_gz)
+from cohort_testkit import cup
+
+from laa_core.cohort import store as store_mod
+from laa_core.cohort.store import DB_NAME, Project, ProjectError, RunLock
+from laa_core.io.mesh import MeshError, load_mesh, save_mesh
+from laa_core.io.scan import ScanError, check_gzip_complete, load_scan
+
+STANDIN = "laa_core.cohort.standin:fake_match"
+
+
+def one_error(rc, err, *words):
+    lines = error_lines(err)
+    assert rc == 2, err
+    assert len(lines) == 1, lines
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+# ----------------------------------------------------------------------------- exports
+def test_export_never_writes_the_projects_own_files(tmp_path, capsys):
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        p.set_measurements("LAA-0001", {"volume_ml": 1.5})
+    before, db_bytes = store_checksum(root), (root / DB_NAME).read_bytes()
+    for target in (root / DB_NAME, root / f"{DB_NAME}-wal", root / "arrays" / "meshes" / "x.json",
+                   root / "arrays"):   # (a folder: the file would go inside it)
+        for force in ([], ["--force"]):
+            rc, _, err = run(capsys, ["export", root, "--id", "LAA-0001", "--what", "measurements", "--out",
+                                      target] + force)
+            one_error(rc, err, "project's own files")
+    assert (root / DB_NAME).read_bytes()[:16] == db_bytes[:16] == b"SQLite format 3\x00"
+    assert store_checksum(root) == before
+
+
+def test_export_refuses_to_overwrite_without_force_and_is_atomic(tmp_path, capsys, monkeypatch):
+    root = cohort_project(tmp_path / "p", n=2)
+    out = tmp_path / "out" / "laa.stl"
+    assert run(capsys, ["export", root, "--id", "LAA-0001", "--what", "laa", "--out", out])[0] == 0
+    first = out.read_bytes()
+    out.write_bytes(b"the user's own file")
+    rc, _, err = run(capsys, ["export", root, "--id", "LAA-0002", "--what", "laa", "--out", out])
+    one_error(rc, err, "exists", "--force")
+    assert out.read_bytes() == b"the user's own file"
+    # a write that fails half-way leaves the old file and no temporary file
+    import laa_core.pipeline as pipeline
+
+    def broken_save(mesh, path):
+        path.write_bytes(b"half a mesh")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(pipeline, "save_mesh", broken_save)
+    rc, _, err = run(capsys, ["export", root, "--id", "LAA-0002", "--what", "laa", "--out", out, "--force"])
+    one_error(rc, err, "No space left")
+    assert out.read_bytes() == b"the user's own file"
+    assert sorted(x.name for x in out.parent.iterdir()) == ["laa.stl"]
+    monkeypatch.undo()
+    assert run(capsys, ["export", root, "--id", "LAA-0001", "--what", "laa", "--out", out, "--force"])[0] == 0
+    assert out.read_bytes() == first
+
+
+def test_export_under_a_file_and_report_into_a_folder_are_one_line(tmp_path, capsys):
+    root = cohort_project(tmp_path / "p", n=2)
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("x")
+    rc, _, err = run(capsys, ["export", root, "--id", "LAA-0001", "--what", "laa", "--out", a_file / "laa.stl"])
+    one_error(rc, err, "is a file")
+    rc, _, err = run(capsys, ["export", root, "--all", "--what", "laa", "--out", a_file])
+    one_error(rc, err, "folder")
+    rc, _, err = run(capsys, ["report", root, "--out", tmp_path])
+    one_error(rc, err, "is a folder")
+    rc, _, err = run(capsys, ["report", root, "--out", root / DB_NAME])
+    one_error(rc, err)
+    assert a_file.read_text() == "x"
+
+
+# ----------------------------------------------------------------------------- scans
+def test_truncated_nii_gz_is_refused(tmp_path, capsys):
+    bad = truncated_nii_gz(tmp_path)
+    with pytest.raises(ScanError, match="truncated"):
+        load_scan(bad)
+    with pytest.raises(ScanError, match="truncated"):
+        check_gzip_complete(bad)
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    rc, _, err = run(capsys, ["import-ct", root, bad, "--id", "CT-1"])
+    one_error(rc, err, "truncated")
+    assert store_checksum(root) == before
+
+
+def test_import_ct_has_series_option(tmp_path, capsys):
+    import SimpleITK as sitk
+
+    from laa_core.io.scan import write_dicom_series
+
+    img = sitk.GetImageFromArray(np.zeros((3, 6, 6), np.int16) - 500)
+    write_dicom_series(img, tmp_path / "dcm" / "a", series_description="A")
+    write_dicom_series(img, tmp_path / "dcm" / "b", series_description="B")
+    rc, _, err = run(capsys, ["import-ct", tmp_path / "p", tmp_path / "dcm", "--id", "CT-1"])
+    one_error(rc, err, "2 DICOM series", "--series UID")
+    rc, _, err = run(capsys, ["import-ct", tmp_path / "p", tmp_path / "dcm", "--id", "CT-1", "--series", "1.2.3"])
+    one_error(rc, err, "series 1.2.3 is not in")
+
+
+# ----------------------------------------------------------------------------- damaged projects
+def test_empty_database_beside_array_files_is_damage_not_a_new_project(tmp_path, capsys):
+    root = cohort_project(tmp_path / "p")
+    files = sorted(p.name for p in (root / "arrays").rglob("*.npz"))
+    assert len(files) == 4
+    for name in ("-wal", "-shm"):
+        (root / f"{DB_NAME}{name}").unlink(missing_ok=True)
+    (root / DB_NAME).write_bytes(b"")
+    with pytest.raises(ProjectError, match="empty .0 bytes. but arrays/ holds 4 files"):
+        Project.open(root)
+    before = file_checksum(root)
+    rc, _, err = run(capsys, ["project", "add", root, good_ply(tmp_path)])
+    one_error(rc, err, "restore")
+    for argv in (["project", "list", root], ["distances", root], ["cluster", root]):
+        one_error(*run(capsys, argv)[::2], "empty")
+    assert file_checksum(root) == before
+    (root / DB_NAME).unlink()     # no database at all: 'project create' does not start over the arrays
+    one_error(*run(capsys, ["project", "create", root])[::2], "lost")
+    assert not (root / DB_NAME).exists()
+    assert sorted(p.name for p in (root / "arrays").rglob("*.npz")) == files   # nothing cleaned up
+
+
+def test_schema_less_database_is_refused_and_orphan_cleanup_refuses_a_lost_database(tmp_path):
+    root = cohort_project(tmp_path / "p")
+    (root / DB_NAME).unlink()
+    for name in ("-wal", "-shm"):
+        (root / f"{DB_NAME}{name}").unlink(missing_ok=True)
+    con = sqlite3.connect(root / DB_NAME)
+    con.execute("CREATE TABLE unrelated (x)")
+    con.execute("DROP TABLE unrelated")
+    con.close()
+    with pytest.raises(ProjectError, match="without the project tables"):
+        Project.open(root)
+    (root / DB_NAME).unlink()
+    # a database that points at no file while arrays/ is full: clean-up deletes nothing
+    with Project.create(tmp_path / "q") as q:
+        pass
+    import shutil
+
+    shutil.copytree(root / "arrays", tmp_path / "q" / "arrays", dirs_exist_ok=True)
+    with Project.open(tmp_path / "q") as q:
+        with pytest.raises(ProjectError, match="lost database"):
+            q.remove_orphan_files(min_age_s=0)
+    assert len(list((tmp_path / "q" / "arrays").rglob("*.npz"))) == 4
+
+
+def _zero_pages(db, start=4096, n=8192):
+    with open(db, "r+b") as fh:
+        fh.seek(start)
+        fh.write(b"\0" * n)
+
+
+def _checkpointed_cohort(root, n=12):
+    """A project with enough rows to span several pages, its WAL folded into the database file."""
+    cohort_project(root, n=n)
+    with Project.open(root) as p:
+        for i in range(200):
+            p.set_setting(f"k{i}", "x" * 200)
+    con = sqlite3.connect(root / DB_NAME)
+    con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    con.execute("PRAGMA journal_mode = DELETE")
+    con.close()
+    return root
+
+
+def test_malformed_database_refuses_reads_and_writes_and_check_reports_it(tmp_path, capsys, monkeypatch):
+    root = _checkpointed_cohort(tmp_path / "p")
+    _zero_pages(root / DB_NAME)
+    before = file_checksum(root)
+    with pytest.raises(ProjectError, match="damaged"):
+        Project.open(root)
+    rc, _, err = run(capsys, ["project", "list", root])
+    one_error(rc, err, "damaged", "project check", "backup")
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", STANDIN)
+    for argv in (["cluster", root], ["distances", root, "--workers", "1"],
+                 ["project", "add", root, good_ply(tmp_path)]):
+        one_error(*run(capsys, argv)[::2], "damaged")
+    assert file_checksum(root) == before          # not one byte written
+    rc, out, err = run(capsys, ["project", "check", root])
+    assert rc == 2 and "problem:" in out and len(error_lines(err)) == 1
+    with Project.open(root, allow_damaged=True) as p:
+        with pytest.raises(ProjectError, match="damaged"):
+            p.set_setting("x", 1)
+    assert file_checksum(root) == before
+
+
+def test_project_check_finds_missing_damaged_and_stale_files(tmp_path, capsys):
+    root = cohort_project(tmp_path / "p")
+    rc, out, _ = run(capsys, ["project", "check", root])
+    assert rc == 0 and "ok (4 patients" in out
+    with Project.open(root) as p:
+        p.save_pair("LAA-0001", "LAA-0002", "K", {"distance": 1.0})
+        files = {r[0]: r[2] for r in p._q("SELECT patient_id, kind, file FROM meshes")}
+        p._conn.execute("UPDATE pairs SET source_sha = 'changed'")   # a result on an older mesh
+    (root / files["LAA-0003"]).unlink()
+    (root / files["LAA-0004"]).write_bytes(b"PK\x03\x04 not a zip")
+    rc, out, err = run(capsys, ["project", "check", root])
+    assert rc == 2, out
+    assert "missing file" in out and "LAA-0003" in out
+    assert "damaged file" in out and "LAA-0004" in out
+    assert "1 stale pair results" in out
+    one_error(rc, err, "3 problems")
+
+
+def test_project_backup_is_a_complete_project(tmp_path, capsys):
+    root = cohort_project(tmp_path / "p")
+    with Project.open(root) as p:
+        p.save_pair("LAA-0001", "LAA-0002", "K", {"distance": 1.5, "path": np.zeros((2, 51, 3)),
+                                                  "faces": cup().faces})
+    dest = tmp_path / "copy"
+    rc, out, _ = run(capsys, ["project", "backup", root, "--out", dest])
+    assert rc == 0 and "5 array files" in out
+    assert store_checksum(dest) == store_checksum(root)
+    with Project.open(dest) as q:
+        assert q.check(deep=True) == [] and q.distance_matrix("K")[2][0, 1] == 1.5
+    one_error(*run(capsys, ["project", "backup", root, "--out", dest])[::2], "exists")
+    one_error(*run(capsys, ["project", "backup", root, "--out", root / "inside"])[::2], "inside")
+
+
+def test_read_only_project_opens_read_only(tmp_path, capsys, monkeypatch):
+    root = cohort_project(tmp_path / "p")
+    before = store_checksum(root)
+    # running as root, chmod cannot make a folder read-only: the probe is what decides
+    monkeypatch.setattr(store_mod, "_writable", lambda r: False)
+    with Project.open(root) as p:
+        assert p.read_only and len(p.patients()) == 4
+        with pytest.raises(ProjectError, match="read-only"):
+            p.add_patient()
+        with pytest.raises(ProjectError, match="read-only"):
+            p.set_mesh("LAA-0001", "laa", cup(radius=3))
+    rc, out, err = run(capsys, ["project", "list", root])
+    assert rc == 0 and "4 patients" in out and "read-only" in err
+    one_error(*run(capsys, ["project", "add", root, good_ply(tmp_path)])[::2], "read-only")
+    one_error(*run(capsys, ["distances", root])[::2], "read-only")
+    assert store_checksum(root) == before
+
+
+# ----------------------------------------------------------------------------- distances
+def test_failed_distance_run_leaves_the_settings(tmp_path, capsys, monkeypatch):
+    root = cohort_project(tmp_path / "p", n=3)
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", STANDIN)
+    assert run(capsys, ["distances", root, "--preset", "test", "--workers", "1"])[0] == 0
+    with Project.open(root) as p:
+        settings, n_ok = p.settings(), len(p.pair_results(status="ok"))
+    assert n_ok == 6
+    before = store_checksum(root)
+    from laa_core.cohort import jobs
+
+    def unreachable(*a, **k):   # as _run_dask says when the scheduler does not answer (after 30 s)
+        raise ProjectError("cannot reach the Dask scheduler at tcp://127.0.0.1:9")
+
+    monkeypatch.setattr(jobs, "_run_dask", unreachable)
+    rc, _, err = run(capsys, ["distances", root, "--preset", "laa", "--scheduler", "tcp://127.0.0.1:9"])
+    one_error(rc, err, "Dask scheduler")
+    assert store_checksum(root) == before
+    with Project.open(root) as p:   # a missing mesh file: refused before any setting changes
+        (root / p._q("SELECT file FROM meshes LIMIT 1")[0][0]).unlink()
+    one_error(*run(capsys, ["distances", root, "--preset", "laa", "--workers", "1"])[::2], "missing or damaged")
+    with Project.open(root) as p:
+        assert p.settings() == settings and len(p.pair_results(status="ok")) == 6
+    assert before != store_checksum(root)   # (only the deleted file differs)
+
+
+def test_cuda_without_a_gpu_is_an_error_before_any_pair(tmp_path, capsys, monkeypatch):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    root = cohort_project(tmp_path / "p", n=3)
+    before = store_checksum(root)
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", STANDIN)
+    rc, _, err = run(capsys, ["distances", root, "--device", "cuda", "--preset", "test"])
+    one_error(rc, err, "no CUDA GPU", "--device cpu")
+    one_error(*run(capsys, ["distances", root, "--device", "tpu"])[::2], "unknown")
+    assert store_checksum(root) == before
+
+
+def test_run_lock_names_its_holder_and_stale_locks_are_taken_over(tmp_path, capsys, monkeypatch):
+    root = cohort_project(tmp_path / "p", n=3)
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", STANDIN)
+    with RunLock(root, "distances"):
+        rc, _, err = run(capsys, ["distances", root, "--preset", "test", "--workers", "1"])
+        one_error(rc, err, "another distances run", f"process {os.getpid()}")
+    with Project.open(root) as p:
+        assert p.pair_results() == []
+    # a lock left by a process that is gone (kill -9) does not block the next run
+    (root / ".distances.lock").write_text(json.dumps({"pid": 2 ** 22 + 7, "host": os.uname().nodename,
+                                                      "started": "then"}))
+    assert run(capsys, ["distances", root, "--preset", "test", "--workers", "1"])[0] == 0
+    assert not (root / ".distances.lock").exists()
+
+
+# ----------------------------------------------------------------------------- meshes
+def test_truncated_and_corrupt_binary_meshes_are_one_line_not_a_crash(tmp_path, capsys):
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    for bad, words in ((truncated_binary_ply(tmp_path), ("truncated or damaged",)),
+                       (corrupt_binary_vtk(tmp_path), ("damaged",))):
+        with pytest.raises(MeshError):
+            load_mesh(bad)
+        rc, _, err = run(capsys, ["project", "add", root, bad])
+        assert rc == 2 and len(error_lines(err)) == 1 and "rejected" in err and words[0] in err
+        one_error(*run(capsys, ["import-atrium", root, bad, "--id", "A-1"])[::2], *words)
+        one_error(*run(capsys, ["distance", bad, good_ply(tmp_path)])[::2], *words)
+    assert store_checksum(root) == before
+
+
+def test_large_mesh_is_decimated_to_the_budget_with_a_message(tmp_path, capsys, monkeypatch):
+    from laa_core.io import mesh_check
+
+    monkeypatch.setattr(mesh_check, "LAA_FACE_BUDGET", 1500)
+    big = save_mesh(cup(n_around=60, n_rings=40), tmp_path / "big.ply")    # 4,740 faces
+    root = tmp_path / "p"
+    assert run(capsys, ["project", "create", root])[0] == 0
+    rc, out, _ = run(capsys, ["project", "add", root, big])
+    assert rc == 0 and "decimated from 4740 to" in out and "budget is 1500 faces" in out
+    with Project.open(root) as p:
+        m = p.get_mesh("LAA-0001")
+    assert 1000 < m.n_faces <= 1500
+    from laa_core.io.mesh_check import boundary_loops
+
+    assert len(boundary_loops(m)) == 1       # still an open LAA, ostium kept
+
+
+# ----------------------------------------------------------------------------- privacy
+def test_library_messages_and_the_store_carry_no_file_names(tmp_path, capsys, caplog):
+    folder = tmp_path / "Doe_Jane_MRN0012345"
+    folder.mkdir()
+    bad = corrupt_binary_vtk(folder)
+    trunc = folder / "Doe_Jane.vtk"
+    data = save_mesh(cup(n_around=30, n_rings=20), tmp_path / "t.vtk").read_bytes()
+    trunc.write_bytes(data[: len(data) // 2])
+    with caplog.at_level(logging.DEBUG):
+        for p in (bad, trunc):
+            with pytest.raises(MeshError) as exc:
+                load_mesh(p)
+            assert "MRN0012345" not in str(exc.value)
+    assert caplog.records and "Doe" not in caplog.text and "MRN" not in caplog.text
+    from laa_core.system import RedactFilter
+
+    rec = logging.LogRecord("vtk", logging.WARNING, __file__, 1, "cannot open %s", (str(trunc),), None)
+    RedactFilter().filter(rec)
+    assert "Doe" not in rec.getMessage() and "<path>" in rec.getMessage()
+    root = tmp_path / "p"
+    run(capsys, ["project", "create", root])
+    good = save_mesh(cup(), folder / "Doe_Jane_laa.ply")
+    assert run(capsys, ["project", "add", root, good])[0] == 0
+    con = sqlite3.connect(root / DB_NAME)
+    dump = "\n".join(con.iterdump())
+    con.close()
+    assert "Doe" not in dump and "MRN" not in dump and "file-" in dump
+    assert not [p for p in root.rglob("*") if "Doe" in p.name]
+
+
+# ----------------------------------------------------------------------------- smaller
+def test_import_atrium_over_an_existing_patient_needs_replace(tmp_path, capsys):
+    root = cohort_project(tmp_path / "p", n=3)
+    with Project.open(root) as p:
+        p.save_pair("LAA-0001", "LAA-0002", "K", {"distance": 1.0})
+        p.save_pair("LAA-0002", "LAA-0001", "K", {"distance": 1.0})
+    before = store_checksum(root)
+    atrium = save_mesh(cup(n_around=20, n_rings=10), tmp_path / "atrium.ply")
+    rc, _, err = run(capsys, ["import-atrium", root, atrium, "--id", "LAA-0001"])
+    one_error(rc, err, "already exists", "--replace", "2 pair distances")
+    assert store_checksum(root) == before
+
+
+def test_place_validates_landmarks(tmp_path, capsys, monkeypatch):
+    root = cohort_project(tmp_path / "p", n=6)
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", STANDIN)
+    assert run(capsys, ["distances", root, "--preset", "test", "--workers", "1"])[0] == 0
+    assert run(capsys, ["cluster", root, "--k", "2", "--runs", "5"])[0] == 0
+    before = store_checksum(root)
+    new = good_ply(tmp_path, radius=9.5)
+    for bad, words in (("0", ("too few", "at least 3")), ("-5", ("too few",)), ("2", ("too few",)),
+                       ("auto", ("'all'",)), ("many", ("'all'",))):
+        one_error(*run(capsys, ["place", root, new, "--landmarks", bad])[::2], *words)
+    rc, out, _ = run(capsys, ["place", root, new, "--landmarks", "3"])
+    assert rc == 0 and "matched against 3 members" in out
+    assert run(capsys, ["place", root, new, "--landmarks", "all"])[0] == 0
+    assert store_checksum(root) == before       # placing never changes the cohort
