@@ -22,6 +22,7 @@ LAA mesh deletes every pair result that involves that patient (all keys), with i
 """
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import os
@@ -36,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from laa_core.elastic.presets import preset_key
 from laa_core.io.files import atomic_write as _atomic_write
 from laa_core.io.mesh import TriMesh
 
@@ -147,6 +149,15 @@ CREATE TABLE clusterings (
 
 MIGRATIONS = [_V1, _V2]
 SCHEMA_VERSION = len(MIGRATIONS)
+
+# --------------------------------------------------------------------------------------------
+# Feature schemas: a module that owns tables of its own (one feature, e.g. clinical covariates)
+# defines ``SCHEMA_NAME`` and ``SCHEMA_MIGRATIONS`` (script i takes its tables from version i to
+# i + 1) and is listed here. Its version is kept in the table ``feature_schemas``, apart from
+# user_version above, so a feature's tables evolve without renumbering the main schema. An
+# older LAA Studio ignores tables it does not know.
+# --------------------------------------------------------------------------------------------
+FEATURE_SCHEMAS = ("laa_core.cohort.covariates",)
 
 
 def _now() -> str:
@@ -459,10 +470,13 @@ class Project:
                 conn.execute("PRAGMA journal_mode = WAL")
                 conn.execute("PRAGMA synchronous = NORMAL")
                 conn.execute("PRAGMA foreign_keys = ON")
+                project._migrate(version)
             except sqlite3.DatabaseError as exc:
                 conn.close()
                 raise project._db_error(exc) from None
-            project._migrate(version)
+            except BaseException:
+                conn.close()
+                raise
             (root / ARRAYS).mkdir(exist_ok=True)
         return project
 
@@ -475,6 +489,32 @@ class Project:
                 for stmt in statements:
                     c.execute(stmt)
                 c.execute(f"PRAGMA user_version = {target + 1}")
+        for module in FEATURE_SCHEMAS:
+            self._migrate_feature(importlib.import_module(module))
+
+    def _migrate_feature(self, mod) -> None:
+        """Bring the tables of one feature module (see FEATURE_SCHEMAS) to its latest version."""
+        name, scripts = mod.SCHEMA_NAME, mod.SCHEMA_MIGRATIONS
+
+        def stored(c) -> int:
+            if not c.execute("SELECT 1 FROM sqlite_master WHERE name = 'feature_schemas'").fetchone():
+                return 0
+            row = c.execute("SELECT version FROM feature_schemas WHERE name = ?", (name,)).fetchone()
+            return row[0] if row else 0
+
+        if stored(self._conn) == len(scripts):  # up to date: no write lock taken on open
+            return
+        with self._tx() as c:  # read again inside the write lock: two openers never both migrate
+            c.execute("CREATE TABLE IF NOT EXISTS feature_schemas (name TEXT PRIMARY KEY, version INTEGER NOT NULL)")
+            version = stored(c)
+            if version > len(scripts):
+                raise ProjectError(f"{self.root} was written by a newer LAA Studio ({name} tables v{version}, "
+                                   f"this one knows v{len(scripts)}); update LAA Studio to open it")
+            for script in scripts[version:]:
+                for stmt in (s.strip() for s in script.split(";")):
+                    if stmt:
+                        c.execute(stmt)
+            c.execute("INSERT OR REPLACE INTO feature_schemas (name, version) VALUES (?, ?)", (name, len(scripts)))
 
     @property
     def schema_version(self) -> int:
@@ -835,23 +875,27 @@ class Project:
 
     # ---------------------------------------------------------------- pair results
     def current_key(self) -> str | None:
-        """The parameter key of the project's preset (setting ``preset``, default ``laa``).
+        """The parameter key whose distances are current: the one rule the GUI, CLI and reports use.
 
-        If the last distance run recorded the key it used for this same ``preset`` setting
-        (setting ``distance_key``), that key is returned: a later change of the engine's key
-        function or preset schema then does not orphan the stored results. None when the
-        elastic engine is not available.
+        The key the last distance run recorded for the project's ``preset`` setting (setting
+        ``distance_key``; a later change of the engine's key function or preset schema then does
+        not orphan the stored results), else the preset's own key (:func:`preset_key`; preset
+        default ``laa``). When that key has no stored results but another key has, the key with
+        the most results. None for an unknown preset without any results.
         """
         preset = self.get_setting("preset", "laa")
         used = self.get_setting("distance_key")
         if isinstance(used, dict) and used.get("preset") == preset and used.get("key"):
-            return used["key"]
-        try:
-            from laa_core.cohort.jobs import resolve_key
-
-            return resolve_key(preset)
-        except Exception:  # noqa: BLE001 - an unknown preset or no engine: no current key
-            return None
+            key = used["key"]
+        else:
+            try:
+                key = preset_key(preset)
+            except (ValueError, TypeError):  # a preset this version does not know
+                key = None
+        counts = self.pair_keys()
+        if counts and not counts.get(key):
+            return max(counts, key=counts.get)
+        return key
 
     def laa_ids(self) -> list[str]:
         """IDs of the patients that have an LAA mesh (order of addition)."""
@@ -985,6 +1029,27 @@ class Project:
             keep = (i >= 0) & (j >= 0)
             D[i[keep], j[keep]] = np.asarray(dist, dtype=float)[keep]
         return ids, (D + D.T) / 2.0, D
+
+    def complete_matrix(self, key: str | None = None):
+        """``(key, ids, D_sym)`` of the largest set of LAA patients whose distances are complete.
+
+        ``key`` None: :meth:`current_key`. The patient with the most missing or failed pairs is
+        left out, one at a time, until no pair of the rest is missing (the patients left out are
+        the LAA patients not in ``ids``). Raises ProjectError when there is no current key.
+        """
+        key = key or self.current_key()
+        if key is None:
+            raise ProjectError("no distances have been computed in this project yet: "
+                               "compute the pairwise distances first (Jobs > Compute pairwise distances, "
+                               "or 'laa-studio distances').")
+        ids, D, _ = self.distance_matrix(key)
+        keep = list(range(len(ids)))
+        while keep:
+            bad = (~np.isfinite(D[np.ix_(keep, keep)])).sum(axis=1)
+            if bad.max() == 0:
+                break
+            keep.pop(int(np.argmax(bad)))
+        return key, [ids[j] for j in keep], D[np.ix_(keep, keep)]
 
     def load_path(self, src: str, tgt: str, key: str | None = None):
         """``(path (T+1, n, 3) float32 mm, faces (f, 3) int)`` of the src -> tgt geodesic, or None.
