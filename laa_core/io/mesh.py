@@ -188,6 +188,9 @@ def _vtk_read_arrays(path: str, conn) -> None:
     ``("error", message, messages)`` through ``conn``."""
     messages = []
     try:
+        import faulthandler
+
+        faulthandler.disable()  # a crash here is expected on damaged files: no stack dump on stderr
         from vtkmodules.vtkCommonCore import vtkLogger
 
         vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
