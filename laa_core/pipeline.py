@@ -216,7 +216,7 @@ def export(project, pid: str, what: str, out, force: bool = False) -> Path:
     not be one of the project's own files (database, arrays/), and an existing file is
     replaced only with ``force``. Returns the written path.
     """
-    from laa_core.cohort.store import ARRAYS, DB_NAME
+    from laa_core.cohort.store import protected_paths
     from laa_core.io.files import atomic_write, check_output
 
     if what not in EXPORT_WHAT:
@@ -226,10 +226,7 @@ def export(project, pid: str, what: str, out, force: bool = False) -> Path:
     if out.is_dir() or (not out.suffix and not out.exists()):
         out = out / f"{pid}_{what}{default_suffix}"
     with _project(project) as p:
-        root = p.root
-        protected = [root / DB_NAME, root / f"{DB_NAME}-wal", root / f"{DB_NAME}-shm",
-                     root / f"{DB_NAME}-journal", root / ARRAYS]
-        check_output(out, force=force, protected=protected)
+        check_output(out, force=force, protected=protected_paths(p.root))
         if pid not in p.patient_ids():
             raise PipelineError(f"no patient {pid!r} in the project")
         if what in ("laa", "atrium"):

@@ -166,6 +166,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self.setWindowTitle("LAA Studio")
         else:
             suffix = " (demo)" if self.demo else ""
+            if getattr(self.project, "read_only", False):
+                suffix += " (read-only)"
             self.setWindowTitle(f"LAA Studio — {self.project_dir.name}{suffix}")
 
     # ---- messages ---------------------------------------------------------------------------
@@ -293,8 +295,9 @@ class MainWindow(QtWidgets.QMainWindow):
                 panel.hold_refresh(False)
         self.tabs.currentWidget().refresh_if_dirty()
         self.project_changed.emit(project)
+        ro = " read-only: the folder cannot be written, nothing can be changed" if project.read_only else ""
         self.status(f"Opened {self.project_dir} ({len(self.patient_ids())} patients) "
-                    f"in {time.perf_counter() - t0:.1f} s")
+                    f"in {time.perf_counter() - t0:.1f} s{';' if ro else ''}{ro}")
         QtCore.QTimer.singleShot(0, self.offer_resume)
         return True
 
@@ -390,7 +393,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # ---- session ----------------------------------------------------------------------------
     def save_session(self):
-        if self.project is None or self._restoring:
+        if self.project is None or self._restoring or getattr(self.project, "read_only", False):
             return
         state = {"patient": self.patient_id, "tab": self.current_tab(),
                  "panels": {k: p.session_state() for k, p in self.panels.items()}}
@@ -489,10 +492,13 @@ class MainWindow(QtWidgets.QMainWindow):
         if not self._require_project("Import mesh"):
             return None
         from laa_core.io.mesh import load_mesh
-        from laa_core.io.mesh_check import check_mesh
+        from laa_core.io.mesh_check import check_mesh, fit_face_budget
 
         try:
             mesh, report = check_mesh(load_mesh(path), repair=True)
+            mesh, note = fit_face_budget(mesh)
+            if note:
+                report.repairs.append(note)
             if kind is None:
                 kind = "laa" if report.n_boundary_loops == 1 else "atrium"
             if kind not in ("laa", "atrium"):
@@ -557,9 +563,14 @@ class MainWindow(QtWidgets.QMainWindow):
             return False
         from laa_core.report import build_patient_report
 
-        with self.busy_and_report("Export report") as outcome:
-            build_patient_report(self.project, self.patient_id, Path(path),
-                                 placement=core_api.placement_of(self.project, self.patient_id))
+        from laa_core.cohort.store import protected_paths
+        from laa_core.io.files import export_file
+
+        placement = core_api.placement_of(self.project, self.patient_id)
+        with self.busy_and_report("Export report") as outcome:  # the dialog asked before replacing a file
+            export_file(Path(path), lambda tmp: build_patient_report(self.project, self.patient_id, tmp,
+                                                                     placement=placement),
+                        force=True, protected=protected_paths(self.project_dir))
         if outcome.ok:
             self.status(f"Report written to {path}")
         return outcome.ok
@@ -579,8 +590,12 @@ class MainWindow(QtWidgets.QMainWindow):
 
         if covariates is None:
             covariates = ask_include_covariates(self)
+        from laa_core.cohort.store import protected_paths
+        from laa_core.io.files import export_file
+
         with self.busy_and_report("Export cohort report") as outcome:
-            build_cohort_report(self.project, Path(path), covariates=covariates)
+            export_file(Path(path), lambda tmp: build_cohort_report(self.project, tmp, covariates=covariates),
+                        force=True, protected=protected_paths(self.project_dir))
         if outcome.ok:
             self.status(f"Cohort report written to {path}")
         return outcome.ok

@@ -63,15 +63,13 @@ def _open(dir_):
 def _out_ok(dir_, out, force: bool, suffix: str | None = None) -> Path:
     """Check an output file of these commands before any work: not the project's own files, not a
     folder, not over an existing file without ``--force``."""
-    from laa_core.cohort.store import ARRAYS, DB_NAME
+    from laa_core.cohort.store import protected_paths
     from laa_core.io.files import check_output
 
     out = Path(out)
     if suffix and out.suffix.lower() != suffix and not out.is_dir():
         raise ValueError(f"{out.name}: the output is written as {suffix}; give a {suffix} file name")
-    root = Path(dir_)
-    return check_output(out, force=force, protected=[root / DB_NAME, root / f"{DB_NAME}-wal",
-                                                       root / f"{DB_NAME}-shm", root / ARRAYS])
+    return check_output(out, force=force, protected=protected_paths(dir_))
 
 
 def _write_json(out: Path, data: dict) -> None:

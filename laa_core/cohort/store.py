@@ -352,6 +352,13 @@ class RunLock:
         self.release()
 
 
+def protected_paths(root) -> list[Path]:
+    """The project's own files, which no export may write into or over: the database (with
+    SQLite's side files) and the ``arrays/`` folder."""
+    root = Path(root)
+    return [root / DB_NAME] + [root / f"{DB_NAME}{s}" for s in ("-wal", "-shm", "-journal")] + [root / ARRAYS]
+
+
 def damage_message(root: Path, problems: list[str]) -> str:
     """One sentence: the project's database is damaged, what was found, and how to recover."""
     first = problems[0].splitlines()[0][:160] if problems else "unknown damage"

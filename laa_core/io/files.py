@@ -87,3 +87,10 @@ def check_output(path, force: bool = False, protected=()) -> Path:
     if path.exists() and not force:
         raise OutputError(f"{path} exists; pass --force to replace it (or choose another name)")
     return path
+
+
+def export_file(path, write, force: bool = False, protected=()) -> Path:
+    """Write an export safely: :func:`check_output` (``force``, ``protected``), then
+    :func:`atomic_write` with ``write(tmp_path)``. Returns the path written."""
+    path = check_output(path, force=force, protected=protected)
+    return atomic_write(path, write)

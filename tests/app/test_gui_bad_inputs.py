@@ -1,0 +1,84 @@
+"""The bad inputs of issue 14 as a file dialog delivers them to the main window: each import,
+open and export refuses with one readable message, the window stays up, the store is unchanged."""
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
+from bad_inputs_kit import bad_input_files, file_checksum, store_checksum  # noqa: E402
+
+from laa_core.cohort.store import DB_NAME  # noqa: E402
+
+
+def _message(win) -> str:
+    text = win.last_error or ""
+    assert text and "Traceback" not in text
+    return text
+
+
+def test_bad_files_from_the_import_dialogs(make_window, cohort_dir, tmp_path, artifacts):
+    bad = bad_input_files(tmp_path / "bad")
+    win = make_window(project=cohort_dir)
+    n = len(win.patient_ids())
+    before = store_checksum(cohort_dir)
+    for case, path in bad.items():
+        win.last_error = None
+        if case == "truncated nii.gz":
+            assert win.import_ct(path) is None, case
+            assert "truncated" in _message(win)
+            continue
+        for kind in ("laa", "atrium"):
+            win.last_error = None
+            assert win.import_mesh(path, kind) is None, case
+            text = _message(win)
+            assert path.name in text or "NaN" in text or "exist" in text or "folder" in text, (case, text)
+    assert len(win.patient_ids()) == n
+    assert store_checksum(cohort_dir) == before
+    assert win.isVisible()
+    win.last_error = None
+    assert win.import_mesh(bad["corrupt binary vtk"], "laa") is None   # the message box a user sees
+    from PySide6 import QtWidgets
+
+    QtWidgets.QApplication.processEvents()
+    assert win.error_box is not None and "crashed" in win.error_box.text()
+    win.error_box.grab().save(str(artifacts / "gui_bad_mesh_error.png"))
+
+
+def test_damaged_and_read_only_projects_from_the_open_dialog(make_window, cohort_dir, tmp_path, monkeypatch):
+    from laa_core.cohort import store as store_mod
+
+    damaged = tmp_path / "damaged"
+    shutil.copytree(cohort_dir, damaged)
+    for side in ("-wal", "-shm"):
+        (damaged / f"{DB_NAME}{side}").unlink(missing_ok=True)
+    (damaged / DB_NAME).write_bytes(b"")
+    before = file_checksum(damaged)
+    win = make_window()
+    assert not win.open_project(damaged)
+    assert "restore" in _message(win) and win.project is None
+    assert file_checksum(damaged) == before
+    monkeypatch.setattr(store_mod, "_writable", lambda root: False)
+    ro_before = store_checksum(cohort_dir)
+    assert win.open_project(cohort_dir)
+    assert "read-only" in win.windowTitle() and win.project.read_only
+    win.close_project()
+    assert store_checksum(cohort_dir) == ro_before
+
+
+def test_report_export_never_overwrites_the_project(make_window, cohort_dir, tmp_path):
+    win = make_window(project=cohort_dir)
+    win.select_patient(win.patient_ids()[0])
+    before, db = store_checksum(cohort_dir), (cohort_dir / DB_NAME).read_bytes()[:100]
+    for target in (cohort_dir / DB_NAME, cohort_dir / "arrays" / "r.pdf"):
+        win.last_error = None
+        assert not win.export_report(target)
+        assert "project's own files" in _message(win)
+        assert not win.export_cohort_report(target, covariates=False)
+    assert (cohort_dir / DB_NAME).read_bytes()[:100] == db and store_checksum(cohort_dir) == before
+    out = tmp_path / "r.pdf"
+    assert win.export_report(out) and out.read_bytes().startswith(b"%PDF")
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp-")]
