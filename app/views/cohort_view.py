@@ -15,13 +15,13 @@ import logging
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
-from app import core_api
+from app.core_api import PLACED_KEY, user_message
 from app.views import cohort_plots as plots
+from app.views.covariates_panel import CovariateTools
 from app.views.panel import Panel
 from app.views.viewer3d import NEW_COLOUR, cluster_colour
 
 LOG = logging.getLogger("laa_studio.cohort")
-PLACED_KEY = "gui.placements"
 
 
 def mds_layout(result: dict, sizes: dict) -> tuple[dict, float]:
@@ -42,6 +42,8 @@ def mds_layout(result: dict, sizes: dict) -> tuple[dict, float]:
 
 class CohortPanel(Panel):
     title = "Cohort"
+    shows = frozenset({"laa", "distances"})
+    per_patient = False
 
     def __init__(self, window, parent=None):
         super().__init__(window, parent)
@@ -90,6 +92,9 @@ class CohortPanel(Panel):
         for w in (self.auto_k, self.k_spin, self.m_spin, QtWidgets.QLabel("Method:"), self.method_box,
                   self.save_button, self.dist_button, self.place_button):
             bar.addWidget(w)
+        self.covariates = CovariateTools(self)   # "Colour by" box and the Covariates page
+        self.covariates.colour_changed.connect(self._recolour)
+        bar.addWidget(self.covariates.colour_box)
         bar.addStretch(1)
         bar.addWidget(self.info)
         lay.addLayout(bar)
@@ -119,6 +124,7 @@ class CohortPanel(Panel):
         self.table.verticalHeader().hide()
         self.table.setEditTriggers(QtWidgets.QAbstractItemView.NoEditTriggers)
         self.plot_tabs.addTab(self.table, "Quality")
+        self.plot_tabs.addTab(self.covariates.page, "Covariates")
         self._stale: set = set()
         self.plot_tabs.currentChanged.connect(lambda _i: self._draw_current_plot())
         split.addWidget(self.plot_tabs)
@@ -150,14 +156,14 @@ class CohortPanel(Panel):
             self._clear_plots()
             return
         try:
-            self.key, self.ids, self.D = core_api.cohort_matrix(self.project)
+            self.key, self.ids, self.D = self.project.complete_matrix()
             if len(self.ids) < 3:
                 raise ValueError(f"only {len(self.ids)} patients have all their distances; "
                                  "the cohort map needs at least 3 (Jobs > Compute pairwise "
                                  "distances).")
         except Exception as exc:
             self.result = None
-            self.viewer.show_message(core_api.user_message(exc))
+            self.viewer.show_message(user_message(exc))
             self._clear_plots()
             self.info.setText("")
             return
@@ -225,7 +231,7 @@ class CohortPanel(Panel):
         if self.result is not None:
             self.result["method"] = self.method
             self._recolour()
-            self._stale = {"MDS map", "Elbow", "Dendrogram", "Heat maps", "Quality"}
+            self._stale = {"MDS map", "Elbow", "Dendrogram", "Heat maps", "Quality", "Covariates"}
             self._draw_current_plot()
             self._update_info()
             self.window_.save_session()
@@ -234,22 +240,20 @@ class CohortPanel(Panel):
         """Re-run ``analyse`` with the K of the controls (fast: MDS + K-means on n points)."""
         if self.D is None or not self.ids:
             return
+        from laa_core import analysis
+
         k = "auto" if self.auto_k.isChecked() else int(self.k_spin.value())
-        QtWidgets.QApplication.setOverrideCursor(QtCore.Qt.WaitCursor)
-        try:
+        with self.busy_and_report("Clustering") as outcome:
             if k != "auto" and k > len(self.ids) - 1:
                 raise ValueError(f"K = {k} is too large for {len(self.ids)} patients.")
             self.k_spin.setMaximum(max(2, len(self.ids) - 1))
-            result = core_api.analyse(self.D, self.ids, k=k, m=int(self.m_spin.value()))
+            result = analysis.analyse(self.D, self.ids, k=k, m=int(self.m_spin.value()))
             result["key"] = self.key
             result["method"] = self.method
-        except Exception as exc:
-            self.window_.show_error("Clustering", exc)
+        if not outcome.ok:
             if self.result is None:
-                self.viewer.show_message(core_api.user_message(exc))
+                self.viewer.show_message(user_message(outcome.error))
             return
-        finally:
-            QtWidgets.QApplication.restoreOverrideCursor()
         self.result = result
         if self.auto_k.isChecked():
             self.k_spin.blockSignals(True)
@@ -281,7 +285,7 @@ class CohortPanel(Panel):
     def _draw_all(self):
         """Redraw the 3-D map and the visible plot; the other plots when their tab is shown."""
         self._draw_3d()
-        self._stale = {"MDS map", "Elbow", "Dendrogram", "Heat maps", "Quality"}
+        self._stale = {"MDS map", "Elbow", "Dendrogram", "Heat maps", "Quality", "Covariates"}
         self._draw_current_plot()
         self._update_info()
 
@@ -307,6 +311,8 @@ class CohortPanel(Panel):
             for r, row in enumerate(rows):
                 for c, text in enumerate(row):
                     self.table.setItem(r, c, QtWidgets.QTableWidgetItem(text))
+        elif name == "Covariates":
+            self.covariates.draw(self.project, self.labels())
 
     def _update_info(self):
         counts = np.bincount(list(self.labels().values()))[1:]
@@ -318,9 +324,11 @@ class CohortPanel(Panel):
         labels = self.labels()
         import matplotlib.colors as mc
 
+        colours = self.covariates.colours(self.project, {p: cluster_colour(c - 1) for p, c in labels.items()})
         for pid, actor in self.actors.items():
             if pid in labels:
-                actor.GetProperty().SetColor(mc.to_rgb(cluster_colour(labels[pid] - 1)))
+                actor.GetProperty().SetColor(mc.to_rgb(colours[pid]))
+        self.covariates.draw_legend(self.viewer)
         self.viewer.render()
 
     def _draw_scatter(self):
@@ -338,13 +346,14 @@ class CohortPanel(Panel):
         pos, scale = mds_layout(self.result, sizes)
         self.positions = pos
         labels = self.labels()
+        colours = self.covariates.colours(self.project, {p: cluster_colour(c - 1) for p, c in labels.items()})
         for pid, m in self.meshes.items():
             if pid not in pos:
                 continue
             pd = m.to_pyvista()
             pd.points = pd.points - pd.points.mean(axis=0) + np.asarray(pos[pid])
-            self.actors[pid] = v.add_mesh(pd, key=pid, color=cluster_colour(labels[pid] - 1),
-                                          specular=0.3)
+            self.actors[pid] = v.add_mesh(pd, key=pid, color=colours[pid], specular=0.3)
+        self.covariates.draw_legend(v)
         for pid, pl in self.placed.items():
             m = self.project.get_mesh(pid, "laa") if self.project else None
             if m is None or "position" not in pl:
@@ -405,13 +414,11 @@ class CohortPanel(Panel):
         project_dir = str(self.window_.project_dir)
 
         def work(progress, cancel):
-            Project = core_api.project_class()
-            pr = Project.open(project_dir)
-            try:
-                mesh = pr.get_mesh(pid, "laa")
-                return core_api.place(pr, mesh, progress=progress, cancel=cancel)
-            finally:
-                pr.close()
+            from laa_core import analysis
+            from laa_core.cohort.store import Project
+
+            with Project.open(project_dir) as pr:
+                return analysis.place(pr, pr.get_mesh(pid, "laa"), progress=progress, cancel=cancel)
 
         from app.workers import ThreadJob
 

@@ -5,6 +5,7 @@ import html
 
 from PySide6 import QtCore, QtWidgets
 
+from app.views.covariates_panel import CovariateEditor
 from app.views.panel import Panel
 
 STEPS = (("scan", "CT scan imported", "File > Import CT…"),
@@ -32,6 +33,7 @@ def format_measurements(m: dict | None) -> list[tuple[str, str]]:
 
 class PatientPanel(Panel):
     title = "Patient"
+    shows = frozenset({"scan", "mask", "atrium", "laa", "distances"})
 
     def __init__(self, window, parent=None):
         super().__init__(window, parent)
@@ -45,9 +47,12 @@ class PatientPanel(Panel):
         scroll = QtWidgets.QScrollArea()
         scroll.setWidgetResizable(True)
         scroll.setWidget(self.text)
-        lay.addWidget(scroll)
+        lay.addWidget(scroll, 1)
+        self.editor = CovariateEditor(window)   # the patient's clinical fields
+        lay.addWidget(self.editor)
 
     def refresh(self):
+        self.editor.load(self.project, self.patient_id)
         if self.project is None:
             self.text.setText("<h2>No project open</h2><p>Use File &gt; Open project…, "
                               "File &gt; New project…, or start with <code>--demo</code>.</p>")
