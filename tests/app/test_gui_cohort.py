@@ -161,7 +161,7 @@ def test_new_patient_placed_is_marked_new(make_window, cohort_dir, artifacts, qt
 
 def test_mds_dimension_box_reclusters_and_the_demo_finds_four(make_window, cohort_dir, artifacts, qtbot):
     """The "MDS m" box re-runs the analysis in that dimension; the map keeps two axes. On the
-    shipped demo (4 families of 5) the elbow in 3-D finds the four families."""
+    shipped demo (4 families of 5) the default K rule (the knee) finds the four families in both."""
     win = make_window(project=cohort_dir)
     win.show_tab("Cohort")
     panel = win.panels["Cohort"]
@@ -182,7 +182,7 @@ def test_mds_dimension_box_reclusters_and_the_demo_finds_four(make_window, cohor
     if len(panel.ids) == 20 and None not in fams.values():           # the shipped demo
         from sklearn.metrics import adjusted_rand_score
 
-        assert panel.result["k"] == 4 and panel.result["k_method"] == "elbow"
+        assert panel.result["k"] == 4 and panel.result["k_method"] == "knee"
         labels = panel.labels()
         assert adjusted_rand_score([fams[i] for i in panel.ids], [labels[i] for i in panel.ids]) >= 0.9
     assert win.panels["Cohort"].session_state()["m"] == 3
