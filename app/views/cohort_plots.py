@@ -22,8 +22,13 @@ def labels_for(result: dict, method: str) -> dict:
     return {k: int(v) for k, v in result["labels"].items()}
 
 
-def draw_scatter(fig, result: dict, method: str, selected=None, placed: dict | None = None):
-    """MDS map: one dot per patient in its cluster colour, labelled; new patients as stars."""
+def draw_scatter(fig, result: dict, method: str, selected=None, placed: dict | None = None,
+                 colours: dict | None = None, legend=()):
+    """MDS map: one dot per patient in its cluster colour, labelled; new patients as stars.
+
+    ``colours`` ``{id: colour}`` and ``legend`` ``[(text, colour)]``: colour by something else
+    (a clinical covariate) instead of the cluster.
+    """
     fig.clear()
     ax = fig.add_subplot(111)
     labels = labels_for(result, method)
@@ -31,7 +36,12 @@ def draw_scatter(fig, result: dict, method: str, selected=None, placed: dict | N
     X = np.array([result["mds"][i] for i in ids])
     if X.shape[1] < 2:
         X = np.column_stack([X[:, 0], np.zeros(len(X))])
-    for c in sorted(set(labels.values())):
+    if colours:
+        ax.scatter(X[:, 0], X[:, 1], s=46, color=[colours.get(i, "#cfcfcf") for i in ids],
+                   edgecolors="white", linewidths=0.8, zorder=3)
+        for text, colour in legend:
+            ax.scatter([], [], s=46, color=colour, label=text)
+    for c in sorted(set(labels.values())) if not colours else ():
         idx = [j for j, i in enumerate(ids) if labels[i] == c]
         ax.scatter(X[idx, 0], X[idx, 1], s=46, color=cluster_colour(c - 1), label=f"cluster {c}",
                    edgecolors="white", linewidths=0.8, zorder=3)

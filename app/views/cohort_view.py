@@ -330,11 +330,14 @@ class CohortPanel(Panel):
                 actor.GetProperty().SetColor(mc.to_rgb(colours[pid]))
         self.covariates.draw_legend(self.viewer)
         self.viewer.render()
+        self._stale.add("MDS map")
+        self._draw_current_plot()
 
     def _draw_scatter(self):
         if self.result is not None:
             plots.draw_scatter(self.figs["MDS map"], self.result, self.method,
-                               selected=self.patient_id, placed=self.placed)
+                               selected=self.patient_id, placed=self.placed,
+                               colours=self.covariates.map_colours, legend=self.covariates.legend)
 
     def _draw_3d(self):
         v = self.viewer

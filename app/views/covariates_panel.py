@@ -169,7 +169,8 @@ class CovariateTools(QtCore.QObject):
         self.colour_box.currentIndexChanged.connect(lambda _i: self.colour_changed.emit())
         self.page = self._build_page()
         self.stats: dict | None = None
-        self.legend: list = []
+        self.legend: list = []              # [(text, colour)] of the covariate colouring, [] by cluster
+        self.map_colours: dict | None = None  # {pid: colour} of the covariate colouring, None by cluster
         self._stale = False
         panel.window_.patient_changed.connect(self._on_changed)
 
@@ -194,8 +195,8 @@ class CovariateTools(QtCore.QObject):
     def colours(self, project, cluster_colours: dict) -> dict:
         """``{pid: colour}`` for the map: ``cluster_colours`` unless a field is chosen."""
         name = self.field_name()
+        self.legend, self.map_colours = [], None
         if project is None or name is None:
-            self.legend = []
             return dict(cluster_colours)
         try:
             field = cov.get_field(project, name)
@@ -204,6 +205,7 @@ class CovariateTools(QtCore.QObject):
             return dict(cluster_colours)
         table = cov.table(project, list(cluster_colours))
         colours, self.legend = value_colours(field, {pid: table[pid].get(name) for pid in cluster_colours})
+        self.map_colours = colours
         return colours
 
     def draw_legend(self, viewer):

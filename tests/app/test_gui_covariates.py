@@ -80,6 +80,12 @@ def test_covariates_page_and_colour_by(make_window, cohort_dir, artifacts, qtbot
     for pid, colour in expect.items():
         assert tuple(panel.actors[pid].GetProperty().GetColor()) == pytest.approx(tuple(rgb(colour)), abs=1e-3)
     panel.plot_tabs.setCurrentIndex(0)
+    ax = panel.figs["MDS map"].axes[0]                      # the 2-D map is coloured the same way
+    assert {t.get_text() for t in ax.get_legend().get_texts()} == {"yes", "no", "not recorded"}
+    dots = ax.collections[0]
+    order = list(panel.result["mds"])
+    for j, pid in enumerate(order):
+        assert tuple(dots.get_facecolors()[j][:3]) == pytest.approx(tuple(rgb(expect[pid])), abs=1e-3)
     img = assert_view_renders(panel.viewer, "cohort map by stroke", {
         pid: (panel.actors[pid], colour) for pid, colour in expect.items() if colour != "#cfcfcf"})
     assert hue_fraction(img, "#d62728") > 0.002 and hue_fraction(img, "#6baed6") > 0.002
@@ -88,6 +94,9 @@ def test_covariates_page_and_colour_by(make_window, cohort_dir, artifacts, qtbot
     assert tuple(panel.actors[ids[1]].GetProperty().GetColor()) != tuple(panel.actors[ids[-1]].GetProperty().GetColor())
     tools.colour_box.select(None)                            # back to the clusters
     from app.views.viewer3d import cluster_colour
+
+    legend = {t.get_text() for t in panel.figs["MDS map"].axes[0].get_legend().get_texts()}
+    assert legend == {f"cluster {c}" for c in set(labels.values())}
 
     assert tuple(panel.actors[ids[0]].GetProperty().GetColor()) == pytest.approx(
         tuple(rgb(cluster_colour(labels[ids[0]] - 1))), abs=1e-3)
