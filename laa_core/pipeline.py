@@ -226,7 +226,7 @@ def export(project, pid: str, what: str, out, force: bool = False) -> Path:
     if out.is_dir() or (not out.suffix and not out.exists()):
         out = out / f"{pid}_{what}{default_suffix}"
     with _project(project) as p:
-        check_output(out, force=force, protected=protected_paths(p.root))
+        check_output(out, force=force, protected=protected_paths(p.root, out=out))
         if pid not in p.patient_ids():
             raise PipelineError(f"no patient {pid!r} in the project")
         if what in ("laa", "atrium"):

@@ -69,7 +69,7 @@ def _out_ok(dir_, out, force: bool, suffix: str | None = None) -> Path:
     out = Path(out)
     if suffix and out.suffix.lower() != suffix and not out.is_dir():
         raise ValueError(f"{out.name}: the output is written as {suffix}; give a {suffix} file name")
-    return check_output(out, force=force, protected=protected_paths(dir_))
+    return check_output(out, force=force, protected=protected_paths(dir_, out=out))
 
 
 def _write_json(out: Path, data: dict) -> None:

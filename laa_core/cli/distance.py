@@ -38,8 +38,10 @@ def run(args) -> int:
     check_device(args.device)
     out = None
     if args.path_out:
-        out = check_output(args.path_out if str(args.path_out).endswith(".npz") else f"{args.path_out}.npz",
-                           force=args.force)
+        from laa_core.cohort.store import protected_paths
+
+        out = args.path_out if str(args.path_out).endswith(".npz") else f"{args.path_out}.npz"
+        out = check_output(out, force=args.force, protected=protected_paths(out=out))
     meshes = []
     for path in (args.source, args.target):
         mesh, note = fit_face_budget(load_mesh(path))

@@ -38,6 +38,7 @@ def register(subparsers) -> None:
     s.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="cpu (default) or cuda")
     s.add_argument("--weights", type=Path, default=None, help="weights file (default: the shipped network)")
     s.add_argument("--quiet", action="store_true", help="no progress line")
+    s.add_argument("--force", action="store_true", help="replace an existing label file")
     s.set_defaults(func=_segment)
 
 
@@ -76,12 +77,15 @@ def _segment(args) -> int:
     from laa_core.io.scan import load_scan
     from laa_core.segmentation.inference import segment
 
+    from laa_core.cohort.store import protected_paths
+    from laa_core.io.files import atomic_write, check_output
+
+    check_output(args.out, force=args.force, protected=protected_paths(out=args.out))
     scan = load_scan(args.scan, series_uid=args.series)
     mask = segment(scan.image, device=args.device, progress=_progress(args.quiet), weights=args.weights)
     if not args.quiet:
         print(file=sys.stderr)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    sitk.WriteImage(mask, str(args.out), useCompression=True)
+    atomic_write(args.out, lambda tmp: sitk.WriteImage(mask, str(tmp), useCompression=True))
     a = sitk.GetArrayFromImage(mask)
     vox_ml = float(np.prod(mask.GetSpacing())) / 1000
     print(json.dumps({"out": str(args.out), "atrium_ml": round(float((a > 0).sum() * vox_ml), 2),

@@ -352,11 +352,15 @@ class RunLock:
         self.release()
 
 
-def protected_paths(root) -> list[Path]:
+def protected_paths(root=None, out=None) -> list[Path]:
     """The project's own files, which no export may write into or over: the database (with
-    SQLite's side files) and the ``arrays/`` folder."""
-    root = Path(root)
-    return [root / DB_NAME] + [root / f"{DB_NAME}{s}" for s in ("-wal", "-shm", "-journal")] + [root / ARRAYS]
+    SQLite's side files) and the ``arrays/`` folder, of project ``root`` and of any project
+    folder that encloses the output path ``out``."""
+    roots = [Path(root)] if root is not None else []
+    if out is not None:
+        roots += [a for a in Path(out).resolve().parents if (a / DB_NAME).is_file()]
+    return [r / name for r in roots for name in
+            (DB_NAME, f"{DB_NAME}-wal", f"{DB_NAME}-shm", f"{DB_NAME}-journal", ARRAYS)]
 
 
 def damage_message(root: Path, problems: list[str]) -> str:
