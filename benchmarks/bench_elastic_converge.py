@@ -130,6 +130,10 @@ def main():
     args = ap.parse_args()
     results = {}
     print("load average at start", os.getloadavg(), flush=True)
+    from laa_core.elastic.shapes import tube
+
+    tv, tf = tube(8, 6)  # warm-up: imports and first calls are not charged to the first pair
+    match((tv, tf), (tv * 1.1, tf), preset="test")
     for name in args.presets:
         print(f"preset {name}", flush=True)
         r = results[name] = {"known": known_rows(name, args.n_verts, args.pairs)}

@@ -190,11 +190,18 @@ class GeodesicPanel(Panel):
         return True
 
     def _pair_text(self, src, tgt, key) -> str:
+        """Distance, how close the stored path's end got to its target, time steps, vertices."""
+        from laa_core.elastic.result import describe_fit
+
         text = f"{self.path.shape[0] - 1} time steps, {self.path.shape[1]} vertices"
+        a, b = (tgt, src) if self.reversed else (src, tgt)  # the match whose path is shown
         try:
             for r in self.project.pair_results(key):
-                if r.get("source") == src and r.get("target") == tgt and r.get("distance") is not None:
-                    return f"elastic distance {float(r['distance']):.4g} · " + text
+                if r.get("source") == a and r.get("target") == b and r.get("distance") is not None:
+                    fit = describe_fit(r)
+                    if fit and self.reversed:
+                        fit = f"{fit} (path {a} → {b}, played backwards)"
+                    return f"elastic distance {float(r['distance']):.4g} · " + (f"{fit} · " if fit else "") + text
         except Exception:
             pass
         return text
@@ -214,7 +221,19 @@ class GeodesicPanel(Panel):
         v.add_mesh(tmesh, color="#e15759", opacity=0.28, label=tgt)
         self.moving = polydata(self.path[0].copy(), self.faces)
         v.add_mesh(self.moving, color="#f2b447", specular=0.4, label="deforming")
+        # beside the animation: where the stored match ended, and the mesh it was matching
+        end_pts = self.path[0] if reverse else self.path[-1]
+        aim = start if reverse else tmesh
+        width = float(np.ptp(np.vstack([self.path[0], self.path[-1]])[:, 0]))
+        shift = np.array([1.3 * width + 5.0, 0.0, 0.0])
+        self.end_mesh = polydata(end_pts + shift, self.faces)
+        aim_mesh = aim.copy()
+        aim_mesh.points = np.asarray(aim_mesh.points) + 2 * shift
+        v.add_mesh(self.end_mesh, color="#e8a33d", specular=0.4, label="end of the path")
+        v.add_mesh(aim_mesh, color="#c44e52", specular=0.4, label="its target")
         v.plotter.add_text(f"{src} to {tgt}", font_size=10, color="#222222")
+        v.plotter.add_text("right: end of the path | its target", position="upper_right", font_size=9,
+                           color="#222222")
         legend = [[f"{src} (start, wireframe)", "#4e79a7"], [f"{tgt} (target)", "#e15759"],
                   ["deforming shape", "#f2b447"]]
         v.plotter.add_legend(legend, bcolor="white", size=(0.28, 0.12), loc="lower left")

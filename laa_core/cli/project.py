@@ -264,6 +264,11 @@ def _run(args, progress, tty) -> int:
     print(f"{summary['computed']} pairs computed ({summary['ok']} ok, {summary['failed']} failed) in "
           f"{summary['seconds']:.1f} s; {summary['total'] - summary['pending']}/{summary['total']} done "
           f"for preset {name} (key {summary['key']})")
+    poor = summary.get("poor_fit") or []
+    if poor:
+        shown = "; ".join(f"{p['source']} -> {p['target']} ({p['why']})" for p in poor[:5])
+        print(f"{len(poor)} pair(s) fit poorly (the path ends short of the target): {shown}"
+              + (" ..." if len(poor) > 5 else ""), file=sys.stderr)
     if summary["failed"]:
         print(f"failed pairs are kept with their message; retry them with: {resume} --retry-failed",
               file=sys.stderr)

@@ -27,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from laa_core.cohort.covariates import DEMO_FILE, load_synthetic_demo
 from laa_core.cohort.store import DB_NAME, Project, ProjectError
 from laa_core.elastic.presets import get_preset
@@ -189,6 +191,19 @@ def _ari(patients, run) -> float:
     return float(adjusted_rand_score([x.meta.get("family") for x in patients], list(labels)))
 
 
+def _fit_lines(rows) -> list[str]:
+    """README lines on how close the paths' ends got to their targets (results that record it)."""
+    from laa_core.elastic.result import poor_fit
+
+    fits = [r["params"]["fit"]["mean_mm"] for r in rows if (r.get("params") or {}).get("fit")]
+    if not fits:
+        return []
+    poor = [f"{r['source']} -> {r['target']}" for r in rows if poor_fit(r)]
+    return [f"- Fit: the path ends {np.median(fits):.2f} mm from its target (median of the mean surface distance; "
+            f"worst {max(fits):.2f} mm); {len(poor)} pair(s) fit poorly"
+            + (f" ({', '.join(poor[:8])}{' ...' if len(poor) > 8 else ''})." if poor else ".")]
+
+
 def write_readme(out, summary: dict) -> Path:
     """Describe a built demo folder in ``<out>/README.md`` (what it holds, how it was made)."""
     out = Path(out)
@@ -220,6 +235,7 @@ def write_readme(out, summary: dict) -> Path:
         "  preset's parameters are frozen in the project's `preset` setting).",
         f"  {sum(r['status'] == 'ok' for r in rows)} ok, {sum(r['status'] == 'failed' for r in rows)} failed; "
         f"{(sum(secs) / len(secs) if secs else 0):.0f} s per pair on average (one worker on a 2-core machine).",
+        *_fit_lines(rows),
         "- The symmetric matrix is the mean of the two directions (METHOD.md §4).",
         "- Geodesic paths (float32) are stored for one direction of each pair (source added before the",
         "  target) to keep the folder small; `Project.load_path` returns None for the other direction.",

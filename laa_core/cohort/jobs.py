@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from laa_core.cohort.store import Project, ProjectError, RunLock
+from laa_core.elastic.result import poor_fit
 
 log = logging.getLogger(__name__)
 
@@ -217,7 +218,9 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
     (default :func:`default_match_fn`); for Dask and processes it must be importable (picklable).
 
     Returns ``{"key", "total", "already", "computed", "ok", "failed", "discarded", "cancelled",
-    "seconds", "pending"}`` (counts of ordered pairs; ``pending`` = still missing afterwards).
+    "seconds", "pending"}`` (counts of ordered pairs; ``pending`` = still missing afterwards) and
+    ``poor_fit``: ``[{"source", "target", "why"}]`` for the pairs computed in this run whose
+    endpoint did not reach the target (:func:`laa_core.elastic.result.poor_fit`).
     """
     t0 = time.monotonic()
     workers = int(workers)
@@ -254,7 +257,8 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
         todo = project.missing_pairs(key, retry_failed=retry_failed)
         total = len(ids) * (len(ids) - 1)
         summary = {"key": key, "total": total, "already": total - len(todo), "computed": 0, "ok": 0,
-                   "failed": 0, "discarded": 0, "cancelled": False, "seconds": 0.0, "pending": len(todo)}
+                   "failed": 0, "discarded": 0, "cancelled": False, "seconds": 0.0, "pending": len(todo),
+                   "poor_fit": []}
         prog = _Progress(total, total - len(todo), progress, workers)
         if not todo:
             prog.report("all pairs already computed")
@@ -304,6 +308,10 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
                 msg = (f"{src} -> {tgt}: d = {float(d):.4g} ({(out.get('seconds') or 0):.1f} s)" if ok
                        else f"{src} -> {tgt}: failed (distance is not finite)")
                 status = "ok" if ok else "failed"
+                why = poor_fit(out) if ok and saved else None
+                if why:  # the endpoint did not reach the target: listed in the summary (elastic/result.py)
+                    summary["poor_fit"].append({"source": src, "target": tgt, "why": why})
+                    msg += f"; poor fit: {why}"
             if not saved:
                 summary["discarded"] += 1
                 return

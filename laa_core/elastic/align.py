@@ -35,14 +35,17 @@ def _rot(omega: torch.Tensor) -> torch.Tensor:
 
 
 def rigid_align(src_v, src_f, tgt_v, tgt_f, sigma_rel=0.25, n_iter=30, dtype=torch.float64,
-                device="cpu", max_faces=400):
+                device="cpu", max_faces=400, tol=1e-9, keep=1):
     """Rotation R (3, 3) and translation t (3,) (mm) with ``src_v @ R.T + t`` close to the target.
 
     PCA candidates (the principal axes of both surfaces matched with every sign pattern that
     keeps a proper rotation, plus the identity) are scored by the relative varifold residual at
     ``sigma_rel`` x target diameter on decimated copies; the best two are refined by L-BFGS over
     (rotation vector, translation) at that width and at half of it, and the better one is kept.
-    Returns (R, t, info) with info = {"varifold": relative residual, "candidates": n}.
+    ``tol``: L-BFGS's change and gradient tolerances (on the dimensionless residual).
+    ``keep`` > 1: refine that many candidates (at least two) and return the runners-up too.
+    Returns (R, t, info) with info = {"varifold": relative residual, "candidates": n} and, when
+    ``keep`` > 1, info["others"] = [(R, t), ...] the next best refined motions, best first.
     """
     sv, sf = decimate(src_v, src_f, max_faces)
     tv, tf = decimate(tgt_v, tgt_f, max_faces)
@@ -75,15 +78,15 @@ def rigid_align(src_v, src_f, tgt_v, tgt_f, sigma_rel=0.25, n_iter=30, dtype=tor
     sig = sigma_rel * diam
     with torch.no_grad():
         scores = [float(residual(T(r), T(mt), sig)) for r in cands]
-    order = np.argsort(scores)[:2]
-    best = None
+    order = np.argsort(scores)[:max(2, keep)]
+    best, refined = None, []
     for i in order:
         R0 = T(cands[i])
         omega = torch.zeros(3, dtype=dtype, device=device, requires_grad=True)
         tr = T(mt).clone().requires_grad_(True)
         for s, it in ((sig, n_iter), (0.5 * sig, max(n_iter // 2, 1))):
             opt = torch.optim.LBFGS([omega, tr], lr=1, max_iter=it, line_search_fn="strong_wolfe",
-                                    tolerance_change=1e-9, tolerance_grad=1e-9)
+                                    tolerance_change=tol, tolerance_grad=tol)
 
             def closure():
                 opt.zero_grad()
@@ -95,11 +98,19 @@ def rigid_align(src_v, src_f, tgt_v, tgt_f, sigma_rel=0.25, n_iter=30, dtype=tor
         with torch.no_grad():
             R = _rot(omega) @ R0
             val = float(residual(R, tr, 0.5 * sig))
-        if np.isfinite(val) and (best is None or val < best[0]):
-            best = (val, R.detach().cpu().numpy().astype(np.float64), tr.detach().cpu().numpy().astype(np.float64))
+        if np.isfinite(val):
+            refined.append((val, R.detach().cpu().numpy().astype(np.float64),
+                            tr.detach().cpu().numpy().astype(np.float64)))
+    refined.sort(key=lambda x: x[0])
+    if refined:
+        best = refined[0]
     if best is None:  # refinement failed numerically: keep the best unrefined candidate
         i = int(order[0])
         best = (scores[i], cands[i], mt)
     val, R, t = best
     # src_v @ R.T + t  must equal (src_v - ms) @ R.T + t_centred
-    return R, t - ms @ R.T, {"varifold": float(val), "candidates": len(cands)}
+    info = {"varifold": float(val), "candidates": len(cands)}
+    if keep > 1:  # runners-up that differ from the best (two candidates can refine to the same motion)
+        info["others"] = [(r_, t_ - ms @ r_.T) for _, r_, t_ in refined[1:keep]
+                          if np.linalg.norm(r_ - R) > 1e-2]
+    return R, t - ms @ R.T, info

@@ -20,6 +20,7 @@ import torch
 
 from .align import diameter, rigid_align
 from .errors import ElasticInputError, MatchCancelled, UnitsMismatchError
+from .fit import surface_distance
 from .geometry import interior_vertex_mask
 from .metric import path_energy
 from .multires import decimate, resample_time, transfer_matrix, upsample_displacements
@@ -160,6 +161,9 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
 
     opt = make_opt()
     iters, retries, converged, prev = 0, 0, False, None
+    if stage.rtol is not None:  # judge the first chunk against the starting point too
+        with torch.no_grad():
+            prev = float(_objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn)[0])
     good = D.detach().clone()
     while iters < stage.max_iter:
         n = min(_CHUNK, stage.max_iter - iters)
@@ -186,7 +190,8 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
         if done < n:  # L-BFGS stopped by itself (no further progress possible)
             converged = True
             break
-        if prev is not None and (prev - cur) <= preset.rtol * abs(cur) * done:
+        rtol = stage.rtol if stage.rtol is not None else preset.rtol
+        if prev is not None and (prev - cur) <= rtol * abs(cur) * done:
             converged = True
             break
         if stage.stop_residual is not None and last.get("varifold", 1.0) <= stage.stop_residual:
@@ -197,7 +202,8 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
         D.copy_(good)
         D = to_disp(D)
     info = {"iterations": iters, "evaluations": len(curve), "energy": last.get("energy", float("nan")),
-            "varifold": last.get("varifold", float("nan")), "converged": bool(converged and retries <= 2),
+            "varifold": last.get("varifold", float("nan")), "loss": last.get("loss", float("inf")),
+            "converged": bool(converged and retries <= 2),
             "retries": retries}
     return D.detach(), info, curve
 
@@ -256,71 +262,112 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
 
     check_cancel()
     say(0.0, "aligning")
-    R, t = np.eye(3), np.zeros(3)
+    sv_in = sv
+    starts = [(np.eye(3), np.zeros(3))]
     align_info = {}
     if align:
-        R, t, align_info = rigid_align(sv, sf, tv, tf, p.align_sigma, p.align_iter, dtype=torch.float64, device=dev)
-        sv = sv @ R.T + t
+        R, t, align_info = rigid_align(sv, sf, tv, tf, p.align_sigma, p.align_iter, dtype=torch.float64, device=dev,
+                                       tol=p.align_tol, keep=p.align_starts)
+        starts = [(R, t)] + [(r_, t_) for r_, t_ in align_info.pop("others", [])]
     check_cancel()
     diam = diameter(tv)
     weights = np.array([s.max_iter * (1 + (s.max_faces or sf.shape[0]) / 1000) for s in p.stages], float)
     weights /= weights.sum()
-    done_w = 0.05
-    prev_mesh, prev_path = None, None
-    stages, curve, total_iter, converged = [], [], 0, True
-    decimated = {}
-    for k, st in enumerate(p.stages):
-        t0 = time.perf_counter()
-        if st.max_faces is None:
-            qv, qf = sv, sf
-            yv, yf = tv, tf
-            if st.target_max_faces is not None:
-                key = ("t", st.target_max_faces)
-                if key not in decimated:
-                    decimated[key] = decimate(tv, tf, st.target_max_faces)
-                yv, yf = decimated[key]
-        else:
-            if ("s", st.max_faces) not in decimated:
-                decimated[("s", st.max_faces)] = decimate(sv, sf, st.max_faces)
-                decimated[("t", st.max_faces)] = decimate(tv, tf, st.max_faces)
-            qv, qf = decimated[("s", st.max_faces)]
-            yv, yf = decimated[("t", st.max_faces)]
-        if prev_path is None:
-            disp = np.zeros((st.time_steps, qv.shape[0], 3))
-        else:
-            d = prev_path - prev_path[0]
-            if prev_mesh[0] is not qv:
-                idx, w = transfer_matrix(qv, *prev_mesh)
-                d = upsample_displacements(d, idx, w)
-            d = resample_time(d, st.time_steps)
-            disp = d[1:]
-        sigma = st.sigma * diam
-        q0 = torch.as_tensor(qv, dtype=dt, device=dev)
-        F = torch.as_tensor(qf, device=dev)
-        tgt = _target_data(yv, yf, sigma, p.kernel, p.sigma_n, dt, dev)
-        D0 = torch.as_tensor(disp, dtype=dt, device=dev)
-        basis = None
-        if p.precondition and qv.shape[0] <= MAX_DENSE:
-            basis = StepBasis(qv, qf, p.coeffs, dtype=dt, device=dev)
-        base, wk = done_w, weights[k] * 0.93
+    last_k = len(p.stages) - 1
+    decimated = {}  # decimations of the *unaligned* source (rigid motions commute with them) and the target
 
-        def report(frac, k=k, base=base, wk=wk):
-            say(base + wk * frac, f"stage {k + 1}/{len(p.stages)}")
+    def run(ks, start, state, quiet=False):
+        """Run the stages ``ks`` from ``state`` (dict), source moved by ``start`` = (R, t)."""
+        R_, t_ = start
+        st_ = dict(state)
+        st_["stages"], st_["curve"] = list(state["stages"]), list(state["curve"])
+        moved = st_.setdefault("moved", {})
+        for k in ks:
+            st = p.stages[k]
+            t0 = time.perf_counter()
+            if st.skip_below is not None and sf.shape[0] < st.skip_below and k < last_k:
+                st_["done_w"] += weights[k] * 0.93
+                continue
+            if st.max_faces is None:
+                if "full" not in moved:
+                    moved["full"] = (sv_in @ R_.T + t_, sf)
+                qv, qf = moved["full"]
+                yv, yf = tv, tf
+                if st.target_max_faces is not None:
+                    key = ("t", st.target_max_faces)
+                    if key not in decimated:
+                        decimated[key] = decimate(tv, tf, st.target_max_faces)
+                    yv, yf = decimated[key]
+            else:
+                if ("s", st.max_faces) not in decimated:
+                    decimated[("s", st.max_faces)] = decimate(sv_in, sf, st.max_faces)
+                    decimated[("t", st.max_faces)] = decimate(tv, tf, st.max_faces)
+                if st.max_faces not in moved:
+                    dv, df = decimated[("s", st.max_faces)]
+                    moved[st.max_faces] = (dv @ R_.T + t_, df)
+                qv, qf = moved[st.max_faces]
+                yv, yf = decimated[("t", st.max_faces)]
+            prev_mesh, prev_path = st_["prev_mesh"], st_["prev_path"]
+            if prev_path is None:
+                disp = np.zeros((st.time_steps, qv.shape[0], 3))
+            else:
+                d = prev_path - prev_path[0]
+                if prev_mesh[0] is not qv:
+                    idx, w = transfer_matrix(qv, *prev_mesh)
+                    d = upsample_displacements(d, idx, w)
+                d = resample_time(d, st.time_steps)
+                disp = d[1:]
+            sigma = st.sigma * diam
+            q0 = torch.as_tensor(qv, dtype=dt, device=dev)
+            F = torch.as_tensor(qf, device=dev)
+            tgt = _target_data(yv, yf, sigma, p.kernel, p.sigma_n, dt, dev)
+            D0 = torch.as_tensor(disp, dtype=dt, device=dev)
+            basis = None
+            if p.precondition and qv.shape[0] <= MAX_DENSE:
+                basis = StepBasis(qv, qf, p.coeffs, dtype=dt, device=dev)
+            base, wk = st_["done_w"], weights[k] * 0.93
 
-        D, info, c = _run_stage(q0, F, D0, tgt, st, sigma, p, check_cancel, report, basis)
-        done_w += wk
-        info.update(stage=k + 1, n_verts=int(qv.shape[0]), n_faces=int(qf.shape[0]), target_faces=int(yf.shape[0]),
-                    sigma_mm=float(sigma), lam=st.lam, time_steps=st.time_steps,
-                    seconds=round(time.perf_counter() - t0, 3))
-        stages.append(info)
-        curve += c
-        total_iter += info["iterations"]
-        if k == len(p.stages) - 1:
-            converged = info["converged"]
-        prev_path = np.concatenate([qv[None], qv[None] + D.cpu().numpy().astype(np.float64)])
-        prev_mesh = (qv, qf)
+            def report(frac, k=k, base=base, wk=wk):
+                if not quiet:
+                    say(base + wk * frac, f"stage {k + 1}/{len(p.stages)}")
+
+            D, info, c = _run_stage(q0, F, D0, tgt, st, sigma, p, check_cancel, report, basis)
+            st_["done_w"] += wk
+            info.update(stage=k + 1, n_verts=int(qv.shape[0]), n_faces=int(qf.shape[0]),
+                        target_faces=int(yf.shape[0]), sigma_mm=float(sigma), lam=st.lam, time_steps=st.time_steps,
+                        seconds=round(time.perf_counter() - t0, 3))
+            st_["stages"].append(info)
+            st_["curve"] += c
+            st_["total_iter"] += info["iterations"]
+            st_["loss"] = info.get("loss", float("inf"))
+            if k == last_k:
+                st_["converged"] = info["converged"]
+            st_["prev_path"] = np.concatenate([qv[None], qv[None] + D.cpu().numpy().astype(np.float64)])
+            st_["prev_mesh"] = (qv, qf)
+        return st_
+
+    state0 = {"done_w": 0.05, "prev_mesh": None, "prev_path": None, "stages": [], "curve": [], "total_iter": 0,
+              "converged": True, "loss": float("inf")}
+    # multi-start on the coarsest stage: each kept alignment candidate runs the first stage; the
+    # lowest objective goes on (local optima of the alignment make d(A,B) and d(B,A) disagree)
+    coarse = [0] if last_k > 0 and len(starts) > 1 else []
+    best, tried = None, []
+    for n_start, start in enumerate(starts):
+        state = run(coarse, start, {**state0, "moved": {}}, quiet=n_start > 0)
+        tried.append(float(state["loss"]))
+        if best is None or state["loss"] < best[0]["loss"]:
+            best = (state, start)
+    state, (R, t) = best
+    if len(starts) > 1:
+        align_info["start_losses"] = tried
+        align_info["start_chosen"] = int(np.argmin(tried))
+        state["done_w"] = max(state["done_w"], 0.05 + sum(weights[k] * 0.93 for k in coarse))
+    state = run([k for k in range(len(p.stages)) if k not in coarse], (R, t), state)
+    sv = sv_in @ R.T + t
+    stages, curve, total_iter, converged = state["stages"], state["curve"], state["total_iter"], state["converged"]
+    prev_mesh, prev_path = state["prev_mesh"], state["prev_path"]
     # the final path must be on the source itself
-    if prev_mesh[0] is not sv:
+    if prev_mesh[0] is not state["moved"].get("full", (None,))[0]:
         idx, w = transfer_matrix(sv, *prev_mesh)
         prev_path = sv[None] + upsample_displacements(prev_path - prev_path[0], idx, w)
     path = prev_path
@@ -344,14 +391,17 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
         energy = float("nan") if not math.isfinite(energy) else energy
     if any(st_["retries"] for st_ in stages):
         warn.append("non-finite values during the optimisation (recovered from the last good point)")
+    fit = surface_distance(path[-1], sf, tv, tf) if np.all(np.isfinite(path[-1])) else \
+        {"mean_mm": float("nan"), "p95_mm": float("nan"), "max_mm": float("nan")}
     say(1.0, "done")
     params = {"preset": p.to_dict(), "preset_key": preset_key(p), "dtype": str(dt).replace("torch.", ""),
               "seed": seed, "align": bool(align), "rotation": R, "translation": t, "align_info": align_info,
-              "source_diameter_mm": ds, "target_diameter_mm": dtg, "stages": stages, "warnings": warn}
+              "source_diameter_mm": ds, "target_diameter_mm": dtg, "stages": stages, "warnings": warn, "fit": fit}
     return MatchResult(distance=math.sqrt(max(energy, 0.0)) if math.isfinite(energy) else float("nan"),
                        energy=energy, varifold=gam, iterations=total_iter,
                        seconds=time.perf_counter() - t_start, device=str(dev), converged=bool(converged),
-                       path=path, faces=sf, energy_curve=curve, params=params)
+                       path=path, faces=sf, energy_curve=curve, params=params,
+                       fit_mean_mm=fit["mean_mm"], fit_p95_mm=fit["p95_mm"])
 
 
 def parametrised_geodesic(q0, q1, faces, preset="laa", time_steps=None, max_iter=200, device="cpu",
@@ -374,15 +424,15 @@ def parametrised_geodesic(q0, q1, faces, preset="laa", time_steps=None, max_iter
     interior = interior_vertex_mask(F, a.shape[0])
     s = torch.linspace(0, 1, T + 1, dtype=dtype, device=dev)[1:-1, None, None]
     line = (1 - s) * a + s * b
-    CT = None
+    basis = None
     if precondition and a.shape[0] <= MAX_DENSE:
-        CT = StepBasis(a.cpu().numpy(), faces, p.coeffs, dtype=dtype, device=dev).CT
+        basis = StepBasis(a.cpu().numpy(), faces, p.coeffs, dtype=dtype, device=dev)
     Z = torch.zeros_like(line).requires_grad_(True)
     opt = torch.optim.LBFGS([Z], lr=1, max_iter=max_iter, history_size=30, line_search_fn="strong_wolfe",
                             tolerance_grad=1e-12, tolerance_change=1e-14)
 
     def inner():
-        return line + (torch.linalg.solve_triangular(CT, Z, upper=True) if CT is not None else Z)
+        return line + (basis.solve(Z) if basis is not None else Z)
 
     def closure():
         opt.zero_grad()

@@ -8,9 +8,13 @@ so λ does not depend on the mesh size or resolution; see docs/ELASTIC.md).
 
 Presets:
 
-- ``laa``: the production preset, chosen by a small grid search on the synthetic
-  LAA families (benchmarks/bench_elastic_grid.py, docs/ELASTIC.md).
-- ``test``: small meshes, few iterations: for the test suite (seconds per pair).
+- ``laa``: the production preset: the coefficients of a small grid search on the synthetic
+  LAA families (benchmarks/bench_elastic_grid.py), a converging schedule (metric
+  preconditioning, stages that stop on their relative decrease; docs/ELASTIC.md §7,
+  benchmarks/bench_elastic_converge.py).
+- ``laa_v1``: the production preset before the converging schedule (iteration caps), kept
+  so that older results can be reproduced and compared.
+- ``test``: small meshes, the same converging scheme: for the test suite (seconds per pair).
 """
 from __future__ import annotations
 
@@ -67,6 +71,8 @@ class Stage:
     max_iter: int
     target_max_faces: int | None = None
     stop_residual: float | None = None  # also stop once the relative residual is this small
+    rtol: float | None = None  # this stage's relative-decrease tolerance (None: the preset's)
+    skip_below: int | None = None  # skip this stage when the source has fewer faces than this
 
 
 @dataclass(frozen=True)
@@ -85,6 +91,8 @@ class Preset:
     align_iter: int = 30
     max_diameter_ratio: float = 8.0
     precondition: bool = False  # optimise in the metric's variables (precondition.py)
+    align_tol: float = 1e-9  # L-BFGS tolerances of the rigid alignment's refinement
+    align_starts: int = 1  # alignment candidates that each run the coarsest stages (the best goes on)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -104,8 +112,25 @@ class Preset:
 _LAA_COEFFS = H2Coefficients(a0=0.01, a1=1.0, b1=5.0, c1=1.0, d1=0.1, a2=10.0)
 
 PRESETS: dict[str, Preset] = {
+    # converged matching (issue 13): metric-preconditioned L-BFGS, most iterations on the coarse
+    # levels, every stage stops on its relative decrease (the caps are safety nets, not a budget)
     "laa": Preset(
         name="laa",
+        coeffs=_LAA_COEFFS,
+        stages=(
+            Stage(max_faces=500, sigma=0.25, lam=1e4, time_steps=2, max_iter=300, rtol=1e-3),
+            Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200),
+            Stage(max_faces=1000, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=1500),
+            Stage(max_faces=2500, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=4000),
+            Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000,
+                  rtol=2e-3),
+        ),
+        rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3,
+    ),
+    # the production preset before issue 13 (key cddf3591eb34): capped at 50 + 30 + 15 iterations,
+    # most pairs ended at the cap short of the target; kept to reproduce older results
+    "laa_v1": Preset(
+        name="laa_v1",
         coeffs=_LAA_COEFFS,
         stages=(
             Stage(max_faces=500, sigma=0.25, lam=1e4, time_steps=2, max_iter=50),
@@ -118,10 +143,10 @@ PRESETS: dict[str, Preset] = {
         name="test",
         coeffs=_LAA_COEFFS,
         stages=(
-            Stage(max_faces=300, sigma=0.25, lam=1e4, time_steps=2, max_iter=40),
-            Stage(max_faces=None, sigma=0.10, lam=1e5, time_steps=3, max_iter=30),
+            Stage(max_faces=300, sigma=0.25, lam=1e4, time_steps=2, max_iter=200, rtol=1e-3),
+            Stage(max_faces=None, sigma=0.10, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3),
         ),
-        rtol=1e-4,
+        rtol=1e-4, precondition=True,
         align_iter=15,
     ),
 }

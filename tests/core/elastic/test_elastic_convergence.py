@@ -1,0 +1,63 @@
+"""Relaxed matching converges: known-correspondence pairs end on the target at a near-geodesic
+energy, the fit is reported, and the two directions of a pair agree (small cohort)."""
+import itertools
+
+import numpy as np
+import pytest
+
+from laa_core.elastic import match
+from laa_core.elastic.fit import surface_distance
+from laa_core.elastic.known_pairs import capsule_pairs, laa_pairs
+from laa_core.elastic.matching import parametrised_geodesic
+from laa_core.elastic.result import poor_fit
+
+N = 400  # vertices: small, so that a pair takes seconds
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    return {p.name: p for p in capsule_pairs(N, names=("bend90", "lobe")) + laa_pairs(N, names=("laa_cactus",))}
+
+
+@pytest.mark.parametrize("name", ["bend90", "lobe", "laa_cactus"])
+def test_known_pair_ends_on_the_target_near_the_geodesic(pairs, name):
+    p = pairs[name]
+    r = match(p.source, p.target, preset="test", align=False)
+    e_ref, ref_path = parametrised_geodesic(p.source[0], p.source_image, p.source[1], preset="test")
+    assert np.allclose(ref_path[-1], p.source_image)
+    fit = surface_distance(r.path[-1], r.faces, *p.target)
+    # the reported fit is the endpoint's surface distance to the target
+    assert r.fit_mean_mm == pytest.approx(fit["mean_mm"]) and r.fit_p95_mm == pytest.approx(fit["p95_mm"])
+    assert r.fit_mean_mm <= 0.5, r.fit_mean_mm            # the path ends on the target
+    assert r.fit_p95_mm <= 1.5, r.fit_p95_mm
+    assert r.varifold <= 0.02, r.varifold
+    # near the parametrised geodesic (an upper bound of the unparametrised distance) ...
+    assert r.energy <= 1.25 * e_ref, (r.energy, e_ref)
+    # ... and not below what reparametrisation can explain (no short-cut by a loose endpoint)
+    assert r.energy >= 0.3 * e_ref, (r.energy, e_ref)
+    assert r.converged
+    assert poor_fit(r) is None
+
+
+def test_poor_fit_is_reported(pairs):
+    """A match stopped after a few iterations ends short of the target: the result says so."""
+    p = pairs["bend90"]
+    short = {"base": "test", "name": "test-short",
+             "stages": [dict(max_faces=None, sigma=0.1, lam=1e5, time_steps=3, max_iter=3)]}
+    r = match(p.source, p.target, preset=short, align=False)
+    assert r.fit_mean_mm > 1.0 and not r.converged
+    why = poor_fit(r)
+    assert why is not None and "mm from the target" in why
+    assert poor_fit(r.to_dict()) == why  # works on stored rows too
+
+
+def test_directions_agree_on_a_small_cohort():
+    """Mean directed asymmetry |d(A,B) - d(B,A)| / mean over a 4-shape cohort, both directions."""
+    from laa_core.synthetic import FAMILIES, make_laa
+
+    shapes = [make_laa(f, seed=21, n_verts=300) for f in FAMILIES]
+    D = np.zeros((4, 4))
+    for i, j in itertools.permutations(range(4), 2):
+        D[i, j] = match(shapes[i], shapes[j], preset="test").distance
+    asym = [abs(D[i, j] - D[j, i]) / (0.5 * (D[i, j] + D[j, i])) for i, j in itertools.combinations(range(4), 2)]
+    assert np.mean(asym) <= 0.05, np.round(asym, 3)
