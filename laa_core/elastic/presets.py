@@ -146,7 +146,7 @@ PRESETS: dict[str, Preset] = {
             Stage(max_faces=300, sigma=0.25, lam=1e4, time_steps=2, max_iter=200, rtol=1e-3),
             Stage(max_faces=None, sigma=0.10, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3),
         ),
-        rtol=1e-4, precondition=True,
+        rtol=1e-4, precondition=True, align_starts=3,
         align_iter=15,
     ),
 }
