@@ -1,0 +1,115 @@
+"""Mutation score of the modules that carry the project's promises (mutmut 3.8.1; not in CI: slow).
+
+For each module it exports a clean copy of the repository at a git revision (``git archive``),
+writes a ``[mutmut]`` section that mutates only that module and runs only the tests that
+exercise it, runs ``mutmut run`` at the lowest CPU priority, and prints the score
+``killed / (killed + survived)`` (timeouts count as killed; mutants no selected test reaches
+are reported separately as "no tests"). The surviving mutants are written to
+``benchmarks/results/mutation_<module>.txt`` for a person to read.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/mutation_score.py io/deid.py [--rev HEAD] [--tests-rev REV]
+
+``--tests-rev`` takes the tests from another revision (e.g. the commit before the tests were
+strengthened) with the code of ``--rev``: the "before" score of a test change. Install with
+``pip install -r benchmarks/requirements-mutation.txt``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: module (under laa_core/) -> the tests that exercise it (a fast selection, pytest arguments)
+SELECTIONS = {
+    "io/deid.py": ["tests/core/test_scan_io.py", "tests/core/test_deid_end_to_end.py"],
+    "cohort/store.py": ["tests/core/cohort/test_store.py", "tests/core/cohort/test_store_writes.py",
+                        "tests/core/cohort/test_store_properties.py"],
+    "analysis/clustering.py": ["tests/core/analysis/test_analysis.py"],
+    "cohort/jobs.py": ["tests/core/cohort/test_jobs.py"],
+    "surface/clip.py": ["tests/core/surface/test_clip_measure.py"],
+}
+
+
+def export(rev: str, dest: Path) -> None:
+    dest.mkdir(parents=True, exist_ok=True)
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
+
+
+def run(module: str, rev: str, tests_rev: str | None, max_children: int) -> dict:
+    work = Path(tempfile.mkdtemp(prefix="laa-mutation-"))
+    try:
+        export(rev, work)
+        if tests_rev:
+            shutil.rmtree(work / "tests")
+            tmp = Path(tempfile.mkdtemp(prefix="laa-mutation-tests-"))
+            export(tests_rev, tmp)
+            shutil.move(str(tmp / "tests"), str(work / "tests"))
+            shutil.rmtree(tmp)
+        tests = [t for t in SELECTIONS.get(module, []) if (work / t).exists()]
+        if not tests:
+            raise SystemExit(f"no test selection for {module} in this revision")
+        target = f"laa_core/{module}"
+        (work / "setup.cfg").write_text(
+            "[mutmut]\nsource_paths=laa_core\n"
+            f"only_mutate={target}\n"
+            f"pytest_add_cli_args_test_selection={' '.join(tests)}\n"
+            "pytest_add_cli_args=-x -q -p no:cacheprovider -p no:randomly\n")
+        env = {**os.environ, "PYTHONPATH": str(work), "OMP_NUM_THREADS": "1"}
+        env.pop("LAA_STUDIO_HOME", None)
+        mutmut = [str(Path(sys.executable).with_name("mutmut"))]
+        proc = subprocess.run(["nice", "-n", "19", *mutmut, "run", "--max-children", str(max_children)],
+                              cwd=work, env=env, capture_output=True, text=True)
+        res = subprocess.run([*mutmut, "results", "--all", "true"], cwd=work, env=env,
+                             capture_output=True, text=True)
+        counts: dict[str, int] = {}
+        survivors = []
+        for line in res.stdout.splitlines():
+            m = re.match(r"\s*(\S+): (.+)$", line)
+            if not m:
+                continue
+            status = m.group(2).strip()
+            counts[status] = counts.get(status, 0) + 1
+            if status == "survived":
+                survivors.append(m.group(1))
+        killed = counts.get("killed", 0) + counts.get("timeout", 0)
+        survived = counts.get("survived", 0)
+        out = {"module": module, "rev": rev, "tests_rev": tests_rev or rev, "tests": tests,
+               "counts": counts, "score": round(killed / (killed + survived), 3) if killed + survived else None}
+        results = ROOT / "benchmarks" / "results"
+        results.mkdir(exist_ok=True)
+        name = module.replace("/", "_").removesuffix(".py")
+        diffs = []
+        for s in survivors[:200]:
+            d = subprocess.run([*mutmut, "show", s], cwd=work, env=env, capture_output=True, text=True).stdout
+            diffs.append(d)
+        (results / f"mutation_{name}.txt").write_text(json.dumps(out, indent=1) + "\n\n" + "\n".join(diffs))
+        if proc.returncode not in (0, 1) and not counts:
+            out["error"] = (proc.stdout + proc.stderr)[-2000:]
+        return out
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("modules", nargs="+", help=f"modules under laa_core/ ({', '.join(SELECTIONS)})")
+    ap.add_argument("--rev", default="HEAD", help="code revision (default HEAD)")
+    ap.add_argument("--tests-rev", default=None, help="take tests/ from this revision instead")
+    ap.add_argument("--max-children", type=int, default=1, help="parallel mutants (default 1: CPU is shared)")
+    args = ap.parse_args(argv)
+    for m in args.modules:
+        print(json.dumps(run(m, args.rev, args.tests_rev, args.max_children)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
