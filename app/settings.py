@@ -53,6 +53,9 @@ class MemoryLogHandler(logging.Handler):
 
     def __init__(self):
         super().__init__(logging.INFO)
+        from laa_core.system import RedactFilter
+
+        self.addFilter(RedactFilter())  # file names and paths often carry a patient's name
         self.lines: collections.deque[str] = collections.deque(maxlen=LOG_LINES)
         self.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s",
                                             "%H:%M:%S"))

@@ -158,12 +158,27 @@ _IDENTIFYING = ("PatientName", "PatientBirthDate", "PatientAddress", "OtherPatie
 _REDACT_RE = re.compile(r"(\b(?:%s)\b['\"]?\s*[=:]\s*)('[^']*'|\"[^\"]*\"|[^,;\s)}\]]+)" % "|".join(_IDENTIFYING))
 
 
+#: file and folder paths (absolute or ``~``), and bare names of scan/mesh/report files: hospitals
+#: name exports after the patient, so a log never carries them
+_PATH_RE = re.compile(r"(?:(?<![\w.])~|(?<![\w.])[A-Za-z]:|(?<![\w.:]))(?:[\\/][^\s\\/:'\"<>|,;()\[\]{}]+)+[\\/]?")
+_FILE_RE = re.compile(r"[\w\-.^]+\.(?:nii\.gz|nii|nrrd|nhdr|mha|mhd|dcm|ima|stl|ply|obj|vtk|vtp|off|pdf|csv|npz|json)\b",
+                      re.IGNORECASE)
+
+
+def redact(text: str) -> str:
+    """``text`` with identifying DICOM keyword values, paths and data-file names masked."""
+    text = _REDACT_RE.sub(r"\1<redacted>", text)
+    text = _PATH_RE.sub("<path>", text)
+    return _FILE_RE.sub("<file>", text)
+
+
 class RedactFilter(logging.Filter):
-    """Masks the values of identifying DICOM keywords (``PatientName=...`` -> ``PatientName=<redacted>``)."""
+    """Masks the values of identifying DICOM keywords (``PatientName=...`` -> ``PatientName=<redacted>``),
+    file and folder paths (``<path>``) and names of data files (``<file>``)."""
 
     def filter(self, record: logging.LogRecord) -> bool:
         msg = record.getMessage()
-        red = _REDACT_RE.sub(r"\1<redacted>", msg)
+        red = redact(msg)
         if red != msg:
             record.msg, record.args = red, ()
         return True

@@ -169,9 +169,10 @@ class MainWindow(QtWidgets.QMainWindow):
             self.setWindowTitle(f"LAA Studio — {self.project_dir.name}{suffix}")
 
     # ---- messages ---------------------------------------------------------------------------
-    def status(self, text: str, ms: int = 8000):
+    def status(self, text: str, ms: int = 8000, log: str | None = None):
+        """Show ``text`` in the status bar; the log gets ``log`` (default ``text``, redacted)."""
         self.statusBar().showMessage(text, ms)
-        LOG.info("status: %s", text)
+        LOG.info("status: %s", text if log is None else log)
 
     def show_error(self, title: str, exc) -> None:
         """A readable, non-blocking message box + the status bar; never a traceback window."""
@@ -481,7 +482,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.patient_changed.emit(pid, "scan")
         self.select_patient(pid)
         self.show_tab("Segmentation")
-        self.status(f"Imported CT {Path(path).name} as patient {pid}")
+        self.status(f"Imported CT {Path(path).name} as patient {pid}", log=f"Imported a CT as patient {pid}")
         return pid
 
     def import_mesh(self, path, kind: str | None = None, patient_id=None) -> str | None:
@@ -506,7 +507,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.select_patient(pid)
         self.show_tab("Ostium" if kind == "atrium" else "Patient")
         fixes = f" (repaired: {', '.join(report.repairs)})" if report.repairs else ""
-        self.status(f"Imported {kind} mesh {Path(path).name} for patient {pid}{fixes}")
+        self.status(f"Imported {kind} mesh {Path(path).name} for patient {pid}{fixes}",
+                    log=f"Imported an {kind} mesh for patient {pid}{fixes}")
         return pid
 
     def import_paths(self, paths) -> list[str]:

@@ -53,10 +53,11 @@ def test_menus_list_and_errors(make_window, tmp_path, artifacts, qtbot):
     # a broken file gives a message, not a crash
     (tmp_path / "bad.stl").write_text("this is not a mesh")
     assert win.import_mesh(tmp_path / "bad.stl") is None
-    assert "bad.stl" in win.last_error
-    # Help > Show log lists what happened
+    assert "bad.stl" in win.last_error                     # the user is told which file ...
+    # Help > Show log lists what happened, without file names (they often carry a patient's name)
     dlg = win.show_log()
-    assert "bad.stl" in dlg.findChild(QtWidgets.QPlainTextEdit).toPlainText()
+    logged = dlg.findChild(QtWidgets.QPlainTextEdit).toPlainText()
+    assert "Import mesh" in logged and "<path>" in logged and "bad.stl" not in logged and "P7" not in logged
     dlg.close()
 
 

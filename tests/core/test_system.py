@@ -70,6 +70,11 @@ def test_log_file_redacts_and_rotates(home):
     text = path.read_text()
     assert "patient LAA-0007" in text and "PatientName=<redacted>" in text
     assert "DOE" not in text and "19500101" not in text     # identities never reach the file
+    # hospitals name files and folders after the patient: paths and data-file names are masked
+    log.warning("could not read /data/Doe_Jane_CTA/IM0001.dcm, nor Doe_Jane.nii.gz (3/4 pairs done)")
+    text = path.read_text()
+    assert "Doe_Jane" not in text and "IM0001" not in text
+    assert "could not read <path>, nor <file> (3/4 pairs done)" in text
 
     assert system.setup_logging(max_bytes=2000, backups=2) == path     # again: same handler, new limits
     root = logging.getLogger()
