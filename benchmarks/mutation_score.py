@@ -58,11 +58,14 @@ def run(module: str, rev: str, tests_rev: str | None, max_children: int) -> dict
         if not tests:
             raise SystemExit(f"no test selection for {module} in this revision")
         target = f"laa_core/{module}"
+        def lst(items):  # a list value of setup.cfg: one item per continuation line
+            return "".join(f"\n  {x}" for x in items)
+
         (work / "setup.cfg").write_text(
             "[mutmut]\nsource_paths=laa_core\n"
             f"only_mutate={target}\n"
-            f"pytest_add_cli_args_test_selection={' '.join(tests)}\n"
-            "pytest_add_cli_args=-x -q -p no:cacheprovider -p no:randomly\n")
+            f"pytest_add_cli_args_test_selection={lst(tests)}\n"
+            f"pytest_add_cli_args={lst(['-q', '-p', 'no:cacheprovider'])}\n")
         env = {**os.environ, "PYTHONPATH": str(work), "OMP_NUM_THREADS": "1"}
         env.pop("LAA_STUDIO_HOME", None)
         mutmut = [str(Path(sys.executable).with_name("mutmut"))]
