@@ -11,12 +11,9 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["--self-check"]:  # packaged-app health check, a CLI command underneath
         argv = ["self-check"] + argv[1:]
-    from laa_core.cli import build_parser
+    from laa_core.cli import command_names
 
-    commands = set()
-    for action in build_parser()._subparsers._group_actions:  # noqa: SLF001
-        commands.update(getattr(action, "choices", {}) or {})
-    if argv and (argv[0] in commands or argv[0] in ("-h", "--help", "--version")):
+    if argv and (argv[0] in command_names() or argv[0] in ("-h", "--help", "--version")):
         from laa_core.cli import main as cli_main
 
         return cli_main(argv)

@@ -1,8 +1,9 @@
-"""Application settings (recent projects, window geometry) and the in-memory log.
+"""Qt settings of the window (its geometry) and the in-memory log.
 
-Settings live in the user's config folder (``platformdirs``), never in the
-install folder; ``LAA_STUDIO_CONFIG_DIR`` moves them (tests use a temp dir).
-The per-project session (patient, tab, camera) is stored in the project
+Settings live in the user's config folder (``laa_core.system.user_dir``), never in
+the install folder; ``LAA_STUDIO_CONFIG_DIR`` moves them (tests use a temp dir).
+Recent projects are the core's (``laa_core.system.recent_projects``), shared with
+the CLI. The per-project session (patient, tab, camera) is stored in the project
 itself through ``Project.set_setting`` (see ``MainWindow.save_session``).
 """
 from __future__ import annotations
@@ -13,7 +14,6 @@ from pathlib import Path
 
 from PySide6 import QtCore
 
-MAX_RECENT = 8
 LOG_LINES = 2000
 
 
@@ -28,24 +28,6 @@ def app_settings() -> QtCore.QSettings:
     d = config_dir()
     d.mkdir(parents=True, exist_ok=True)
     return QtCore.QSettings(str(d / "laa-studio.ini"), QtCore.QSettings.IniFormat)
-
-
-def recent_projects() -> list[str]:
-    """Recently opened project folders that still exist, newest first."""
-    value = app_settings().value("recent_projects", []) or []
-    if isinstance(value, str):
-        value = [value]
-    return [p for p in value if Path(p, "project.sqlite").is_file()]
-
-
-def add_recent_project(path) -> list[str]:
-    path = str(Path(path).resolve())
-    items = [path] + [p for p in recent_projects() if p != path]
-    items = items[:MAX_RECENT]
-    s = app_settings()
-    s.setValue("recent_projects", items)
-    s.sync()
-    return items
 
 
 class MemoryLogHandler(logging.Handler):

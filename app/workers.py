@@ -9,6 +9,8 @@ through Qt signals, which Qt delivers on the GUI thread:
 
 ``progress(fraction, message="", eta=None)`` and ``cancel() -> bool`` are the
 callbacks ``fn`` receives: the core's own ``progress``/``cancel`` convention.
+A function that stops on ``cancel()`` raises a ``laa_core.errors.Cancelled``
+(any subclass); the job then ends ``cancelled``, not ``failed``.
 
 Two drivers, same interface:
 
@@ -36,19 +38,11 @@ import traceback
 from PySide6 import QtCore
 
 from app.core_api import user_message
+from laa_core.errors import Cancelled
 
 LOG = logging.getLogger("laa_studio.jobs")
 
 CANCEL_GRACE_S = 10.0
-
-
-class JobCancelled(Exception):
-    """Raised inside a job's function when it sees ``cancel()`` return True."""
-
-
-def _is_cancel_exception(exc: BaseException) -> bool:
-    return isinstance(exc, JobCancelled) or type(exc).__name__ in ("MatchCancelled", "Cancelled",
-                                                                    "JobCancelled")
 
 
 class Job(QtCore.QObject):
@@ -161,7 +155,7 @@ class ThreadJob(Job):
             else:
                 self._relay.ended.emit("done", result)
         except BaseException as exc:  # noqa: BLE001 - every failure is shown to the user
-            if _is_cancel_exception(exc) or self._cancel.is_set():
+            if isinstance(exc, Cancelled) or self._cancel.is_set():
                 self._relay.ended.emit("cancelled", None)
             else:
                 LOG.error("job %s failed:\n%s", self.name, traceback.format_exc())
@@ -190,7 +184,7 @@ def _child_main(target: str, args: tuple, kwargs: dict, q, cancel_event):
         result = fn(*args, progress=progress, cancel=cancel, **kwargs)
         q.put(("cancelled",) if cancel_event.is_set() else ("done", result))
     except BaseException as exc:  # noqa: BLE001
-        if _is_cancel_exception(exc) or cancel_event.is_set():
+        if isinstance(exc, Cancelled) or cancel_event.is_set():
             q.put(("cancelled",))
         else:
             msg = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
@@ -320,14 +314,3 @@ class JobManager(QtCore.QObject):
             elif isinstance(j, ThreadJob):
                 j.wait(max(0.1, wait_s - (time.monotonic() - t0)))
 
-
-def format_eta(seconds: float) -> str:
-    """'ETA 1 min 05 s', '' when unknown."""
-    if seconds is None or seconds < 0:
-        return ""
-    s = int(round(seconds))
-    if s >= 3600:
-        return f"ETA {s // 3600} h {s % 3600 // 60:02d} min"
-    if s >= 60:
-        return f"ETA {s // 60} min {s % 60:02d} s"
-    return f"ETA {s} s"

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from laa_core.cohort.jobs import format_progress, resolve_key, run_distances
+from laa_core.cohort.jobs import format_progress, run_distances
+from laa_core.elastic.presets import preset_key
 from laa_core.cohort.store import Project
 
 
@@ -56,7 +57,7 @@ def main(argv=None) -> None:
     cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the workers, once they have exited
     cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
     with Project.open(root) as p:
-        rows = p.pair_results(resolve_key(args.preset))
+        rows = p.pair_results(preset_key(args.preset))
     secs = np.array([r["seconds"] for r in rows if r["status"] == "ok"])
     n_ordered = args.patients * (args.patients - 1)
     proj = n_ordered * secs.mean() / args.workers

@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import logging
 import logging.handlers
+import math
 import os
 import re
 import sys
@@ -149,6 +150,18 @@ def add_recent_project(path) -> list[str]:
     items = [path] + [p for p in recent_projects(existing_only=False) if p != path]
     set_setting("recent_projects", items[:MAX_RECENT])
     return items[:MAX_RECENT]
+
+
+def format_eta(seconds) -> str:
+    """Time left in words, for the GUI and the CLI: ``"ETA 1 min 05 s"``; ``""`` when unknown."""
+    if seconds is None or not math.isfinite(seconds) or seconds < 0:
+        return ""
+    s = int(round(seconds))
+    if s >= 3600:
+        return f"ETA {s // 3600} h {s % 3600 // 60:02d} min"
+    if s >= 60:
+        return f"ETA {s // 60} min {s % 60:02d} s"
+    return f"ETA {s} s"
 
 
 # ----------------------------------------------------------------------------- logging

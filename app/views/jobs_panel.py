@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from PySide6 import QtCore, QtWidgets
 
-from app.workers import Job, JobManager, format_eta
+from app.workers import Job, JobManager
+from laa_core.system import format_eta
 
 
 class JobRow(QtWidgets.QWidget):

@@ -16,9 +16,8 @@ import numpy as np
 from PySide6 import QtCore, QtWidgets
 
 from app.views.panel import Panel
-from app.views.patient_view import format_measurements
 from app.workers import ThreadJob
-from laa_core.surface import Plane
+from laa_core.measurements import MEASUREMENTS, format_measurements
 
 LOG = logging.getLogger("laa_studio.ostium")
 DEBOUNCE_MS = 250
@@ -30,7 +29,7 @@ def boundary_polyline(laa):
     """The LAA's longest boundary loop as a closed pyvista line (its ostium contour), or None."""
     import pyvista as pv
 
-    from laa_core.surface.topology import boundary_loops
+    from laa_core.io.mesh_check import boundary_loops
 
     try:
         loops = boundary_loops(laa)
@@ -100,9 +99,7 @@ class OstiumPanel(Panel):
         mbox = QtWidgets.QGroupBox("LAA measurements (preview)")
         self.mform = QtWidgets.QFormLayout(mbox)
         self.measure_labels = {}
-        from app.views.patient_view import MEASURES
-
-        for key, label, _unit, _nd in MEASURES:
+        for label, key, _unit, _nd in MEASUREMENTS:
             w = QtWidgets.QLabel("–")
             w.setObjectName(f"measure-{key}")
             self.measure_labels[label] = w
@@ -284,7 +281,7 @@ class OstiumPanel(Panel):
         self.preview_status.setText("clipping…")
 
         def work(progress, cancel):
-            from laa_core.surface import clip_laa, measure_laa
+            from laa_core.surface import Plane, clip_laa, measure_laa
 
             plane = Plane(origin, normal)
             laa = clip_laa(atrium, plane, remesh=False)

@@ -6,6 +6,7 @@ import html
 from PySide6 import QtCore, QtWidgets
 
 from app.views.panel import Panel
+from laa_core.measurements import format_measurements
 
 STEPS = (("scan", "CT scan imported", "File > Import CT…"),
          ("mask_model", "CNN segmentation", "Segmentation tab > Run CNN"),
@@ -15,19 +16,6 @@ STEPS = (("scan", "CT scan imported", "File > Import CT…"),
          ("laa", "LAA mesh ready", "Ostium tab > Accept LAA, or File > Import LAA mesh…"),
          ("distances", "Elastic distances to the cohort", "Jobs > Compute pairwise distances"))
 
-MEASURES = (("ostium_area_mm2", "Ostium area", "mm²", 1), ("ostium_perimeter_mm", "Ostium perimeter",
-            "mm", 1), ("ostium_dmin_mm", "Ostium min. diameter", "mm", 1),
-            ("ostium_dmax_mm", "Ostium max. diameter", "mm", 1), ("depth_mm", "LAA depth", "mm", 1),
-            ("volume_ml", "LAA volume", "mL", 2))
-
-
-def format_measurements(m: dict | None) -> list[tuple[str, str]]:
-    """[(label, 'value unit')] for the known measurement keys present in ``m``."""
-    rows = []
-    for key, label, unit, nd in MEASURES:
-        if m and m.get(key) is not None:
-            rows.append((label, f"{float(m[key]):.{nd}f} {unit}"))
-    return rows
 
 
 class PatientPanel(Panel):

@@ -11,10 +11,11 @@ from types import SimpleNamespace
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from app import core_api
-from app.settings import add_recent_project, app_settings, recent_projects
+from app.settings import app_settings
 from app.views.jobs_panel import JobsPanel
 from app.workers import JobManager, ThreadJob
 from laa_core.cohort.store import Project
+from laa_core.system import add_recent_project, recent_projects
 
 LOG = logging.getLogger("laa_studio")
 

@@ -258,7 +258,7 @@ def project_covariates(project, run: dict | None = None, seed: int = 0) -> dict:
     Raises :class:`laa_core.analysis.errors.MissingStepError` when the project has no clustering.
     """
     from laa_core.cohort import covariates as cov
-    from laa_core.report.common import MEASUREMENTS
+    from laa_core.measurements import MEASUREMENTS
 
     from .errors import MissingStepError
 

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from laa_core.errors import Cancelled
+
 from .errors import AnalysisError, MissingStepError
 from .mds import place_point
 
@@ -126,7 +128,7 @@ def place(project, mesh, preset: str | None = None, key: str | None = None,
     distances = {}
     for j, pid in enumerate(landmarks):
         if cancel is not None and cancel():
-            raise InterruptedError("placement cancelled")
+            raise Cancelled("placement cancelled")
         other = project.get_mesh(pid, "laa")
         if other is None:
             raise MissingStepError(f"patient {pid} of the clustered cohort has no LAA mesh any more; "

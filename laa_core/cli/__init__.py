@@ -6,21 +6,21 @@ package (``register(subparsers)``); this file only assembles them.
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import sys
 
 from laa_core import __version__
+from laa_core.cli import analysis, covariates, distance, project, scan, segment, system
 
 #: Modules that contribute sub-commands, each with ``register(subparsers)``.
-COMMAND_MODULES = ("distance", "project", "analysis", "scan", "segment", "system", "covariates")
+COMMAND_MODULES = (distance, project, analysis, scan, segment, system, covariates)
 
 
 class CLIError(Exception):
     """An error to print as one clear line and exit non-zero (exit code 2)."""
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _parser_and_commands():
     parser = argparse.ArgumentParser(
         prog="laa-studio",
         description="LAA Studio: left atrial appendage morphology from cardiac CT.",
@@ -28,15 +28,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"laa-studio {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        try:
-            mod = importlib.import_module(f"laa_core.cli.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"laa_core.cli.{name}":
-                continue
-            raise
+    for mod in COMMAND_MODULES:
         mod.register(sub)
-    return parser
+    return parser, sub
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``laa-studio`` argument parser with every sub-command."""
+    return _parser_and_commands()[0]
+
+
+def command_names() -> set[str]:
+    """The names of the sub-commands (``laa-studio COMMAND ...``)."""
+    return set(_parser_and_commands()[1].choices)
 
 
 def main(argv=None) -> int:

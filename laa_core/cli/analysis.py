@@ -59,9 +59,9 @@ def _key(project, preset):
         key = project.current_key()
         preset = project.get_setting("preset", "laa")
     else:
-        from laa_core.cohort.jobs import resolve_key
+        from laa_core.elastic.presets import preset_key
 
-        key = resolve_key(preset)
+        key = preset_key(preset)
     return key, preset
 
 
@@ -128,14 +128,9 @@ def _place(args) -> int:
     from laa_core.analysis import place
     from laa_core.cohort import jobs
     from laa_core.io.mesh import load_mesh
+    from laa_core.io.mesh_check import check_mesh
 
-    mesh = load_mesh(args.mesh)
-    try:
-        from laa_core.io.mesh_check import check_mesh
-
-        mesh, _ = check_mesh(mesh, repair=True)
-    except ImportError:
-        pass
+    mesh, _ = check_mesh(load_mesh(args.mesh), repair=True)
     landmarks = None if args.landmarks == "all" else _int(args.landmarks, "--landmarks")
     quiet = args.json_out == "-"
 

@@ -53,23 +53,16 @@ def _check(path: Path, repair: bool):
     """Load and check one mesh file: ``(mesh, notes)``; raises MeshError/ProjectError naming the file."""
     from laa_core.cohort.store import ProjectError, validate_mesh
     from laa_core.io.mesh import MeshError, load_mesh
+    from laa_core.io.mesh_check import check_mesh
 
     mesh = load_mesh(path)
-    notes = []
     try:
-        from laa_core.io.mesh_check import check_mesh
-    except ImportError:
-        check_mesh = None
-    if check_mesh is not None:
-        try:
-            fixed, report = check_mesh(mesh, repair=repair)
-        except MeshError as exc:
-            raise MeshError(f"{path.name}: {exc}") from None
-        problems = list(getattr(report, "problems", []) or [])
-        repairs = list(getattr(report, "repairs", []) or [])
-        if not repair and problems:
-            raise MeshError(f"{path.name}: {'; '.join(problems)} (run without --no-repair to repair)")
-        mesh, notes = fixed, repairs
+        mesh_fixed, report = check_mesh(mesh, repair=repair)
+    except MeshError as exc:
+        raise MeshError(f"{path.name}: {exc}") from None
+    if not repair and report.problems:
+        raise MeshError(f"{path.name}: {'; '.join(report.problems)} (run without --no-repair to repair)")
+    mesh, notes = mesh_fixed, list(report.repairs)
     try:
         validate_mesh(mesh, path.name)
     except ProjectError as exc:

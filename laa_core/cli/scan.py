@@ -5,9 +5,7 @@ import json
 import sys
 from pathlib import Path
 
-_MEAS = (("ostium_area_mm2", "ostium area", "mm^2"), ("ostium_perimeter_mm", "ostium perimeter", "mm"),
-         ("ostium_dmin_mm", "ostium diameter min", "mm"), ("ostium_dmax_mm", "ostium diameter max", "mm"),
-         ("depth_mm", "depth (from the ostium plane)", "mm"), ("volume_ml", "volume", "mL"))
+from laa_core.measurements import format_measurements
 
 
 def register(subparsers) -> None:
@@ -59,9 +57,8 @@ def _print_result(res: dict, as_json: bool) -> None:
           f"{' '.join(f'{x:.1f}' for x in pl['origin'])} mm, normal {' '.join(f'{x:.3f}' for x in pl['normal'])})")
     if res.get("apex_source"):
         print(f"  LAA apex from: {res['apex_source']}")
-    for key, label, unit in _MEAS:
-        if key in m:
-            print(f"  {label:<32} {m[key]:8.1f} {unit}")
+    for label, value in format_measurements(m):
+        print(f"  {label:<32} {value}")
     for w in res.get("warnings", []):
         print(f"  warning: {w}")
 

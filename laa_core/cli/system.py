@@ -83,10 +83,8 @@ def _step_load(ctx):
 def _step_distance(ctx):
     if "meshes" not in ctx:
         raise _Fail("skipped: the meshes did not load")
-    try:
-        from laa_core.elastic import match
-    except ImportError as exc:
-        raise _Fail(f"the elastic engine is not available ({exc})") from None
+    from laa_core.elastic import match
+
     a, b = ctx["meshes"]
     res = match(a, b, preset="test")
     d = float(res.distance)
@@ -200,6 +198,8 @@ def run_self_check(out=None, echo=print) -> list[Step]:
             st.ok = True
         except _Fail as exc:
             st.detail = str(exc)
+        except ImportError as exc:  # a broken installation: a part of it cannot be imported
+            st.detail = f"not available in this installation ({exc})"
         except Exception as exc:  # noqa: BLE001 - every failure is reported, none stops the check
             st.detail = f"{type(exc).__name__}: {exc}"
             import logging

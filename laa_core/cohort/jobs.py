@@ -20,7 +20,6 @@ Both directions are computed and stored; the matrix used downstream is their mea
 from __future__ import annotations
 
 import importlib
-import json
 import logging
 import math
 import os
@@ -35,6 +34,9 @@ from pathlib import Path
 import numpy as np
 
 from laa_core.cohort.store import Project, ProjectError
+from laa_core.elastic.presets import get_preset, preset_key
+from laa_core.errors import Cancelled
+from laa_core.system import format_eta
 
 log = logging.getLogger(__name__)
 
@@ -43,48 +45,13 @@ MATCH_FN_ENV = "LAA_STUDIO_MATCH_FN"
 
 
 # ------------------------------------------------------------------------------ keys and matchers
-def resolve_key(preset) -> str:
-    """The parameter key of ``preset`` (a name or dict): :func:`laa_core.elastic.preset_key`.
-
-    Without the elastic engine (during development) a stand-in key ``"x-<hash>"`` is used.
-    """
-    try:
-        from laa_core.elastic.presets import get_preset, preset_key
-    except ImportError:
-        import hashlib
-
-        blob = json.dumps(preset, sort_keys=True, default=str).encode()
-        return "x-" + hashlib.sha1(blob).hexdigest()[:12]
-    return preset_key(get_preset(preset))
-
-
-def _preset_params(preset) -> dict:
-    try:
-        from laa_core.elastic.presets import get_preset
-    except ImportError:
-        return {"preset": preset}
-    p = get_preset(preset)
-    for attr in ("to_dict", "asdict"):
-        if hasattr(p, attr):
-            return getattr(p, attr)()
-    try:
-        import dataclasses
-
-        return dataclasses.asdict(p)
-    except TypeError:
-        return {"preset": str(preset)}
-
-
 def default_match_fn():
     """The matcher used when none is given: ``$LAA_STUDIO_MATCH_FN`` if set, else the elastic engine."""
     spec = os.environ.get(MATCH_FN_ENV)
     if spec:
         return _load_callable(spec)
-    try:
-        from laa_core.elastic import match
-    except ImportError as exc:
-        raise ProjectError(f"the elastic engine (laa_core.elastic.match) is not available ({exc}); "
-                           "install LAA Studio completely") from None
+    from laa_core.elastic import match
+
     return match
 
 
@@ -156,9 +123,7 @@ def compute_pair(source, target, preset, device, match_fn, threads=None) -> dict
             out["seconds"] = time.perf_counter() - t0
         return out
     except BaseException as exc:  # noqa: BLE001 - a pair's failure must not stop the run
-        if type(exc).__name__ == "MatchCancelled":
-            return {"cancelled": True}
-        if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+        if isinstance(exc, (Cancelled, KeyboardInterrupt, SystemExit)):
             return {"cancelled": True}
         msg = str(exc) or type(exc).__name__
         if not isinstance(exc, ValueError):  # unexpected: keep the origin for the log
@@ -168,15 +133,6 @@ def compute_pair(source, target, preset, device, match_fn, threads=None) -> dict
 
 
 # ------------------------------------------------------------------------------ the parent side
-def _fmt_eta(seconds) -> str:
-    if seconds is None or not math.isfinite(seconds):
-        return "--:--"
-    seconds = int(round(seconds))
-    h, rem = divmod(seconds, 3600)
-    m, s = divmod(rem, 60)
-    return f"{h}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"
-
-
 class _Progress:
     """done/total bookkeeping and the ETA (rate of this run's finished pairs times the rest)."""
 
@@ -210,7 +166,7 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
     project_dir: the project folder. workers: worker processes (local runs; >= 1).
     device: ``cpu`` or ``cuda`` (passed to the engine). scheduler: None (local processes),
     ``"tcp://host:port"`` or a ``distributed.Client`` (Dask cluster). preset: engine preset
-    name or dict; its key (:func:`resolve_key`) tags every result.
+    name or dict; its key (:func:`laa_core.elastic.presets.preset_key`) tags every result.
     progress(done, total, eta_seconds | None, message): after each finished pair.
     cancel() -> bool: polled; True stops the run cleanly.
     match_fn: the matcher ``f(source, target, preset=, device=, cancel=) -> MatchResult``
@@ -227,12 +183,12 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
         raise ProjectError(f"device {device!r} unknown; use 'cpu' or 'cuda'")
     project = Project.open(project_dir)
     try:
-        key = resolve_key(preset)
+        key = preset_key(preset)
         if isinstance(preset, dict):  # frozen parameters: keep the key their results were stored under
             used = project.get_setting("distance_key")
             if isinstance(used, dict) and used.get("preset") == preset and used.get("key"):
                 key = used["key"]
-        params = _preset_params(preset)
+        params = get_preset(preset).to_dict()
         ids = project.laa_ids()
         if len(ids) < 2:
             raise ProjectError(f"the project {project.root} has {len(ids)} patient(s) with an LAA mesh; "
@@ -446,7 +402,7 @@ def _run_dask(todo, task_args, store, scheduler, cancel, threads) -> bool:
 
 
 def format_progress(done: int, total: int, eta, message: str = "") -> str:
-    """One progress line: ``[ 12/190]  6%  ETA 03:10  LAA-0001 -> LAA-0002: d = 1.2 (4.0 s)``."""
+    """One progress line: ``[ 12/190]  6%  ETA 3 min 10 s  LAA-0001 -> LAA-0002: d = 1.2 (4.0 s)``."""
     pct = 100.0 * done / total if total else 100.0
     width = len(str(total))
-    return f"[{done:>{width}}/{total}] {pct:3.0f}%  ETA {_fmt_eta(eta)}  {message}"
+    return f"[{done:>{width}}/{total}] {pct:3.0f}%  {format_eta(eta) or 'ETA unknown'}  {message}"

@@ -12,20 +12,13 @@ import time
 
 import numpy as np
 
+from laa_core.elastic.errors import MatchCancelled
+
 
 def FakeResult(**fields):  # noqa: N802 - the engine's own result record, filled by the stand-in
     from laa_core.elastic.result import MatchResult
 
     return MatchResult(**fields)
-
-
-def _cancelled_error():
-    try:
-        from laa_core.elastic.errors import MatchCancelled
-    except ImportError:  # engine not there: an exception with the same name is recognised too
-        class MatchCancelled(Exception):
-            pass
-    return MatchCancelled
 
 
 def fake_distance(source, target) -> float:
@@ -51,7 +44,7 @@ def fake_match(source, target, preset="test", device="cpu", cancel=None, delay=N
     end = time.monotonic() + delay
     while time.monotonic() < end:
         if cancel is not None and cancel():
-            raise _cancelled_error()("cancelled")
+            raise MatchCancelled("cancelled")
         time.sleep(min(0.05, max(0.0, end - time.monotonic())))
     if fail_for_n_verts is not None and source.n_verts == fail_for_n_verts:
         raise ValueError(f"source mesh with {source.n_verts} vertices is degenerate (stand-in failure)")

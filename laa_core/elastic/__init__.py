@@ -8,9 +8,9 @@ the lower-level functions over tensors :func:`h2_metric`, :func:`h2_terms`,
 Names are imported on first use: ``from laa_core.elastic import preset_key`` does not
 load torch (a few seconds at start-up), ``match`` does.
 """
-from importlib import import_module
+from laa_core._lazy import lazy_exports
 
-_WHERE = {
+__getattr__, __dir__, __all__ = lazy_exports(__name__, {
     "ElasticInputError": "errors", "MatchCancelled": "errors", "UnitsMismatchError": "errors",
     "H2Coefficients": "presets", "PRESETS": "presets", "Preset": "presets", "Stage": "presets",
     "get_preset": "presets", "preset_key": "presets",
@@ -18,18 +18,4 @@ _WHERE = {
     "face_features": "varifold", "kernel_sum": "varifold", "varifold_distance": "varifold",
     "MatchResult": "matching", "match": "matching", "validate_mesh": "matching",
     "rigid_align": "align",
-}
-
-__all__ = list(_WHERE)
-
-
-def __getattr__(name):
-    if name in _WHERE:
-        value = getattr(import_module(f".{_WHERE[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(list(globals()) + __all__)
+})

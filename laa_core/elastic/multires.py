@@ -5,25 +5,19 @@ import numpy as np
 
 
 def decimate(verts: np.ndarray, faces: np.ndarray, max_faces: int):
-    """Quadric edge-collapse decimation to at most ``max_faces`` faces, boundary kept.
+    """A coarse copy with about ``max_faces`` faces (:func:`laa_core.io.mesh_check.decimate`).
 
-    verts (n, 3) mm, faces (f, 3). Returns (verts, faces) unchanged when already small
-    enough. Deterministic (pymeshlab); unreferenced vertices are removed.
+    verts (n, 3) mm, faces (f, 3). Returns (verts (m, 3) float64, faces (g, 3) int64), the
+    input unchanged when it has at most ``max_faces`` faces.
     """
     if faces.shape[0] <= max_faces:
         return verts, faces
-    import pymeshlab
+    from laa_core.io.mesh import TriMesh
+    from laa_core.io.mesh_check import decimate as decimate_mesh
 
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.ascontiguousarray(verts, dtype=np.float64),
-                               np.ascontiguousarray(faces, dtype=np.int32)))
-    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(max_faces), qualitythr=0.5,
-                                                preserveboundary=True, boundaryweight=1.0,
-                                                preservenormal=True, optimalplacement=True,
-                                                planarquadric=True, autoclean=True)
-    ms.meshing_remove_unreferenced_vertices()
-    m = ms.current_mesh()
-    return np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64)
+    out = decimate_mesh(TriMesh(np.asarray(verts, dtype=np.float64), np.asarray(faces, dtype=np.int64)),
+                        max_faces)
+    return out.verts, out.faces
 
 
 def closest_barycentric(points: np.ndarray, verts: np.ndarray, faces: np.ndarray, k: int = 8):

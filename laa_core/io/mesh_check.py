@@ -336,15 +336,18 @@ def _edge_for_count(area_mm2: float, n_verts: int) -> float:
 
 
 def decimate(mesh: TriMesh, n_faces: int) -> TriMesh:
-    """Quadric edge-collapse decimation (pymeshlab) to about ``n_faces`` faces.
+    """Quadric edge-collapse decimation (pymeshlab) to about ``n_faces`` faces (deterministic).
 
-    Boundaries and topology are preserved; triangles are not equilateral
-    (follow with :func:`remesh_isotropic` for good quality).
+    The one decimation of the project (re-sampling here, the coarse levels of the elastic
+    matching): the boundary is kept (weight 2 on its quadrics, so an LAA's ostium rim keeps
+    its shape), topology and face orientation are preserved, unreferenced vertices removed.
+    Triangles are not equilateral (follow with :func:`remesh_isotropic` for good quality).
     """
     ms = _to_meshset(mesh)
     _run_filter(ms, "meshing_decimation_quadric_edge_collapse", targetfacenum=int(n_faces),
                 preserveboundary=True, boundaryweight=2.0, preservetopology=True, preservenormal=True,
                 qualitythr=0.5)
+    _run_filter(ms, "meshing_remove_unreferenced_vertices")
     return _from_meshset(ms, mesh.meta)
 
 

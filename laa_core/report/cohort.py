@@ -12,9 +12,10 @@ from scipy.spatial.distance import cdist
 
 import laa_core
 from laa_core import render
+from laa_core.measurements import MEASUREMENTS
 
 from . import figures
-from .common import (FORMAT_NOTE, MEASUREMENTS, RESEARCH_NOTE, array_image, display_params, esc, f3,
+from .common import (FORMAT_NOTE, RESEARCH_NOTE, array_image, display_params, esc, f3,
                      fmt_meas, interval, make_doc, png_image, styles, table)
 from .data import cohort_matrix, matching_params, project_name, report_date, require_clustering
 

@@ -17,19 +17,6 @@ FORMAT_NOTE = ("Numbers: scores, distances and MDS coordinates with 3 decimals; 
 RESEARCH_NOTE = ("Research tool, not a diagnosis. LAA Studio computes shape statistics for research; "
                  "its output must not be used on its own to make clinical decisions.")
 
-#: (label, key, unit, decimals) of the measurements shown, in order.
-MEASUREMENTS = [
-    ("Ostium minimum diameter", "ostium_dmin_mm", "mm", 1),
-    ("Ostium maximum diameter", "ostium_dmax_mm", "mm", 1),
-    ("Ostium equivalent diameter", "ostium_deq_mm", "mm", 1),
-    ("Ostium perimeter", "ostium_perimeter_mm", "mm", 1),
-    ("Ostium area", "ostium_area_mm2", "mm²", 1),
-    ("LAA depth", "depth_mm", "mm", 1),
-    ("LAA volume", "volume_ml", "mL", 2),
-    ("LAA wall area", "surface_area_mm2", "mm²", 1),
-]
-
-
 class ReportError(MissingStepError):
     """A report that cannot be built (a missing step, an unknown patient): says what to run."""
 

@@ -12,9 +12,10 @@ from pathlib import Path
 import laa_core
 from laa_core import render
 from laa_core.analysis import assign
+from laa_core.measurements import MEASUREMENTS
 
 from . import figures
-from .common import (FORMAT_NOTE, MEASUREMENTS, RESEARCH_NOTE, ReportError, array_image, esc, f3,
+from .common import (FORMAT_NOTE, RESEARCH_NOTE, ReportError, array_image, esc, f3,
                      fmt_meas, make_doc, png_image, styles, table)
 from .data import cohort_matrix, project_name, report_date, require_clustering
 

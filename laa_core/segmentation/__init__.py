@@ -11,20 +11,12 @@ Public API (imported lazily, so that ``import laa_core.segmentation`` does not l
 """
 from __future__ import annotations
 
-import importlib
+from laa_core._lazy import lazy_exports
 
-_WHERE = {
+__getattr__, __dir__, __all__ = lazy_exports(__name__, {
     "segment": "inference", "load_model": "inference", "weights_path": "inference",
     "SegmentationError": "inference", "SegmentationCancelled": "inference",
     "make_phantom": "phantoms", "PhantomError": "phantoms", "FAMILIES": "phantoms",
     "train": "training", "validate": "training", "TrainingError": "training",
     "MaskEditor": "editing", "EditError": "editing",
-}
-
-__all__ = sorted(_WHERE)
-
-
-def __getattr__(name):
-    if name in _WHERE:
-        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+})

@@ -19,6 +19,7 @@ import SimpleITK as sitk
 import torch
 from scipy import ndimage
 
+from laa_core.errors import Cancelled
 from laa_core.segmentation.network import PATCH, WORK_SPACING_MM, UNet3D, normalise_hu
 
 BODY = 1
@@ -32,7 +33,7 @@ class SegmentationError(ValueError):
     """An image or weights file that cannot be segmented with (a message the user can act on)."""
 
 
-class SegmentationCancelled(Exception):
+class SegmentationCancelled(Cancelled):
     """Raised inside ``segment`` when ``cancel()`` returned True."""
 
 

@@ -38,11 +38,12 @@ import numpy as np
 import SimpleITK as sitk
 from scipy import ndimage
 
+from laa_core import synthetic
 from laa_core.io.mesh import TriMesh
 
 #: Label values of the segmentation.
 BACKGROUND, BODY, APPENDAGE = 0, 1, 2
-FAMILIES = ("chicken_wing", "windsock", "cactus", "cauliflower")   # as laa_core.synthetic
+FAMILIES = synthetic.FAMILIES
 _ROOT = Path(__file__).resolve().parents[2]
 MESH_FILES = ("kit_la_mri.vtp",) + tuple(f"kit_ssm_la_{i:02d}.vtk" for i in range(1, 8))
 
@@ -181,14 +182,12 @@ def _project_laa_lobes(family: str, seed: int, ostium: np.ndarray, d0: np.ndarra
     The builders work in a local frame (ostium in z = 0, appendage in +z, +x superior);
     here local z -> ``d0`` and local x -> the superior direction perpendicular to ``d0``
     rolled by ``roll`` radians. Returns a list of (points (m,3), radii (m,)) in the
-    scene frame, or None when the synthetic module is not available.
+    scene frame, or None for a family that ``laa_core.synthetic`` does not build.
     """
-    try:
-        from laa_core import synthetic
-        builder = synthetic._BUILDERS[family]
-        fam_index = synthetic.FAMILIES.index(family)
-    except (ImportError, AttributeError, KeyError, ValueError):
+    if family not in synthetic.FAMILIES:
         return None
+    builder = synthetic._BUILDERS[family]
+    fam_index = synthetic.FAMILIES.index(family)
     lrng = np.random.default_rng([int(seed), fam_index, 17])
     lobes, _params = builder(lrng)
     sup = np.array([0.0, 0.0, 1.0]) - d0[2] * d0

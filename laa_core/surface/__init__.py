@@ -5,22 +5,15 @@
 - :func:`clip_laa`: atrium + plane -> open, re-meshed LAA surface (one boundary loop).
 - :func:`measure_laa`: LAA + plane -> ostium area/perimeter/diameters, depth, volume.
 
-Names are imported lazily so that a half-written module never breaks the others.
+Names are imported on first use (``laa_core._lazy``): importing the package does not
+load VTK or pymeshlab.
 """
 from __future__ import annotations
 
-import importlib
+from laa_core._lazy import lazy_exports
 
-from laa_core.surface.errors import ClipError, SurfaceError
-from laa_core.surface.plane import Plane
-
-_LAZY = {"mask_to_mesh": "meshing", "propose_plane": "ostium", "find_apex": "ostium",
-         "clip_laa": "clip", "measure_laa": "measure"}
-
-__all__ = ["ClipError", "SurfaceError", "Plane", *_LAZY]
-
-
-def __getattr__(name):
-    if name in _LAZY:
-        return getattr(importlib.import_module(f"laa_core.surface.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'laa_core.surface' has no attribute {name!r}")
+__getattr__, __dir__, __all__ = lazy_exports(__name__, {
+    "ClipError": "errors", "SurfaceError": "errors", "Plane": "plane",
+    "mask_to_mesh": "meshing", "propose_plane": "ostium", "find_apex": "ostium",
+    "clip_laa": "clip", "measure_laa": "measure",
+})

@@ -5,12 +5,12 @@ import logging
 
 import numpy as np
 
-from laa_core.io.mesh import TriMesh
+from laa_core.io.mesh import MeshError, TriMesh
+from laa_core.io.mesh_check import boundary_loops, largest_component, remesh_isotropic
 from laa_core.surface.errors import ClipError
 from laa_core.surface.plane import (Plane, closed_section_loops_faces, point_in_polygon_2d,
                                     polygon_area_2d)
-from laa_core.surface.topology import (boundary_loops, cap_holes, compact, edge_counts,
-                                       edge_face_components, face_components, largest_component)
+from laa_core.surface.topology import cap_holes, compact, edge_counts, edge_face_components, face_components
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +89,11 @@ def clip_laa(atrium: TriMesh, plane: Plane, target_edge_mm: float | None = None,
     if laa.area < MIN_AREA_MM2:
         raise ClipError(f"the part cut off is only {laa.area:.1f} mm^2: the plane grazes the surface; "
                         "move it toward the atrial body")
-    n_open = len(boundary_loops(laa))
+    try:
+        n_open = len(boundary_loops(laa))
+    except MeshError:  # a pinched border: no single ostium contour to measure
+        raise ClipError("the cut's border touches itself at a vertex: move or tilt the plane a little "
+                        "so that it crosses the neck cleanly") from None
     if n_open != 1:
         raise ClipError(f"the plane cuts the appendage into a piece with {n_open} openings: "
                         "tilt or move the plane so that it crosses only the neck once")
@@ -185,7 +189,10 @@ def _cut_halfspace(mesh: TriMesh, d: np.ndarray, loop: np.ndarray) -> tuple[TriM
     best, best_d = None, np.inf
     for k in range(n):
         part = compact(TriMesh(pieces.verts, pieces.faces[labels == k]))
-        bl = boundary_loops(part)
+        try:
+            bl = boundary_loops(part)
+        except MeshError:  # a piece with a pinched border cannot be the appendage
+            continue
         if not bl:
             continue
         med = min(float(np.median(tree.query(part.verts[b])[0])) for b in bl)
@@ -215,25 +222,20 @@ def remesh_open(mesh: TriMesh, target_edge_mm: float, plane: Plane | None = None
                 iterations: int = 6) -> TriMesh:
     """Isotropic re-meshing of an open surface to ``target_edge_mm`` (pymeshlab), border kept.
 
-    Uses ``laa_core.io.mesh_check.remesh_isotropic`` when that exists, else pymeshlab
-    directly. Border vertices are projected back onto ``plane`` when given. Raises
-    :class:`ClipError` when the result is not a single-border manifold surface.
+    Uses :func:`laa_core.io.mesh_check.remesh_isotropic`, or pymeshlab directly with
+    ``iterations`` when that fails. Border vertices are projected back onto ``plane`` when
+    given. When re-meshing changes the border, the un-remeshed cut is kept.
     """
-    out = None
     try:
-        from laa_core.io.mesh_check import remesh_isotropic  # another room's helper, if present
-    except ImportError:
-        remesh_isotropic = None
-    if remesh_isotropic is not None:
-        try:
-            out = remesh_isotropic(mesh, target_edge_mm)
-        except Exception as exc:  # fall back to our own call
-            log.info("remesh_isotropic failed (%s); calling pymeshlab directly", exc)
-            out = None
-    if out is None:
+        out = remesh_isotropic(mesh, target_edge_mm)
+    except MeshError as exc:
+        log.info("remesh_isotropic failed (%s); calling pymeshlab directly", exc)
         out = _pymeshlab_remesh(mesh, target_edge_mm, iterations)
     out = compact(out)
-    loops = boundary_loops(out)
+    try:
+        loops = boundary_loops(out)
+    except MeshError:  # a pinched border
+        loops = []
     _, counts = edge_counts(out.faces)
     if len(loops) != 1 or np.any(counts > 2):
         log.info("re-meshing changed the border (%d loops); keeping the un-remeshed cut", len(loops))

@@ -5,9 +5,9 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from laa_core.io.mesh import TriMesh
+from laa_core.io.mesh_check import boundary_loops
 from laa_core.surface.errors import ClipError
 from laa_core.surface.plane import Plane, polygon_area_2d
-from laa_core.surface.topology import boundary_loops
 
 
 def feret_diameters(points_2d: np.ndarray) -> tuple[float, float]:

@@ -11,8 +11,9 @@ import logging
 import numpy as np
 
 from laa_core.io.mesh import TriMesh
+from laa_core.io.mesh_check import largest_component, signed_volume
 from laa_core.surface.errors import SurfaceError
-from laa_core.surface.topology import compact, is_watertight, largest_component
+from laa_core.surface.topology import compact, is_watertight
 
 log = logging.getLogger(__name__)
 
@@ -110,8 +111,6 @@ def mask_to_mesh(mask_image, labels=(1, 2), smoothing_iterations: int = 20, pass
     if not is_watertight(result):
         raise SurfaceError("the segmentation's surface is not closed and manifold; "
                            "clean the mask (fill holes, keep the largest region) and retry")
-    from laa_core.surface.topology import signed_volume
-
     if signed_volume(result) < 0:
         result = TriMesh(result.verts, result.faces[:, ::-1])
     result.meta["source"] = "mask_to_mesh"

@@ -38,7 +38,8 @@ from laa_core.io.mesh import TriMesh
 from laa_core.surface.errors import SurfaceError
 from laa_core.surface.plane import (Plane, iso_contours_faces, point_in_polygon_2d, polygon_area_2d,
                                     polygon_perimeter)
-from laa_core.surface.topology import boundary_loops, cap_holes, vertex_graph
+from laa_core.io.mesh_check import boundary_loops
+from laa_core.surface.topology import cap_holes, edge_counts, vertex_graph
 
 log = logging.getLogger(__name__)
 
@@ -436,8 +437,6 @@ def _persistent_maxima(mesh: TriMesh, val: np.ndarray, min_persistence: float) -
     ``[(vertex, persistence), ...]`` by decreasing persistence (the global maximum first,
     with infinite persistence).
     """
-    from laa_core.surface.topology import edge_counts
-
     edges, _ = edge_counts(mesh.faces)
     nbr = [[] for _ in range(mesh.n_verts)]
     for a, b in edges:

@@ -1,8 +1,8 @@
-"""Small topology helpers on :class:`TriMesh` arrays (edges, components, boundary loops).
+"""Topology helpers of the surface room on :class:`TriMesh` arrays (edges, components, caps).
 
-Plain numpy/scipy; used by meshing, clipping and measuring. These are local
-fallbacks so the surface room does not depend on ``laa_core.io.mesh_check``
-being present; when it is, callers may use it instead.
+Plain numpy/scipy; used by meshing, clipping and measuring. Boundary loops, the
+largest component and the signed volume are those of :mod:`laa_core.io.mesh_check`
+(one implementation each).
 """
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from laa_core.io.mesh import TriMesh
+from laa_core.io.mesh_check import boundary_loops
 
 
 def edge_counts(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -41,61 +42,12 @@ def face_components(mesh: TriMesh) -> tuple[int, np.ndarray]:
     return connected_components(ff, directed=False)
 
 
-def largest_component(mesh: TriMesh) -> TriMesh:
-    """The connected component with the largest area, unused vertices dropped."""
-    n, labels = face_components(mesh)
-    if n <= 1:
-        return compact(mesh)
-    areas = np.bincount(labels, weights=mesh.face_areas(), minlength=n)
-    return compact(TriMesh(mesh.verts, mesh.faces[labels == int(np.argmax(areas))], dict(mesh.meta)))
-
-
 def compact(mesh: TriMesh) -> TriMesh:
     """Drop vertices that no face uses (indices renumbered)."""
     used = np.unique(mesh.faces)
     remap = -np.ones(mesh.n_verts, dtype=np.int64)
     remap[used] = np.arange(used.size)
     return TriMesh(mesh.verts[used], remap[mesh.faces], dict(mesh.meta))
-
-
-def boundary_loops(mesh: TriMesh) -> list[np.ndarray]:
-    """Boundary loops as ordered vertex-index arrays (one per loop), largest first.
-
-    Boundary edges are those used by one face; their orientation follows the faces,
-    so each loop is walked consistently. Raises nothing; a closed mesh gives ``[]``.
-    """
-    f = mesh.faces
-    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    key = np.sort(directed, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    bnd = directed[counts[inv.ravel()] == 1]
-    if bnd.size == 0:
-        return []
-    nxt = {}
-    for a, b in bnd:
-        nxt.setdefault(int(a), []).append(int(b))
-    loops, seen = [], set()
-    for start in list(nxt):
-        if start in seen:
-            continue
-        loop, v = [], start
-        while v not in seen and v in nxt:
-            seen.add(v)
-            loop.append(v)
-            cands = [w for w in nxt[v] if w not in seen]
-            if not cands:
-                break
-            v = cands[0]
-        if len(loop) >= 3:
-            loops.append(np.array(loop, dtype=np.int64))
-    loops.sort(key=len, reverse=True)
-    return loops
-
-
-def signed_volume(mesh: TriMesh) -> float:
-    """Signed enclosed volume (mm^3) of a closed, consistently oriented mesh (divergence theorem)."""
-    v = mesh.verts[mesh.faces]
-    return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
 
 
 def vertex_graph(mesh: TriMesh) -> sp.csr_matrix:

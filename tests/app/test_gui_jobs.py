@@ -13,7 +13,8 @@ pytestmark = pytest.mark.gui
 
 def test_process_job_progress_result_failure_cancel(qtbot):
     from app.views.jobs_panel import JobsPanel
-    from app.workers import JobManager, ProcessJob, format_eta
+    from app.workers import JobManager, ProcessJob
+    from laa_core.system import format_eta
 
     manager = JobManager()
     panel = JobsPanel(manager)

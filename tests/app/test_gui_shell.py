@@ -88,7 +88,7 @@ def test_drop_files_imports_them(make_window, tmp_path, qtbot):
 
 def test_session_restored_and_projects_reopened(make_window, cohort_dir, tmp_path, qtbot,
                                                 artifacts):
-    from app.settings import recent_projects
+    from laa_core.system import recent_projects
 
     win = make_window(project=cohort_dir)
     ids = win.patient_ids()

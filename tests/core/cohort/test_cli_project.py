@@ -14,7 +14,7 @@ import pytest
 from cohort_testkit import cohort_meshes, cup
 
 from laa_core.cli import main
-from laa_core.cohort.jobs import resolve_key
+from laa_core.elastic.presets import preset_key
 from laa_core.cohort.standin import fake_distance
 from laa_core.cohort.store import Project
 from laa_core.io.mesh import save_mesh
@@ -147,7 +147,7 @@ def test_ctrl_c_then_kill_9_then_resume(tmp_path, monkeypatch, capsys):
     assert n1 + 3 <= n2 < 12
     with Project.open(root) as p:
         assert p.check() == []                     # integrity_check ok, every path file present
-        assert len(p.missing_pairs(resolve_key("test"))) == 12 - n2
+        assert len(p.missing_pairs(preset_key("test"))) == 12 - n2
 
     # 3. run again: exactly the missing pairs, none twice, the same matrix as one clean run
     monkeypatch.setenv("LAA_STUDIO_MATCH_FN", "laa_core.cohort.standin:fake_match")
@@ -158,7 +158,7 @@ def test_ctrl_c_then_kill_9_then_resume(tmp_path, monkeypatch, capsys):
         rows = p.pair_results()
         assert len(rows) == 12 and len({(r["source"], r["target"]) for r in rows}) == 12
         assert all(r["status"] == "ok" for r in rows)
-        ids, D, Dd = p.distance_matrix(resolve_key("test"))
+        ids, D, Dd = p.distance_matrix(preset_key("test"))
         exp = np.array([[0.0 if i == j else fake_distance(meshes[i], meshes[j]) for j in range(4)]
                         for i in range(4)])
         np.testing.assert_allclose(Dd, exp, rtol=1e-12)

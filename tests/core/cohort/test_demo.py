@@ -8,7 +8,7 @@ import pytest
 from cohort_testkit import cup
 
 from laa_core.cohort import demo
-from laa_core.cohort.jobs import resolve_key
+from laa_core.elastic.presets import preset_key
 from laa_core.cohort.standin import fake_match
 from laa_core.cohort.store import Project, ProjectError
 
@@ -35,7 +35,7 @@ def test_build_and_copy_on_first_use(tmp_path, monkeypatch):
     assert (s["total"], s["pending"], s["failed"]) == (12, 0, 0)
     assert (out / "project.sqlite").is_file() and not (out / "project.sqlite-wal").exists()
     assert not (tmp_path / "demo.building").exists()
-    key = resolve_key("test")
+    key = preset_key("test")
     with Project.open(out) as p:
         pats = p.patients()
         assert [x.meta["family"] for x in pats] == ["chicken_wing", "windsock", "cactus", "cauliflower"]

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from cohort_testkit import cohort_meshes, cup
 
-from laa_core.cohort.jobs import format_progress, resolve_key, run_distances
+from laa_core.cohort.jobs import format_progress, run_distances
 from laa_core.cohort.standin import fake_distance, fake_match
 from laa_core.cohort.store import Project, ProjectError
+from laa_core.elastic.presets import preset_key
 from laa_core.io.mesh import TriMesh
 
 
@@ -26,7 +27,7 @@ def _expected(meshes):
 
 
 def test_computes_every_ordered_pair_in_worker_processes_and_resumes(cohort_project):
-    key = resolve_key("test")
+    key = preset_key("test")
     with Project.open(cohort_project) as p:       # two pairs already there: they are not recomputed
         p.save_pair("LAA-0001", "LAA-0002", key, {"distance": 123.0})
         p.save_pair("LAA-0003", "LAA-0001", key, {"distance": 321.0})
@@ -54,7 +55,7 @@ def test_computes_every_ordered_pair_in_worker_processes_and_resumes(cohort_proj
     # nothing left: a second run does no work and starts no worker
     s2 = run_distances(cohort_project, workers=2, preset="test", match_fn=fake_match)
     assert (s2["computed"], s2["pending"], s2["already"]) == (0, 0, 12)
-    assert "ETA 00:05" in format_progress(3, 12, 5.2, "x") and "[ 3/12]" in format_progress(3, 12, None)
+    assert "ETA 5 s" in format_progress(3, 12, 5.2, "x") and "[ 3/12]" in format_progress(3, 12, None)
 
 
 def test_failed_and_nan_pairs_are_recorded_and_the_run_goes_on(cohort_project):
@@ -64,11 +65,11 @@ def test_failed_and_nan_pairs_are_recorded_and_the_run_goes_on(cohort_project):
     s = run_distances(cohort_project, workers=1, preset="test", match_fn=fn)
     assert (s["computed"], s["ok"], s["failed"], s["pending"]) == (12, 6, 6, 0)
     with Project.open(cohort_project) as p:
-        failed = p.pair_results(resolve_key("test"), status="failed")
+        failed = p.pair_results(preset_key("test"), status="failed")
         assert {r["source"] for r in failed} == {"LAA-0001", "LAA-0002"}
         msgs = {r["source"]: r["error"] for r in failed}
         assert "degenerate" in msgs["LAA-0001"] and "not finite" in msgs["LAA-0002"]
-        _, D, _ = p.distance_matrix(resolve_key("test"))
+        _, D, _ = p.distance_matrix(preset_key("test"))
         assert np.isnan(D[0, 1]) and np.isfinite(D[2, 3])
         assert p.check() == []
     # retried with a matcher that works: only the failed pairs are computed
@@ -128,7 +129,7 @@ def test_dask_local_cluster_gives_the_same_matrix(cohort_project, tmp_path):
             s3 = run_distances(third, preset="test", match_fn=fake_match, scheduler=client)
             assert client.status == "running"            # ... and is left open for its owner
     assert (s["computed"], s["ok"], s["pending"]) == (12, 12, 0) and s3["computed"] == 12
-    key = resolve_key("test")
+    key = preset_key("test")
     with Project.open(cohort_project) as a, Project.open(other) as b, Project.open(third) as c:
         ia, Da, Dda = a.distance_matrix(key)
         ib, Db, Ddb = b.distance_matrix(key)
@@ -151,7 +152,7 @@ def test_real_engine_test_preset_on_tiny_meshes(tmp_path):
             p.set_mesh(p.add_patient(), "laa", m)
     s = run_distances(root, workers=2, preset="test")
     assert (s["computed"], s["ok"], s["failed"], s["pending"]) == (6, 2, 4, 0), s
-    key = resolve_key("test")
+    key = preset_key("test")
     with Project.open(root) as p:
         ids, D, Dd = p.distance_matrix(key)
         ok = {(r["source"], r["target"]): r for r in p.pair_results(key, status="ok")}
@@ -176,7 +177,7 @@ def test_a_frozen_preset_keeps_the_key_its_results_were_stored_under(cohort_proj
     frozen = get_preset("test").to_dict()
     run_distances(cohort_project, workers=1, preset=frozen, match_fn=fake_match)
     with Project.open(cohort_project) as p:
-        assert p.get_setting("distance_key")["key"] == p.current_key() == resolve_key(frozen)
+        assert p.get_setting("distance_key")["key"] == p.current_key() == preset_key(frozen)
         # pretend the results were stored by an older engine whose key function differed
         p._conn.execute("UPDATE pairs SET key = 'OLDKEY'")  # noqa: SLF001
         p.set_setting("distance_key", {"preset": p.get_setting("preset"), "key": "OLDKEY"})
@@ -185,9 +186,9 @@ def test_a_frozen_preset_keeps_the_key_its_results_were_stored_under(cohort_proj
         setting = p.get_setting("preset")
     assert run_distances(cohort_project, workers=1, preset=setting, match_fn=fake_match)["computed"] == 0
     s = run_distances(cohort_project, workers=1, preset="test", match_fn=fake_match)  # a name: today's key
-    assert s["computed"] == 12 and s["key"] == resolve_key("test")
+    assert s["computed"] == 12 and s["key"] == preset_key("test")
     with Project.open(cohort_project) as p:
-        assert p.current_key() == resolve_key("test") and p.pair_keys() == {"OLDKEY": 12, s["key"]: 12}
+        assert p.current_key() == preset_key("test") and p.pair_keys() == {"OLDKEY": 12, s["key"]: 12}
 
 
 def test_a_pair_that_kills_its_worker_is_recorded_and_the_run_goes_on(cohort_project):
@@ -197,8 +198,8 @@ def test_a_pair_that_kills_its_worker_is_recorded_and_the_run_goes_on(cohort_pro
     s = run_distances(cohort_project, workers=2, preset="test", match_fn=fn)
     assert (s["computed"], s["pending"]) == (12, 0)
     with Project.open(cohort_project) as p:
-        failed = p.pair_results(resolve_key("test"), status="failed")
+        failed = p.pair_results(preset_key("test"), status="failed")
         assert {r["source"] for r in failed} == {"LAA-0001"} and len(failed) == 3   # its 3 pairs only
         assert all("worker process died" in r["error"] for r in failed)
-        assert len(p.pair_results(resolve_key("test"), status="ok")) == 9
+        assert len(p.pair_results(preset_key("test"), status="ok")) == 9
         assert p.check() == []

@@ -6,9 +6,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from laa_core.cohort.jobs import resolve_key
+from laa_core.elastic.presets import preset_key
 
-KEY = resolve_key("test")
+KEY = preset_key("test")
 PARAMS = {"metric": {"a0": 1.0, "a1": 0.1, "b1": 0.1, "c1": 0.0, "d1": 0.0, "a2": 1.0},
           "matching": {"time_steps": 5, "sigma_mm": [12.0, 3.0], "lambda": 1000.0}, "preset": "test"}
 

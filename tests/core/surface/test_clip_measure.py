@@ -2,9 +2,10 @@
 import numpy as np
 import pytest
 
+from laa_core.io.mesh_check import boundary_loops
 from laa_core.surface import ClipError, Plane, clip_laa, measure_laa
 from laa_core.surface.measure import feret_diameters
-from laa_core.surface.topology import boundary_loops, edge_counts
+from laa_core.surface.topology import edge_counts
 
 from surface_shapes import capsule, revolve, torus
 
@@ -117,7 +118,7 @@ def test_plane_roundtrip_dict():
 def test_surface_with_a_handle_falls_back_and_caps_the_extra_opening():
     """On a torus the contour at the origin does not separate anything (an LAA fused to the
     atrium at its tip looks like this): the half-space piece is kept, its other opening capped."""
-    from laa_core.surface.topology import signed_volume
+    from laa_core.io.mesh_check import signed_volume
 
     ring, tube, c = 30.0, 8.0, 10.0
     mesh = torus(ring, tube)

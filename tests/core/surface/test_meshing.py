@@ -3,9 +3,10 @@ import numpy as np
 import pytest
 import SimpleITK as sitk
 
+from laa_core.io.mesh_check import signed_volume
 from laa_core.surface import SurfaceError, mask_to_mesh
 from laa_core.surface.meshing import index_to_physical
-from laa_core.surface.topology import is_watertight, signed_volume
+from laa_core.surface.topology import is_watertight
 
 
 def _sphere_mask(r=12.0, spacing=(0.7, 0.8, 1.1), theta=0.4, labels_value=1):

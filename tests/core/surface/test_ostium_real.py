@@ -6,7 +6,7 @@ from scipy.spatial import cKDTree
 
 from laa_core.io.mesh import load_mesh
 from laa_core.surface import clip_laa, measure_laa, propose_plane
-from laa_core.surface.topology import boundary_loops
+from laa_core.io.mesh_check import boundary_loops
 
 
 def _points(path):

@@ -7,7 +7,7 @@ import SimpleITK as sitk
 
 from laa_core.cli import main
 from laa_core.io.mesh import load_mesh
-from laa_core.surface.topology import boundary_loops
+from laa_core.io.mesh_check import boundary_loops
 
 @pytest.fixture(scope="module")
 def project(tmp_path_factory):
