@@ -169,16 +169,45 @@ _IDENTIFYING = ("PatientName", "PatientBirthDate", "PatientAddress", "OtherPatie
                 "PatientTelephoneNumbers", "PatientMotherBirthName", "ReferringPhysicianName",
                 "PerformingPhysicianName", "InstitutionName", "InstitutionAddress")
 _REDACT_RE = re.compile(r"(\b(?:%s)\b['\"]?\s*[=:]\s*)('[^']*'|\"[^\"]*\"|[^,;\s)}\]]+)" % "|".join(_IDENTIFYING))
+# Paths in library messages (VTK, ITK) can hold a patient's name (a folder named after them):
+# absolute POSIX / Windows / home paths, and bare names of scan and mesh files.
+_PATH_RE = re.compile(r"(?<![\w:/.~\-])(?:[A-Za-z]:[\\/]|~/|/)(?:[^\s'\"<>|,;()\[\]{}]+)")
+_FILE_RE = re.compile(r"(?<![\w\-])[\w.\-^]+\.(?:ply|stl|obj|vtk|vtp|off|nii\.gz|nii|nrrd|nhdr|mha|mhd|dcm|ima)\b",
+                      re.IGNORECASE)
+
+
+def redact_paths(text: str, *paths) -> str:
+    """``text`` with file-system paths and scan/mesh file names replaced by ``<path>`` / ``<file>``.
+
+    ``paths``: specific paths whose every appearance (whole, or its name alone) is also replaced.
+    """
+    text = str(text)
+    for p in paths:
+        p = str(p)
+        if p:
+            text = text.replace(p, "<path>")
+            name = os.path.basename(p.rstrip("/\\"))
+            if len(name) >= 3:
+                text = text.replace(name, "<file>")
+    # source files of a traceback (``.../laa_core/x.py``) are kept: they name code, not patients
+    text = _PATH_RE.sub(lambda m: m.group(0) if m.group(0).endswith(".py") else "<path>", text)
+    return _FILE_RE.sub("<file>", text)
 
 
 class RedactFilter(logging.Filter):
-    """Masks the values of identifying DICOM keywords (``PatientName=...`` -> ``PatientName=<redacted>``)."""
+    """Masks the values of identifying DICOM keywords (``PatientName=...`` -> ``PatientName=<redacted>``)
+    and file paths (a folder may be named after a patient: :func:`redact_paths`),
+    in messages and in tracebacks."""
 
     def filter(self, record: logging.LogRecord) -> bool:
         msg = record.getMessage()
-        red = _REDACT_RE.sub(r"\1<redacted>", msg)
+        red = redact_paths(_REDACT_RE.sub(r"\1<redacted>", msg))
         if red != msg:
             record.msg, record.args = red, ()
+        if record.exc_info and not record.exc_text:
+            record.exc_text = logging.Formatter().formatException(record.exc_info)
+        if record.exc_text:
+            record.exc_text = redact_paths(_REDACT_RE.sub(r"\1<redacted>", record.exc_text))
         return True
 
 

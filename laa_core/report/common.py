@@ -11,11 +11,13 @@ import io
 import numpy as np
 
 from laa_core.analysis.errors import MissingStepError
+from laa_core.measurements import MEASUREMENTS  # noqa: F401 - re-exported; defined once in laa_core.measurements
 
 FORMAT_NOTE = ("Numbers: scores, distances and MDS coordinates with 3 decimals; lengths (mm) and "
                "areas (mm²) with 1 decimal; volumes (mL) with 2 decimals.")
 RESEARCH_NOTE = ("Research tool, not a diagnosis. LAA Studio computes shape statistics for research; "
                  "its output must not be used on its own to make clinical decisions.")
+
 
 class ReportError(MissingStepError):
     """A report that cannot be built (a missing step, an unknown patient): says what to run."""
