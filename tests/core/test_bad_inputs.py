@@ -201,6 +201,32 @@ def test_malformed_database_refuses_reads_and_writes_and_check_reports_it(tmp_pa
     assert file_checksum(root) == before
 
 
+def test_damage_that_reads_would_not_notice_is_found_on_open(tmp_path, capsys):
+    """An index page zeroed: the tables still read, so without the check on opening 'list' would
+    print a table and 'cluster' would write into the damaged file."""
+    root = _checkpointed_cohort(tmp_path / "p")
+    with Project.open(root) as p:
+        for a in p.patient_ids():
+            for b in p.patient_ids():
+                if a != b:
+                    p.save_pair(a, b, "K", {"distance": 1.0})
+    con = sqlite3.connect(root / DB_NAME)
+    con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    con.execute("PRAGMA journal_mode = DELETE")
+    page = con.execute("SELECT rootpage FROM sqlite_master WHERE name = 'sqlite_autoindex_pairs_1'").fetchone()[0]
+    size = con.execute("PRAGMA page_size").fetchone()[0]
+    con.close()
+    _zero_pages(root / DB_NAME, start=(page - 1) * size, n=size)
+    con = sqlite3.connect(f"file:{root / DB_NAME}?mode=ro", uri=True)
+    assert con.execute("SELECT COUNT(*) FROM patients").fetchone()[0] == 12   # reads still work
+    assert con.execute("PRAGMA quick_check").fetchone()[0] != "ok"
+    con.close()
+    before = file_checksum(root)
+    one_error(*run(capsys, ["project", "list", root])[::2], "damaged", "project check")
+    one_error(*run(capsys, ["project", "add", root, good_ply(tmp_path)])[::2], "damaged")
+    assert file_checksum(root) == before
+
+
 def test_project_check_finds_missing_damaged_and_stale_files(tmp_path, capsys):
     root = cohort_project(tmp_path / "p")
     rc, out, _ = run(capsys, ["project", "check", root])
@@ -260,6 +286,7 @@ def test_failed_distance_run_leaves_the_settings(tmp_path, capsys, monkeypatch):
     with Project.open(root) as p:
         settings, n_ok = p.settings(), len(p.pair_results(status="ok"))
     assert n_ok == 6
+    assert settings["preset"] == "test" and settings["distance_key"]["preset"] == "test"  # a run that ran
     before = store_checksum(root)
     from laa_core.cohort import jobs
 
