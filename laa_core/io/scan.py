@@ -211,6 +211,10 @@ def _load_dicom(folder: Path, series_uid: str | None, salt) -> Scan:
                             + "; ".join(s.uid for s in series))
         chosen = match[0]
     files = list(sitk.ImageSeriesReader.GetGDCMSeriesFileNames(chosen.folder, chosen.uid))
+    damaged = _damaged_files_of_series(Path(chosen.folder), chosen.uid, series)
+    if damaged:
+        raise ScanError(f"{len(damaged)} DICOM file(s) of the series cannot be read (first: {damaged[0].name}; "
+                        "truncated or damaged), so the volume would be incomplete; copy the series again")
     headers = []
     for f in files:
         try:
@@ -239,6 +243,36 @@ def _load_dicom(folder: Path, series_uid: str | None, salt) -> Scan:
                 convolution_kernel=deid.safe_description(str(h.get("ConvolutionKernel", "")) or None, ident),
                 warnings=_hu_warnings(img))
     return Scan(img, meta)
+
+
+def _damaged_files_of_series(folder: Path, uid: str, series: list) -> list[Path]:
+    """DICOM image files in ``folder`` that the series reader left out: unreadable ones (GDCM
+    drops them silently, and a dropped first or last slice leaves an evenly spaced, shorter
+    volume), and readable ones of series ``uid`` (or whose series UID was lost) that were skipped.
+    ``series``: the :class:`SeriesInfo` list of the folder's parent search."""
+    import pydicom
+
+    listed = {s.uid for s in series if Path(s.folder) == folder}
+    used = {Path(f).resolve() for u in listed for f in sitk.ImageSeriesReader.GetGDCMSeriesFileNames(str(folder), u)}
+    bad = []
+    for f in sorted(folder.iterdir()):
+        if not f.is_file() or f.resolve() in used or f.name.upper() == "DICOMDIR":
+            continue
+        try:
+            if not pydicom.misc.is_dicom(str(f)):
+                continue
+            ds = pydicom.dcmread(str(f))
+            sop = ds.get("SOPClassUID") or getattr(ds, "file_meta", {}).get("MediaStorageSOPClassUID")
+            sop = pydicom.uid.UID(str(sop or ""))
+            if sop.is_valid and sop.name != str(sop) and "Image" not in sop.name:
+                continue  # a known non-image object (a structured report, a dose summary): not a slice
+            ds.pixel_array  # noqa: B018 - fails on a slice cut before or inside its pixels
+        except Exception:  # noqa: BLE001 - a DICOM image file that cannot be parsed is damaged
+            bad.append(f)
+            continue
+        if str(ds.get("SeriesInstanceUID", "") or "") in ("", uid) or ds.get("SeriesInstanceUID") not in listed:
+            bad.append(f)
+    return bad
 
 
 def _num(v):

@@ -83,6 +83,20 @@ def truncated_nii_gz(folder: Path) -> Path:
     return out
 
 
+def dicom_with_truncated_first_slice(folder: Path) -> Path:
+    """A 6-slice DICOM series whose first file is cut to 40 %: GDCM left it out silently and the
+    scan loaded as an evenly spaced 5-slice volume."""
+    import SimpleITK as sitk
+
+    from laa_core.io.scan import write_dicom_series
+
+    arr = (np.random.default_rng(0).normal(size=(6, 16, 16)) * 300).clip(-1000, 2000).astype(np.int16)
+    files = write_dicom_series(sitk.GetImageFromArray(arr), Path(folder) / "dicom_truncated")
+    data = files[0].read_bytes()
+    files[0].write_bytes(data[: int(0.4 * len(data))])
+    return files[0].parent
+
+
 def bad_input_files(folder: Path) -> dict[str, Path]:
     """Every damaged input file, by case name."""
     folder = Path(folder)
@@ -94,6 +108,7 @@ def bad_input_files(folder: Path) -> dict[str, Path]:
         "random bytes as stl": garbage_stl(folder),
         "NaN vertices": nan_obj(folder),
         "truncated nii.gz": truncated_nii_gz(folder),
+        "DICOM series, first slice truncated": dicom_with_truncated_first_slice(folder),
         "a folder": _mkdir(folder / "a_folder.ply"),
         "missing file": folder / "does_not_exist.ply",
     }

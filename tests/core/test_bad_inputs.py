@@ -101,6 +101,16 @@ def test_truncated_nii_gz_is_refused(tmp_path, capsys):
     assert store_checksum(root) == before
 
 
+def test_dicom_series_with_an_unreadable_edge_slice_is_refused(tmp_path, capsys):
+    from bad_inputs_kit import dicom_with_truncated_first_slice
+
+    folder = dicom_with_truncated_first_slice(tmp_path)
+    with pytest.raises(ScanError, match="1 DICOM file.* cannot be read .first: slice_0000.dcm"):
+        load_scan(folder)
+    one_error(*run(capsys, ["import-ct", tmp_path / "p", folder, "--id", "CT-1"])[::2], "incomplete")
+    assert not (tmp_path / "p").exists()
+
+
 def test_import_ct_has_series_option(tmp_path, capsys):
     import SimpleITK as sitk
 

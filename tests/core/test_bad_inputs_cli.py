@@ -43,7 +43,7 @@ FILE_COMMANDS = {
 }
 
 CASES = ["truncated binary ply", "corrupt binary vtk", "empty file", "random bytes as stl", "NaN vertices",
-         "truncated nii.gz", "a folder", "missing file"]
+         "truncated nii.gz", "DICOM series, first slice truncated", "a folder", "missing file"]
 
 
 def _argv(template, world, f):
@@ -67,7 +67,7 @@ def test_bad_file_through_every_command(world, capsys, command, case, monkeypatc
     root = world["root"]
     before = store_checksum(root)
     line = _refused(capsys, _argv(FILE_COMMANDS[command], world, world["bad"][case]))
-    assert world["bad"][case].name in line or "NaN" in line or case == "missing file", line
+    assert world["bad"][case].name in line or "NaN" in line or "DICOM" in case or case == "missing file", line
     assert store_checksum(root) == before
     assert not (world["base"] / "seg.nii.gz").exists() and not (world["base"] / "r.pdf").exists()
 
