@@ -342,7 +342,7 @@ class CovariateTools(QtCore.QObject):
                                                         "CSV (*.csv)")
         if path:
             with self.panel.busy_and_report("Export covariates") as outcome:
-                n = cov.export_csv(self.panel.project, path)
+                n = cov.export_csv(self.panel.project, path, force=True)  # the dialog asked about replacing
             if outcome.ok:
                 self.panel.status(f"Covariates of {n} patients written to {path}")
 

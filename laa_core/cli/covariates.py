@@ -17,6 +17,7 @@ def register(subparsers) -> None:
                    help="import values (header: patient_id and field names); all rows checked, all or nothing")
     p.add_argument("--export", dest="export_csv", type=Path, default=None, metavar="FILE.csv",
                    help="write every patient's values (empty cells: not recorded); a template if none yet")
+    p.add_argument("--force", action="store_true", help="with --export: replace an existing file")
     p.add_argument("--define", action="append", default=[], metavar="NAME:KIND[:DETAIL]",
                    help="add a user field: lvef:number:0-100, nyha:number:1-4:int, smoker:yesno, "
                         "rhythm:category:sinus|af (repeatable; with --import, in the same transaction)")
@@ -47,7 +48,7 @@ def _run(args) -> int:
                 cov.define_field(project, f)
                 print(f"field {f.name}: {f.kind}, {f.describe()}")
         if args.export_csv is not None:
-            n = cov.export_csv(project, args.export_csv)
+            n = cov.export_csv(project, args.export_csv, force=args.force)
             print(f"exported {n} patients to {args.export_csv}")
         if args.stats:
             _print_stats(project)

@@ -129,9 +129,16 @@ def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
+def _has_tables(project) -> bool:
+    """False only for a read-only project written before the covariate tables existed (it has none)."""
+    return bool(project._q("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'covariates'"))
+
+
 # ---------------------------------------------------------------- fields
 def fields(project) -> list[Field]:
     """Every field of ``project``: the built-in ones, then the user-defined ones (order of definition)."""
+    if not _has_tables(project):
+        return list(BUILTIN_FIELDS)
     user = [Field(r["name"], r["kind"], r["label"], unit=r["unit"], lo=r["lo"], hi=r["hi"],
                   integer=bool(r["integer"]), categories=tuple(json.loads(r["categories"])))
             for r in project._q("SELECT * FROM covariate_fields ORDER BY position")]
@@ -360,6 +367,8 @@ def table(project, ids=None) -> dict[str, dict]:
     by_name = {f.name: f for f in fields(project)}
     ids = list(project.patient_ids() if ids is None else ids)
     out: dict[str, dict] = {pid: {} for pid in ids}
+    if not _has_tables(project):
+        return out
     for r in project._q("SELECT patient_id, field, value FROM covariates"):
         if r[0] in out and r[1] in by_name:
             out[r[0]][r[1]] = _from_db(by_name[r[1]], r[2])
@@ -369,7 +378,7 @@ def table(project, ids=None) -> dict[str, dict]:
 def counts(project) -> dict[str, int]:
     """``{field name: number of patients with a value}`` over every field (0 included)."""
     n = {f.name: 0 for f in fields(project)}
-    for r in project._q("SELECT field, COUNT(*) FROM covariates GROUP BY field"):
+    for r in (project._q("SELECT field, COUNT(*) FROM covariates GROUP BY field") if _has_tables(project) else []):
         if r[0] in n:
             n[r[0]] = int(r[1])
     return n
@@ -524,13 +533,15 @@ def import_csv(project, path, define=(), skip_unknown: bool = False, settings: d
                          skipped_rows=skipped_rows)
 
 
-def export_csv(project, path, field_names=None) -> int:
+def export_csv(project, path, field_names=None, force: bool = False) -> int:
     """Write every patient's covariates to ``path`` (CSV, UTF-8, one row per patient, empty cells for
     "not recorded"); an export of a project without values is a template to fill in. Returns rows.
 
-    ``field_names``: the columns (default: every field). The file is written atomically.
+    ``field_names``: the columns (default: every field). The file is written atomically; an
+    existing file is replaced only with ``force``, and never one of a project's own files.
     """
-    from laa_core.cohort.store import _atomic_write
+    from laa_core.cohort.store import protected_paths
+    from laa_core.io.files import export_file
 
     fs = fields(project)
     if field_names is not None:
@@ -547,7 +558,8 @@ def export_csv(project, path, field_names=None) -> int:
         w.writerow([pid] + [format_value(f, vals.get(f.name)) for f in fs])
     path = Path(path)
     try:
-        _atomic_write(path, lambda p: Path(p).write_text(buf.getvalue(), encoding="utf-8"))
+        export_file(path, lambda p: Path(p).write_text(buf.getvalue(), encoding="utf-8"), force=force,
+                    protected=protected_paths(project.root, out=path))
     except OSError as exc:
         raise CovariateError(f"cannot write {path} ({exc.strerror or exc})") from None
     return len(data)

@@ -56,6 +56,24 @@ def test_new_and_old_projects_get_the_covariate_tables_once(tmp_path):
         Project.open(root)
 
 
+def test_a_read_only_project_without_the_tables_reads_as_empty(tmp_path, monkeypatch):
+    root = tmp_path / "old"
+    root.mkdir()
+    con = sqlite3.connect(root / "project.sqlite")        # v2, never opened by this version
+    con.executescript(store_mod.MIGRATIONS[0] + store_mod.MIGRATIONS[1])
+    con.execute("INSERT INTO patients (id, name, created, meta) VALUES ('A', NULL, '2025-01-01', '{}')")
+    con.execute("PRAGMA user_version = 2")
+    con.commit()
+    con.close()
+    monkeypatch.setattr(store_mod, "_writable", lambda r: False)
+    with Project.open(root) as p:
+        assert p.read_only
+        assert [f.name for f in cov.fields(p)] == list(cov.BUILTIN_NAMES)
+        assert cov.table(p) == {"A": {}} and set(cov.counts(p).values()) == {0}
+        with pytest.raises(ProjectError, match="read-only"):
+            cov.set_values(p, "A", {"age": 50})
+
+
 # ---------------------------------------------------------------- values and fields
 def test_values_are_checked_stored_and_cleared(proj):
     cov.set_values(proj, "P1", {"age": "71", "sex": "F", "af_type": "PERSISTENT", "cha2ds2_vasc": 3,
@@ -120,6 +138,14 @@ def test_csv_import_export_round_trip(proj, tmp_path):
     before = cov.table(proj)
     cov.import_csv(proj, out)                                # re-importing the export changes nothing
     assert cov.table(proj) == before
+    with pytest.raises(ValueError, match="exists; pass --force"):
+        cov.export_csv(proj, out)
+    assert cov.export_csv(proj, out, force=True) == 4
+    db = proj.root / "project.sqlite"
+    size = db.stat().st_size
+    with pytest.raises(ValueError, match="project's own files"):
+        cov.export_csv(proj, db, force=True)                 # never over the project's database
+    assert db.stat().st_size == size and proj.check() == []
 
 
 def test_partial_files_semicolons_decimal_commas_and_a_bom(proj, tmp_path):
