@@ -143,9 +143,6 @@ def logistic_model(labels: dict, values: dict, outcome: str = OUTCOME, adjust: s
     "terms": [{"term", "odds_ratio", "ci_low", "ci_high", "p"}], "cluster_p", "cluster_test"}`` or
     ``{"fitted": False, "reason": sentence, "n", "events"}``.
     """
-    import statsmodels.api as sm
-    from statsmodels.tools.sm_exceptions import ConvergenceWarning, PerfectSeparationError, PerfectSeparationWarning
-
     rows = [(int(labels[pid]), bool(v[outcome]), float(v[adjust])) for pid, v in values.items()
             if pid in labels and v.get(outcome) is not None and v.get(adjust) is not None]
     n = len(rows)
@@ -169,6 +166,9 @@ def logistic_model(labels: dict, values: dict, outcome: str = OUTCOME, adjust: s
         if len(ys) < 2:
             return {**base, "reason": f"in cluster {c} every patient {'has' if True in ys else 'has no'} prior "
                                       "stroke/TIA, so its odds ratio cannot be estimated (separation)"}
+    import statsmodels.api as sm  # only here: most cohorts are refused above, and it loads pandas
+    from statsmodels.tools.sm_exceptions import ConvergenceWarning, PerfectSeparationError, PerfectSeparationWarning
+
     sizes = {c: sum(1 for cc, _, _ in rows if cc == c) for c in clusters}
     ref = max(clusters, key=lambda c: (sizes[c], -c))
     others = [c for c in clusters if c != ref]
