@@ -19,6 +19,9 @@ def register(subparsers) -> None:
     c.add_argument("--runs", type=int, default=100, help="K-means runs (default 100)")
     c.add_argument("--seed", type=int, default=0, help="first K-means seed (default 0)")
     c.add_argument("--dims", type=int, default=2, help="MDS dimension m (default 2, as the paper)")
+    c.add_argument("--bootstrap", type=int, default=100, metavar="N",
+                   help="bootstrap resamples for the cluster stability, plus leave-one-out (default 100; "
+                        "0 skips the stability)")
     c.add_argument("--preset", default=None, help="use the distances of this elastic preset "
                                                   "(default: the project's preset)")
     c.add_argument("--json", dest="json_out", type=Path, default=None, metavar="OUT",
@@ -95,7 +98,7 @@ def _key(project, preset):
 def _cluster(args) -> int:
     import numpy as np
 
-    from laa_core.analysis import MissingStepError, analyse, use_method
+    from laa_core.analysis import AnalysisError, MissingStepError, analyse, use_method
 
     from laa_core.analysis.choose_k import RULES
 
@@ -118,6 +121,12 @@ def _cluster(args) -> int:
                                    f"(preset {preset}); run `laa-studio distances {args.dir}` first")
         result = analyse(D, ids, k=k, kmax=args.kmax, n_runs=args.runs, seed=args.seed, m=args.dims)
         result = use_method(result, D, args.method)
+        if args.bootstrap < 0:
+            raise AnalysisError(f"--bootstrap must be 0 or more, got {args.bootstrap}")
+        if args.bootstrap:
+            from laa_core.analysis.stability import stability
+
+            result["stability"] = stability(D, result, n_boot=args.bootstrap, seed=args.seed)
         result["key"] = key
         result["preset"] = preset
         run_id = project.save_clustering(result)
@@ -143,8 +152,15 @@ def _print_cluster_summary(r: dict) -> None:
                                                for n, k in rules["choices"].items()))
         if rules.get("disagreement"):
             print(f"  note: {rules['disagreement']}")
-    for w in r.get("warnings") or []:
-        print(f"  warning: {w}")
+    from laa_core.analysis.stability import reliability
+
+    stab = r.get("stability")
+    if stab:
+        print("  stability (bootstrap Jaccard per cluster): " +
+              ", ".join(f"cluster {c} {v:.2f}" for c, v in stab["cluster"].items()))
+    for w in reliability(r, stab)["warnings"]:
+        if w != (rules.get("disagreement") or None):
+            print(f"  warning: {w}")
     km, ag = r["kmeans"], r["agglomerative"]
     print(f"  {'score':<20} {'K-means mean (95% interval)':<34} agglomerative")
     for name, label in (("silhouette", "silhouette"), ("calinski_harabasz", "Calinski-Harabasz"),

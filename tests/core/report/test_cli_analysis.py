@@ -29,6 +29,8 @@ def test_cluster_stores_the_run_and_writes_json(unclustered, tmp_path, capsys):
                 "stress", "medoids", "dendrogram", "run_id", "key", "preset"):
         assert key in r
     assert f"K = {r['k']}" in text and "silhouette" in text
+    assert "K by each rule: knee" in text and "stability (bootstrap Jaccard per cluster)" in text
+    assert set(r["stability"]["patient"]) == set(r["labels"]) and r["k_method"] == "knee"
     with Project.open(unclustered) as prj:
         stored = prj.latest_clustering()
     assert stored["run_id"] == r["run_id"] and stored["labels"] == r["labels"]
@@ -38,6 +40,12 @@ def test_cluster_stores_the_run_and_writes_json(unclustered, tmp_path, capsys):
     with Project.open(unclustered) as prj:
         stored = prj.latest_clustering()
     assert stored["method"] == "agglomerative" and stored["k"] == 4
+    # the paper's rule on request, without the stability
+    assert main(["cluster", str(unclustered), "--preset", "test", "--k", "elbow", "--runs", "5",
+                 "--bootstrap", "0"]) == 0
+    with Project.open(unclustered) as prj:
+        stored = prj.latest_clustering()
+    assert stored["k_method"] == "elbow" and "stability" not in stored
     fam = {pid: pid[:3] for pid in stored["labels"]}
     assert all(len({stored["labels"][p] for p in fam if fam[p] == f}) == 1 for f in set(fam.values()))
 
