@@ -294,15 +294,21 @@ class GeodesicPanel(Panel):
             for t in np.linspace(0.0, 1.0, n_frames):
                 self.set_time(t)
                 frames.append(self.viewer.screenshot())
+            from laa_core.cohort.store import protected_paths
+            from laa_core.io.files import export_file
+
             if path.suffix.lower() == ".mp4":
                 if not has_mp4():
                     raise ValueError("MP4 export needs the imageio-ffmpeg package; export a GIF.")
                 h, w = (d // 2 * 2 for d in frames[0].shape[:2])  # even sizes for yuv420p
-                imageio.mimsave(path, [f[:h, :w] for f in frames], fps=fps, macro_block_size=2)
+                write = lambda tmp: imageio.mimsave(tmp, [f[:h, :w] for f in frames], fps=fps,  # noqa: E731
+                                                    macro_block_size=2)
             else:
                 if path.suffix.lower() != ".gif":
                     path = path.with_suffix(".gif")
-                imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)
+                write = lambda tmp: imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)  # noqa: E731
+            # atomic, and never into a project's database or arrays/ (the dialog asked about replacing)
+            export_file(path, write, force=True, protected=protected_paths(out=path))
         self.set_playing(playing)
         if not outcome.ok:
             return None

@@ -484,7 +484,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.patient_changed.emit(pid, "scan")
         self.select_patient(pid)
         self.show_tab("Segmentation")
-        self.status(f"Imported CT {Path(path).name} as patient {pid}")
+        self.status(f"Imported the CT as patient {pid}")  # (file names may hold a patient's name: not logged)
         return pid
 
     def import_mesh(self, path, kind: str | None = None, patient_id=None) -> str | None:
@@ -512,7 +512,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.select_patient(pid)
         self.show_tab("Ostium" if kind == "atrium" else "Patient")
         fixes = f" (repaired: {', '.join(report.repairs)})" if report.repairs else ""
-        self.status(f"Imported {kind} mesh {Path(path).name} for patient {pid}{fixes}")
+        self.status(f"Imported the {kind} mesh for patient {pid}{fixes}")
         return pid
 
     def import_paths(self, paths) -> list[str]:

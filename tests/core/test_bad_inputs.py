@@ -432,3 +432,22 @@ def test_place_validates_landmarks(tmp_path, capsys, monkeypatch):
     assert rc == 0 and "matched against 3 members" in out
     assert run(capsys, ["place", root, new, "--landmarks", "all"])[0] == 0
     assert store_checksum(root) == before       # placing never changes the cohort
+
+
+def test_export_file_refuses_any_enclosing_projects_files_and_writes_atomically(tmp_path):
+    """The helper behind the GUI's report and animation exports and the CLI's outputs."""
+    from laa_core.cohort.store import protected_paths
+    from laa_core.io.files import OutputError, export_file
+
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    for target in (root / DB_NAME, root / "arrays" / "meshes" / "anim.gif", root / "arrays" / "new" / "x.gif"):
+        with pytest.raises(OutputError, match="project's own files"):
+            export_file(target, lambda tmp: tmp.write_bytes(b"GIF89a"), force=True,
+                        protected=protected_paths(out=target))
+    assert store_checksum(root) == before and not (root / "arrays" / "new").exists()
+    out = export_file(root / "anim.gif", lambda tmp: tmp.write_bytes(b"GIF89a"), protected=protected_paths(out=root))
+    assert out.read_bytes() == b"GIF89a" and not list(root.glob(".tmp-*"))
+    with pytest.raises(OutputError, match="exists"):
+        export_file(out, lambda tmp: tmp.write_bytes(b"x"))
+    assert out.read_bytes() == b"GIF89a"
