@@ -27,6 +27,9 @@ def register(subparsers) -> None:
                                       "stale results")
     ck.add_argument("dir", type=Path, help="project folder")
     ck.add_argument("--quick", action="store_true", help="skip reading every geodesic path file")
+    ck.add_argument("--remove-stale", action="store_true",
+                    help="delete pair results computed on an LAA mesh that changed since (recomputed by "
+                         "'laa-studio distances')")
     ck.set_defaults(func=_check_cmd)
 
     bk = sub.add_parser("backup", help="copy a project (a consistent snapshot, safe while it is in use)")
@@ -141,6 +144,8 @@ def _check_cmd(args) -> int:
 
     with Project.open(args.dir, allow_damaged=True) as project:
         damage = list(project.damage)
+        if args.remove_stale and not damage:
+            print(f"removed {project.remove_stale_pairs()} stale pair results")
         problems = damage or project.check(deep=not args.quick)
         orphans = [] if damage else project.orphan_files()
         n_patients = len(project.patient_ids()) if not damage else None

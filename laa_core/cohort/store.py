@@ -1183,14 +1183,26 @@ class Project:
                         z["path"], z["faces"]
                 except Exception as exc:  # noqa: BLE001
                     problems.append(f"damaged file {r[3]} (geodesic {r[0]} -> {r[1]}: {type(exc).__name__})")
-        stale = self._q("SELECT COUNT(*) FROM pairs p JOIN meshes a ON a.patient_id = p.source AND a.kind = 'laa' "
-                        "JOIN meshes b ON b.patient_id = p.target AND b.kind = 'laa' WHERE "
-                        "(p.source_sha IS NOT NULL AND p.source_sha != a.sha) OR "
-                        "(p.target_sha IS NOT NULL AND p.target_sha != b.sha)")[0][0]
+        stale = self._q("SELECT COUNT(*) " + self._STALE_SQL)[0][0]
         if stale:
             problems.append(f"{stale} stale pair results (computed on an LAA mesh that has changed since); "
-                            "recompute them with 'laa-studio distances --retry-failed' after removing them")
+                            "remove them with 'laa-studio project check --remove-stale', then run "
+                            "'laa-studio distances'")
         return problems
+
+    _STALE_SQL = ("FROM pairs WHERE id IN (SELECT p.id FROM pairs p JOIN meshes a ON a.patient_id = p.source "
+                  "AND a.kind = 'laa' JOIN meshes b ON b.patient_id = p.target AND b.kind = 'laa' WHERE "
+                  "(p.source_sha IS NOT NULL AND p.source_sha != a.sha) OR "
+                  "(p.target_sha IS NOT NULL AND p.target_sha != b.sha))")
+
+    def remove_stale_pairs(self) -> int:
+        """Delete pair results computed on an LAA mesh that has changed since (and their path
+        files); the next distance run computes them again. Returns how many were removed."""
+        with self._tx() as c:
+            files = [r[0] for r in c.execute("SELECT path_file " + self._STALE_SQL) if r[0]]
+            n = c.execute("DELETE " + self._STALE_SQL).rowcount
+        self._remove_files(files)
+        return int(n)
 
     def orphan_files(self) -> list[Path]:
         """Array files that no row points to (left by a crash between file write and commit)."""

@@ -237,8 +237,13 @@ def _read_vtk_isolated(path: Path):
             msg = parent.recv()
         except EOFError:
             proc.join(5)
-            raise MeshError(f"the file is damaged: the VTK reader crashed on it (exit {proc.exitcode}); "
-                            "export the mesh again") from None
+            code = proc.exitcode
+            if code is not None and code < 0:  # killed by a signal: the reader crashed on the data
+                raise MeshError(f"the file is damaged: the VTK reader crashed on it (signal {-code}); "
+                                "export the mesh again") from None
+            log.error("the mesh reader process (%s) ended with exit code %s before answering", method, code)
+            raise MeshError(f"the mesh reader process could not run (exit {code}); the file was not read. "
+                            "See the log file") from None
     finally:
         if proc.is_alive():
             proc.terminate()

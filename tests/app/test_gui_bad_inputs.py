@@ -44,7 +44,7 @@ def test_bad_files_from_the_import_dialogs(make_window, cohort_dir, tmp_path, ar
     from PySide6 import QtWidgets
 
     QtWidgets.QApplication.processEvents()
-    assert win.error_box is not None and "crashed" in win.error_box.text()
+    assert win.error_box is not None and "crashed on it" in win.error_box.text()
     win.error_box.grab().save(str(artifacts / "gui_bad_mesh_error.png"))
 
 

@@ -253,6 +253,11 @@ def test_project_check_finds_missing_damaged_and_stale_files(tmp_path, capsys):
     assert "damaged file" in out and "LAA-0004" in out
     assert "1 stale pair results" in out
     one_error(rc, err, "3 problems")
+    rc, out, err = run(capsys, ["project", "check", root, "--remove-stale"])
+    assert "removed 1 stale pair results" in out and "stale" not in out.split("results", 1)[1]
+    one_error(rc, err, "2 problems")
+    with Project.open(root) as p:
+        assert p.pair_results() == []
 
 
 def test_project_backup_is_a_complete_project(tmp_path, capsys):
