@@ -6,6 +6,13 @@ indices of the voxels it changed with their old and new values, so the memory
 of an edit is proportional to the voxels it changed (about 6 bytes each), never
 a copy of the volume. The history is bounded (``max_edits``, ``max_bytes``).
 
+A brush stroke (press, move, release in a view) is one edit: ``begin_stroke()``,
+any number of brush/erase dabs, ``end_stroke()`` merge the dabs' diffs into one
+undo step (each voxel keeps its value before the stroke and its value after it).
+``revision`` counts the edits applied since the mask was loaded (undo lowers it),
+so ``modified`` says whether the mask differs from what was loaded or last saved
+(``mark_saved()``).
+
 Indices are array indices in (z, y, x) order (``sitk.GetArrayFromImage`` order).
 A 2-D operation works in the slice through the seed perpendicular to
 ``axis`` (0: axial slice z = const, 1: coronal y = const, 2: sagittal x = const).
@@ -56,6 +63,54 @@ class MaskEditor:
         self._undo: deque[Edit] = deque()
         self._redo: list[Edit] = []
         self._itype = np.int32 if mask.size < 2 ** 31 else np.int64
+        self._stroke: list[Edit] | None = None  # the dabs of the stroke being drawn
+        self._stroke_label = ""
+        self.revision = 0      # edits applied since loading (undo counts down, redo up)
+        self._saved_revision = 0
+
+    # ---------------------------------------------------------------- modified
+    @property
+    def modified(self) -> bool:
+        """True when the mask is not the one loaded (or last marked saved)."""
+        return self.revision != self._saved_revision
+
+    def mark_saved(self):
+        """The mask as it is now was stored: ``modified`` is False until the next edit."""
+        self._saved_revision = self.revision
+
+    # ---------------------------------------------------------------- strokes
+    @property
+    def in_stroke(self) -> bool:
+        return self._stroke is not None
+
+    def begin_stroke(self, label: str = "Stroke"):
+        """Start a stroke: the edits until :meth:`end_stroke` become one undo step."""
+        if self._stroke is not None:
+            self.end_stroke()
+        self._stroke, self._stroke_label = [], str(label)
+
+    def end_stroke(self) -> int:
+        """Finish the stroke: record its merged diff as one edit. Returns the voxels it changed."""
+        dabs, self._stroke = self._stroke, None
+        if not dabs:
+            return 0
+        index = np.concatenate([d.index for d in dabs])
+        old = np.concatenate([d.old for d in dabs])
+        new = np.concatenate([d.new for d in dabs])
+        # a voxel painted by several dabs: its value before the first, after the last
+        uniq, first = np.unique(index, return_index=True)
+        _, last_rev = np.unique(index[::-1], return_index=True)
+        last = index.size - 1 - last_rev
+        e = Edit(f"{self._stroke_label} ({len(dabs)} dabs)", uniq.astype(self._itype),
+                 old[first].copy(), new[last].copy())
+        keep = e.old != e.new
+        if not keep.all():
+            e = Edit(e.label, e.index[keep], e.old[keep], e.new[keep])
+        if e.index.size == 0:
+            self.revision -= 1  # the stroke put every voxel back: nothing to undo
+            return 0
+        self._push(e)
+        return int(e.index.size)
 
     # ---------------------------------------------------------------- history
     @property
@@ -81,20 +136,26 @@ class MaskEditor:
 
     def undo(self) -> str | None:
         """Undo the last edit; returns its label (None when there is nothing to undo)."""
+        if self._stroke is not None:
+            self.end_stroke()
         if not self._undo:
             return None
         e = self._undo.pop()
         self.mask.reshape(-1)[e.index] = e.old
         self._redo.append(e)
+        self.revision -= 1
         return e.label
 
     def redo(self) -> str | None:
         """Redo the last undone edit; returns its label (None when there is nothing to redo)."""
+        if self._stroke is not None:
+            self.end_stroke()
         if not self._redo:
             return None
         e = self._redo.pop()
         self.mask.reshape(-1)[e.index] = e.new
         self._undo.append(e)
+        self.revision += 1
         return e.label
 
     def _commit(self, label: str, flat_index: np.ndarray, value) -> int:
@@ -109,11 +170,22 @@ class MaskEditor:
         idx = flat_index[changed].astype(self._itype)
         e = Edit(label, idx, old[changed].copy(), np.ascontiguousarray(new[changed]))
         flat[idx] = e.new
+        if self._stroke is not None:
+            if not self._stroke:
+                self.revision += 1  # a stroke is one edit, counted at its first change
+                self._redo.clear()
+            self._stroke.append(e)
+        else:
+            self.revision += 1
+            self._push(e)
+        return int(idx.size)
+
+    def _push(self, e: Edit):
+        """Record an applied edit as the next undo step (drops the redo list, bounds the history)."""
         self._undo.append(e)
         self._redo.clear()
         while self._undo and (len(self._undo) > self.max_edits or self.history_nbytes > self.max_bytes):
             self._undo.popleft()
-        return int(idx.size)
 
     # ---------------------------------------------------------------- helpers
     def _check_point(self, p, name="seed"):

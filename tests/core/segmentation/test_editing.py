@@ -88,3 +88,49 @@ def test_keep_largest_and_bounded_history():
         ed.fill((25, 0, 0), 1)
     with pytest.raises(EditError, match="uint8"):
         MaskEditor(np.zeros((4, 4, 4), np.int32))
+
+
+def test_a_stroke_of_many_dabs_is_one_undo_step():
+    m = _mask()
+    before = m.copy()
+    ed = MaskEditor(m)
+    ed.brush((20, 5, 5), 2, 1, axis=0)                 # an edit before the stroke
+    after_first = m.copy()
+    ed.begin_stroke("Brush 2")
+    for x in range(5, 45):                              # 40 overlapping dabs along a line
+        ed.brush((20, 40, x), 3, 2, axis=0)
+    ed.erase((20, 40, 44), 2, axis=0)                   # and an erase inside the same stroke
+    assert ed.end_stroke() > 0
+    stroked = m.copy()
+    assert len(ed.history_labels()) == 2 and ed.history_labels()[1].startswith("Brush 2")
+    assert ed.modified and ed.revision == 2
+    # each voxel keeps its value from before the stroke and after it: undo and redo are exact
+    assert ed.undo() is not None
+    np.testing.assert_array_equal(m, after_first)
+    assert ed.redo() is not None
+    np.testing.assert_array_equal(m, stroked)
+    e = ed._undo[-1]
+    assert np.unique(e.index).size == e.index.size      # one entry per voxel, not per dab
+    assert e.index.size == int((stroked != after_first).sum())
+    ed.undo()
+    ed.undo()
+    np.testing.assert_array_equal(m, before)
+    assert not ed.modified and not ed.can_undo
+
+
+def test_a_stroke_that_changes_nothing_records_nothing_and_saved_state():
+    m = _mask()
+    ed = MaskEditor(m)
+    ed.begin_stroke()
+    ed.brush((20, 20, 20), 3, 1)                         # inside label 1 already: no change
+    assert ed.end_stroke() == 0 and not ed.can_undo and not ed.modified
+    ed.begin_stroke()
+    ed.brush((2, 2, 2), 1, 1)
+    ed.erase((2, 2, 2), 1)                              # painted and erased again in one stroke
+    assert ed.end_stroke() == 0 and not ed.can_undo and not ed.modified
+    ed.brush((2, 2, 2), 1, 1)
+    assert ed.modified
+    ed.mark_saved()
+    assert not ed.modified
+    ed.undo()
+    assert ed.modified                                  # differs from what was saved
