@@ -28,7 +28,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from laa_core.io.mesh import TriMesh
-from laa_core.surface.topology import boundary_loops
+from laa_core.io.mesh_check import boundary_loops
 
 from .errors import AnalysisError
 
