@@ -11,7 +11,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from laa_core.io.mesh import TriMesh
-from laa_core.io.mesh_check import boundary_loops
+from laa_core.io.mesh_check import boundary_loops, largest_component, signed_volume  # noqa: F401 - defined there
 
 
 def edge_counts(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

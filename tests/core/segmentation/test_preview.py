@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from laa_core.io.mesh_check import signed_volume
 from laa_core.segmentation.preview import mask_preview, preview_step
-from laa_core.surface.topology import signed_volume
 
 
 def test_preview_surfaces_enclose_each_label_in_mm():
