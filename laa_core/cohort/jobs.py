@@ -20,7 +20,6 @@ Both directions are computed and stored; the matrix used downstream is their mea
 from __future__ import annotations
 
 import importlib
-import json
 import logging
 import math
 import os
@@ -34,7 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-from laa_core.cohort.store import Project, ProjectError
+from laa_core.cohort.store import Project, ProjectError, RunLock
+from laa_core.elastic.presets import get_preset, preset_key
+from laa_core.errors import Cancelled
+from laa_core.system import format_eta
 
 log = logging.getLogger(__name__)
 
@@ -43,48 +45,13 @@ MATCH_FN_ENV = "LAA_STUDIO_MATCH_FN"
 
 
 # ------------------------------------------------------------------------------ keys and matchers
-def resolve_key(preset) -> str:
-    """The parameter key of ``preset`` (a name or dict): :func:`laa_core.elastic.preset_key`.
-
-    Without the elastic engine (during development) a stand-in key ``"x-<hash>"`` is used.
-    """
-    try:
-        from laa_core.elastic.presets import get_preset, preset_key
-    except ImportError:
-        import hashlib
-
-        blob = json.dumps(preset, sort_keys=True, default=str).encode()
-        return "x-" + hashlib.sha1(blob).hexdigest()[:12]
-    return preset_key(get_preset(preset))
-
-
-def _preset_params(preset) -> dict:
-    try:
-        from laa_core.elastic.presets import get_preset
-    except ImportError:
-        return {"preset": preset}
-    p = get_preset(preset)
-    for attr in ("to_dict", "asdict"):
-        if hasattr(p, attr):
-            return getattr(p, attr)()
-    try:
-        import dataclasses
-
-        return dataclasses.asdict(p)
-    except TypeError:
-        return {"preset": str(preset)}
-
-
 def default_match_fn():
     """The matcher used when none is given: ``$LAA_STUDIO_MATCH_FN`` if set, else the elastic engine."""
     spec = os.environ.get(MATCH_FN_ENV)
     if spec:
         return _load_callable(spec)
-    try:
-        from laa_core.elastic import match
-    except ImportError as exc:
-        raise ProjectError(f"the elastic engine (laa_core.elastic.match) is not available ({exc}); "
-                           "install LAA Studio completely") from None
+    from laa_core.elastic import match
+
     return match
 
 
@@ -156,9 +123,7 @@ def compute_pair(source, target, preset, device, match_fn, threads=None) -> dict
             out["seconds"] = time.perf_counter() - t0
         return out
     except BaseException as exc:  # noqa: BLE001 - a pair's failure must not stop the run
-        if type(exc).__name__ == "MatchCancelled":
-            return {"cancelled": True}
-        if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+        if isinstance(exc, (Cancelled, KeyboardInterrupt, SystemExit)):
             return {"cancelled": True}
         msg = str(exc) or type(exc).__name__
         if not isinstance(exc, ValueError):  # unexpected: keep the origin for the log
@@ -168,15 +133,6 @@ def compute_pair(source, target, preset, device, match_fn, threads=None) -> dict
 
 
 # ------------------------------------------------------------------------------ the parent side
-def _fmt_eta(seconds) -> str:
-    if seconds is None or not math.isfinite(seconds):
-        return "--:--"
-    seconds = int(round(seconds))
-    h, rem = divmod(seconds, 3600)
-    m, s = divmod(rem, 60)
-    return f"{h}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"
-
-
 class _Progress:
     """done/total bookkeeping and the ETA (rate of this run's finished pairs times the rest)."""
 
@@ -210,7 +166,7 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
     project_dir: the project folder. workers: worker processes (local runs; >= 1).
     device: ``cpu`` or ``cuda`` (passed to the engine). scheduler: None (local processes),
     ``"tcp://host:port"`` or a ``distributed.Client`` (Dask cluster). preset: engine preset
-    name or dict; its key (:func:`resolve_key`) tags every result.
+    name or dict; its key (:func:`laa_core.elastic.presets.preset_key`) tags every result.
     progress(done, total, eta_seconds | None, message): after each finished pair.
     cancel() -> bool: polled; True stops the run cleanly.
     match_fn: the matcher ``f(source, target, preset=, device=, cancel=) -> MatchResult``
@@ -223,16 +179,30 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
     workers = int(workers)
     if workers < 1:
         raise ProjectError(f"workers must be at least 1 (got {workers})")
-    if device not in ("cpu", "cuda") and not str(device).startswith("cuda:"):
+    if scheduler is None:
+        check_device(device)
+    elif device not in ("cpu", "cuda") and not str(device).startswith("cuda:"):
         raise ProjectError(f"device {device!r} unknown; use 'cpu' or 'cuda'")
     project = Project.open(project_dir)
+    if project.read_only:
+        project.close()
+        raise ProjectError(f"the project {project.root} is read-only; distances cannot be stored in it. "
+                           "Copy it to a writable folder first")
+    lock = RunLock(project.root, "distances")
     try:
-        key = resolve_key(preset)
+        lock.acquire()
+    except BaseException:
+        project.close()
+        raise
+    if lock.took_over:
+        log.warning("took over a stale distance-run lock of process %s", lock.took_over.get("pid"))
+    try:
+        key = preset_key(preset)
         if isinstance(preset, dict):  # frozen parameters: keep the key their results were stored under
             used = project.get_setting("distance_key")
             if isinstance(used, dict) and used.get("preset") == preset and used.get("key"):
                 key = used["key"]
-        params = _preset_params(preset)
+        params = get_preset(preset).to_dict()
         ids = project.laa_ids()
         if len(ids) < 2:
             raise ProjectError(f"the project {project.root} has {len(ids)} patient(s) with an LAA mesh; "
@@ -249,10 +219,17 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
         if match_fn is None:
             match_fn = default_match_fn()
         setting = preset if isinstance(preset, str) else params
-        project.set_setting("preset", setting)
-        project.set_setting("distance_key", {"preset": setting, "key": key})
         meshes = {pid: project.get_mesh(pid, "laa") for pid in ids}
         shas = project.mesh_shas("laa")
+        started = []
+
+        def mark_started():
+            """Record the run's preset and key once its first result is in: a run that cannot
+            start (no scheduler, a missing mesh) leaves the project's settings as they were."""
+            if not started:
+                project.set_setting("preset", setting)
+                project.set_setting("distance_key", {"preset": setting, "key": key})
+                started.append(True)
         prog.report(f"{len(todo)} pairs to compute on {workers if scheduler is None else 'Dask'} worker(s)")
 
         def store(pair, out):
@@ -267,6 +244,7 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
             if out.get("cancelled"):
                 summary["discarded"] += 1
                 return
+            mark_started()
             if "error" in out:
                 saved = project.save_failed_pair(src, tgt, key, out["error"], params=params,
                                                  seconds=out.get("seconds"), device=out.get("device"),
@@ -305,7 +283,40 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
             prog.report(f"cancelled; {summary['pending']} pairs left (run again to resume)")
         return summary
     finally:
+        lock.release()
         project.close()
+
+
+def check_device(device) -> str:
+    """Raise ProjectError unless ``device`` (``cpu``, ``cuda`` or ``cuda:N``) can be used here.
+
+    Checked before any work is scheduled, so that an unusable device is one clear error rather
+    than every pair stored as failed. Returns ``device``.
+    """
+    device = str(device)
+    if device == "cpu":
+        return device
+    if device != "cuda" and not (device.startswith("cuda:") and device[5:].isdigit()):
+        raise ProjectError(f"device {device!r} unknown; use 'cpu' or 'cuda' (or 'cuda:N')")
+    import torch
+
+    if not torch.cuda.is_available():
+        raise ProjectError(f"--device {device} was asked for but no CUDA GPU is usable here (torch "
+                           f"{torch.__version__}); use --device cpu")
+    index = int(device[5:]) if ":" in device else 0
+    if index >= torch.cuda.device_count():
+        raise ProjectError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA GPU(s) "
+                           f"(cuda:0..cuda:{torch.cuda.device_count() - 1})")
+    return device
+
+
+def _cuda_ok(device: str) -> bool:
+    """On a Dask worker: can it use ``device``?"""
+    try:
+        check_device(device)
+    except ProjectError:
+        return False
+    return True
 
 
 def _run_local(todo, task_args, store, workers, threads, cancel) -> bool:
@@ -410,6 +421,13 @@ def _run_dask(todo, task_args, store, scheduler, cancel, threads) -> bool:
     cancelled = False
     futures: dict = {}
     try:
+        device = task_args(todo[0])[3]
+        if str(device) != "cpu":
+            ok = client.run(_cuda_ok, device)
+            bad = [w for w, good in ok.items() if not good]
+            if not ok or bad:
+                raise ProjectError(f"--device {device}: {len(bad) if ok else 'no'} of the Dask cluster's "
+                                   f"{len(ok)} workers can use it; use --device cpu or workers with a GPU")
         remote = {}
         for pair in todo:
             for pid in pair:
@@ -446,7 +464,7 @@ def _run_dask(todo, task_args, store, scheduler, cancel, threads) -> bool:
 
 
 def format_progress(done: int, total: int, eta, message: str = "") -> str:
-    """One progress line: ``[ 12/190]  6%  ETA 03:10  LAA-0001 -> LAA-0002: d = 1.2 (4.0 s)``."""
+    """One progress line: ``[ 12/190]  6%  ETA 3 min 10 s  LAA-0001 -> LAA-0002: d = 1.2 (4.0 s)``."""
     pct = 100.0 * done / total if total else 100.0
     width = len(str(total))
-    return f"[{done:>{width}}/{total}] {pct:3.0f}%  ETA {_fmt_eta(eta)}  {message}"
+    return f"[{done:>{width}}/{total}] {pct:3.0f}%  {format_eta(eta) or 'ETA unknown'}  {message}"

@@ -271,3 +271,4 @@ def safe_description(text: str | None, identifying: list[str] = ()) -> str | Non
     kept = [w for w in str(text).split() if w.lower().strip(".,;:()") not in words]
     s = _SAFE_TEXT.sub("", " ".join(kept)).strip()[:64]
     return s or None
+

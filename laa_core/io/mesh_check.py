@@ -33,6 +33,7 @@ __all__ = [
     "MeshReport", "check_mesh", "boundary_loops", "boundary_edges", "count_boundary_loops",
     "connected_components",
     "largest_component", "signed_volume", "orient_outward", "resample_mesh", "remesh_isotropic", "decimate",
+    "LAA_FACE_BUDGET", "fit_face_budget",
 ]
 
 
@@ -336,15 +337,18 @@ def _edge_for_count(area_mm2: float, n_verts: int) -> float:
 
 
 def decimate(mesh: TriMesh, n_faces: int) -> TriMesh:
-    """Quadric edge-collapse decimation (pymeshlab) to about ``n_faces`` faces.
+    """Quadric edge-collapse decimation (pymeshlab) to about ``n_faces`` faces (deterministic).
 
-    Boundaries and topology are preserved; triangles are not equilateral
-    (follow with :func:`remesh_isotropic` for good quality).
+    The one decimation of the project (re-sampling here, the coarse levels of the elastic
+    matching): the boundary is kept (weight 2 on its quadrics, so an LAA's ostium rim keeps
+    its shape), topology and face orientation are preserved, unreferenced vertices removed.
+    Triangles are not equilateral (follow with :func:`remesh_isotropic` for good quality).
     """
     ms = _to_meshset(mesh)
     _run_filter(ms, "meshing_decimation_quadric_edge_collapse", targetfacenum=int(n_faces),
                 preserveboundary=True, boundaryweight=2.0, preservetopology=True, preservenormal=True,
                 qualitythr=0.5)
+    _run_filter(ms, "meshing_remove_unreferenced_vertices")
     return _from_meshset(ms, mesh.meta)
 
 
@@ -520,3 +524,25 @@ def check_mesh(mesh: TriMesh, repair: bool = True, name: str | None = None) -> t
     report.n_boundary_loops = count_boundary_loops(out)
     report.n_components = len(comps) if out is mesh else 1
     return out, report
+
+
+# ----------------------------------------------------------------------------- size budget
+#: Most faces an LAA mesh may have for the elastic engine. The laa preset's last stage runs at the
+#: source's full resolution: past ~10k faces a pair costs minutes and adds no detail at its
+#: kernel width (5 % of the diameter); an LAA clipped from a CT at 1 mm has 2k-6k faces.
+LAA_FACE_BUDGET = 10_000
+
+
+def fit_face_budget(mesh: TriMesh, max_faces: int | None = None) -> tuple[TriMesh, str | None]:
+    """``(mesh, note)``: ``mesh`` decimated (quadric edge collapse, boundary kept) to at most
+    ``max_faces`` faces (default :data:`LAA_FACE_BUDGET`), with a sentence saying so; unchanged
+    with ``note`` None when it fits."""
+    max_faces = LAA_FACE_BUDGET if max_faces is None else int(max_faces)
+    if mesh.n_faces <= max_faces:
+        return mesh, None
+    out = decimate(mesh, int(0.95 * max_faces))
+    if out.n_faces > max_faces:
+        raise MeshError(f"the mesh has {mesh.n_faces} faces and could not be reduced to the elastic engine's "
+                        f"budget of {max_faces}; re-mesh it coarser (about 1 mm edges) first")
+    return out, (f"decimated from {mesh.n_faces} to {out.n_faces} faces (the elastic engine's budget is "
+                 f"{max_faces} faces)")

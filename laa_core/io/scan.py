@@ -134,18 +134,53 @@ def _check_complete(path: Path, img: sitk.Image) -> None:
     """
     with path.open("rb") as fh:
         head = fh.read(4096)
-    if head[:2] == b"\x1f\x8b":
-        return  # gzip: a truncated stream fails in the reader
+    need = int(np.prod(img.GetSize())) * img.GetNumberOfComponentsPerPixel() * \
+        np.dtype(sitk.GetArrayViewFromImage(img).dtype).itemsize
+    if head[:2] == b"\x1f\x8b":  # gzip (.nii.gz): SimpleITK zero-fills a truncated stream
+        size = check_gzip_complete(path)
+        if size < need:
+            raise ScanError(f"{path.name} is truncated: it unpacks to {size} bytes but its header describes "
+                            f"{need} bytes of pixels; copy the file again")
+        return
     text = head.decode("latin-1").lower()
     if _suffix(path) in (".nrrd", ".nhdr", ".mhd", ".mha") and (
             "encoding: gzip" in text or "encoding: gz" in text or "compresseddata = true" in text
             or "datafile" in text and _suffix(path) in (".nhdr", ".mhd")):
         return  # compressed or detached data: the reader checks those
-    need = int(np.prod(img.GetSize())) * img.GetNumberOfComponentsPerPixel() * \
-        np.dtype(sitk.GetArrayViewFromImage(img).dtype).itemsize
     if path.stat().st_size < need:
         raise ScanError(f"{path.name} is truncated: it holds {path.stat().st_size} bytes but its header "
                         f"describes {need} bytes of pixels; copy the file again")
+
+
+def check_gzip_complete(path) -> int:
+    """Read a gzip file to its end; returns the unpacked size in bytes.
+
+    Raises ScanError when the stream stops early (a truncated copy) or is corrupt (bad data
+    or checksum). Memory stays small (1 MiB chunks); it costs about one decompression.
+    """
+    import zlib
+
+    path = Path(path)
+    total, fed, members = 0, False, 0
+    d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+    with path.open("rb") as fh:
+        while chunk := fh.read(1 << 20):
+            while chunk:
+                try:
+                    total += len(d.decompress(chunk))
+                except zlib.error as exc:
+                    raise ScanError(f"{path.name} is damaged: its compressed data is corrupt ({exc}); "
+                                    "copy the file again") from None
+                fed = True
+                if not d.eof:
+                    break
+                members += 1  # one gzip member complete; another may follow (or zero padding)
+                chunk = d.unused_data if d.unused_data.startswith(b"\x1f\x8b") else b""
+                d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+                fed = False
+    if fed or members == 0:
+        raise ScanError(f"{path.name} is truncated: its compressed data ends early; copy the file again")
+    return total
 
 
 def _read_header(f):
@@ -166,8 +201,8 @@ def _load_dicom(folder: Path, series_uid: str | None, salt) -> Scan:
     if series_uid is None:
         if len(series) > 1:
             listing = "\n  ".join(str(s) for s in series)
-            raise ScanError(f"{folder} holds {len(series)} DICOM series; choose one with series_uid "
-                            f"(--series UID):\n  {listing}")
+            raise ScanError(f"{folder} holds {len(series)} DICOM series; choose one with --series UID "
+                            f"(series_uid= in Python):\n  {listing}")
         chosen = series[0]
     else:
         match = [s for s in series if s.uid == series_uid]
@@ -176,6 +211,10 @@ def _load_dicom(folder: Path, series_uid: str | None, salt) -> Scan:
                             + "; ".join(s.uid for s in series))
         chosen = match[0]
     files = list(sitk.ImageSeriesReader.GetGDCMSeriesFileNames(chosen.folder, chosen.uid))
+    damaged = _damaged_files_of_series(Path(chosen.folder), chosen.uid, series)
+    if damaged:
+        raise ScanError(f"{len(damaged)} DICOM file(s) of the series cannot be read (first: {damaged[0].name}; "
+                        "truncated or damaged), so the volume would be incomplete; copy the series again")
     headers = []
     for f in files:
         try:
@@ -204,6 +243,36 @@ def _load_dicom(folder: Path, series_uid: str | None, salt) -> Scan:
                 convolution_kernel=deid.safe_description(str(h.get("ConvolutionKernel", "")) or None, ident),
                 warnings=_hu_warnings(img))
     return Scan(img, meta)
+
+
+def _damaged_files_of_series(folder: Path, uid: str, series: list) -> list[Path]:
+    """DICOM image files in ``folder`` that the series reader left out: unreadable ones (GDCM
+    drops them silently, and a dropped first or last slice leaves an evenly spaced, shorter
+    volume), and readable ones of series ``uid`` (or whose series UID was lost) that were skipped.
+    ``series``: the :class:`SeriesInfo` list of the folder's parent search."""
+    import pydicom
+
+    listed = {s.uid for s in series if Path(s.folder) == folder}
+    used = {Path(f).resolve() for u in listed for f in sitk.ImageSeriesReader.GetGDCMSeriesFileNames(str(folder), u)}
+    bad = []
+    for f in sorted(folder.iterdir()):
+        if not f.is_file() or f.resolve() in used or f.name.upper() == "DICOMDIR":
+            continue
+        try:
+            if not pydicom.misc.is_dicom(str(f)):
+                continue
+            ds = pydicom.dcmread(str(f))
+            sop = ds.get("SOPClassUID") or getattr(ds, "file_meta", {}).get("MediaStorageSOPClassUID")
+            sop = pydicom.uid.UID(str(sop or ""))
+            if sop.is_valid and sop.name != str(sop) and "Image" not in sop.name:
+                continue  # a known non-image object (a structured report, a dose summary): not a slice
+            ds.pixel_array  # noqa: B018 - fails on a slice cut before or inside its pixels
+        except Exception:  # noqa: BLE001 - a DICOM image file that cannot be parsed is damaged
+            bad.append(f)
+            continue
+        if str(ds.get("SeriesInstanceUID", "") or "") in ("", uid) or ds.get("SeriesInstanceUID") not in listed:
+            bad.append(f)
+    return bad
 
 
 def _num(v):

@@ -11,8 +11,9 @@ import logging
 import numpy as np
 
 from laa_core.io.mesh import TriMesh
+from laa_core.io.mesh_check import largest_component, signed_volume
 from laa_core.surface.errors import SurfaceError
-from laa_core.surface.topology import compact, is_watertight, largest_component
+from laa_core.surface.topology import compact, is_watertight
 
 log = logging.getLogger(__name__)
 
@@ -110,8 +111,6 @@ def mask_to_mesh(mask_image, labels=(1, 2), smoothing_iterations: int = 20, pass
     if not is_watertight(result):
         raise SurfaceError("the segmentation's surface is not closed and manifold; "
                            "clean the mask (fill holes, keep the largest region) and retry")
-    from laa_core.surface.topology import signed_volume
-
     if signed_volume(result) < 0:
         result = TriMesh(result.verts, result.faces[:, ::-1])
     result.meta["source"] = "mask_to_mesh"
@@ -139,3 +138,16 @@ def apex_from_labels(mask_image, body_label: int = 1, laa_label: int = 2, min_vo
     dist[~laa] = -1.0
     k = np.unravel_index(int(np.argmax(dist)), dist.shape)
     return index_to_physical(mask_image, np.array([k[::-1]], dtype=np.float64))[0]
+
+
+def label_points(mask_image, label: int = 2, max_points: int = 20000) -> np.ndarray:
+    """Physical centres (k, 3) mm of the voxels of ``label`` (the appendage), at most
+    ``max_points`` of them (evenly thinned). Empty (0, 3) when there are none."""
+    import SimpleITK as sitk
+
+    idx = np.argwhere(sitk.GetArrayViewFromImage(mask_image) == label)[:, ::-1]
+    if len(idx) > max_points:
+        idx = idx[:: int(np.ceil(len(idx) / max_points))]
+    if not len(idx):
+        return np.zeros((0, 3))
+    return index_to_physical(mask_image, idx.astype(np.float64))
