@@ -74,26 +74,48 @@ def _print_result(res: dict, as_json: bool) -> None:
         print(f"  warning: {w}")
 
 
-def _guard_existing(dir_, pid: str, replace: bool, what: str) -> None:
-    """Refuse to overwrite an existing patient's data unless ``--replace``; say what is lost."""
+def _pair_count(dir_, pid: str) -> int:
     from laa_core.cohort.store import DB_NAME, Project
 
     if not (Path(dir_) / DB_NAME).is_file():
-        return
+        return 0
     with Project.open(dir_) as p:
         if pid not in p.patient_ids():
-            return
+            return 0
+        return sum(1 for r in p.pair_results() if pid in (r["source"], r["target"]))
+
+
+def _guard_existing(dir_, pid: str, replace: bool, what: str) -> int:
+    """Refuse to overwrite an existing patient's data unless ``--replace``; say what is lost.
+    Returns the patient's number of pair results now."""
+    from laa_core.cohort.store import DB_NAME, Project
+
+    if not (Path(dir_) / DB_NAME).is_file():
+        return 0
+    with Project.open(dir_) as p:
+        if pid not in p.patient_ids():
+            return 0
         state = p.get_patient(pid).state
-        n_pairs = sum(1 for r in p.pair_results() if pid in (r["source"], r["target"]))
+    n_pairs = _pair_count(dir_, pid)
     held = [k for k in ("scan", "mask_model", "mask_user", "atrium", "plane", "laa") if state.get(k)]
     if not held:
-        return
-    lost = f"its {what}" + (f" and its {n_pairs} pair distances (recomputed by 'laa-studio distances')"
-                            if n_pairs else "")
+        return n_pairs
+    lost = f"its {what}" + (f"; a changed LAA also deletes its {n_pairs} pair distances (recomputed by "
+                            "'laa-studio distances')" if n_pairs else "")
     if not replace:
         raise ValueError(f"patient {pid} already exists (it has: {', '.join(held)}); pass --replace to "
                          f"replace {lost}, or choose another --id")
     print(f"replacing {lost} of patient {pid}", file=sys.stderr)
+    return n_pairs
+
+
+def _say_recompute(dir_, pid: str, before: int) -> None:
+    """After a replacement: how many of the patient's distances were deleted (to recompute)."""
+    if before:
+        gone = before - _pair_count(dir_, pid)
+        print(f"{gone} of {pid}'s {before} pair distances deleted" + (
+            f"; compute them again with 'laa-studio distances {dir_}'" if gone else " (the LAA did not change)"),
+            file=sys.stderr)
 
 
 def _import_ct(args) -> int:
@@ -101,8 +123,8 @@ def _import_ct(args) -> int:
     from laa_core.pipeline import import_ct
 
     check_device(args.device)
-    _guard_existing(args.dir, args.id, args.replace, "scan, segmentation, atrium, ostium plane, LAA and "
-                                                       "measurements")
+    before = _guard_existing(args.dir, args.id, args.replace, "scan, segmentation, atrium, ostium plane, LAA "
+                                                                "and measurements")
 
     def progress(f, msg):
         if sys.stderr.isatty():
@@ -113,6 +135,7 @@ def _import_ct(args) -> int:
     if sys.stderr.isatty():
         print(file=sys.stderr)
     _print_result(res, args.json)
+    _say_recompute(args.dir, args.id, before)
     return 0
 
 
@@ -121,8 +144,9 @@ def _import_atrium(args) -> int:
     from laa_core.pipeline import import_atrium
 
     mesh = load_mesh(args.mesh)  # a damaged file is refused before the project is touched
-    _guard_existing(args.dir, args.id, args.replace, "atrium, ostium plane, LAA and measurements")
+    before = _guard_existing(args.dir, args.id, args.replace, "atrium, ostium plane, LAA and measurements")
     _print_result(import_atrium(args.dir, args.id, mesh, apex=args.apex), args.json)
+    _say_recompute(args.dir, args.id, before)
     return 0
 
 

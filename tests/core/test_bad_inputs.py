@@ -6,6 +6,8 @@ import json
 import logging
 import os
 import sqlite3
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -456,3 +458,33 @@ def test_export_file_refuses_any_enclosing_projects_files_and_writes_atomically(
     with pytest.raises(OutputError, match="exists"):
         export_file(out, lambda tmp: tmp.write_bytes(b"x"))
     assert out.read_bytes() == b"GIF89a"
+
+
+def test_import_atrium_replace_says_what_is_recomputed_and_does_it(tmp_path, capsys, monkeypatch):
+    sys.path.insert(0, str(Path(__file__).parent / "surface"))
+    from surface_shapes import ball_with_finger
+
+    from laa_core.surface import mask_to_mesh
+
+    img, tip, _ = ball_with_finger(spacing=1.5)
+    atrium = save_mesh(mask_to_mesh(img), tmp_path / "atrium.vtp")
+    root = cohort_project(tmp_path / "p", n=2)
+    assert run(capsys, ["import-atrium", root, atrium, "--id", "PAT-1", "--apex", *tip])[0] == 0
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", STANDIN)
+    assert run(capsys, ["distances", root, "--preset", "test", "--workers", "1"])[0] == 0
+    with Project.open(root) as p:
+        assert len(p.pair_results()) == 6
+    before = store_checksum(root)
+    one_error(*run(capsys, ["import-atrium", root, atrium, "--id", "PAT-1", "--apex", *tip])[::2],
+              "--replace", "deletes its 4 pair distances")
+    assert store_checksum(root) == before
+    rc, out, err = run(capsys, ["import-atrium", root, atrium, "--id", "PAT-1", "--replace", "--apex", *tip])
+    assert rc == 0 and "replacing its atrium" in err and "0 of PAT-1's 4 pair distances deleted (the LAA did not " \
+        "change)" in err
+    img2, tip2, _ = ball_with_finger(spacing=1.5, r_finger=6.0, length=28.0)   # another appendage
+    other = save_mesh(mask_to_mesh(img2), tmp_path / "atrium2.vtp")
+    rc, out, err = run(capsys, ["import-atrium", root, other, "--id", "PAT-1", "--replace", "--apex", *tip2])
+    assert rc == 0 and "4 of PAT-1's 4 pair distances deleted; compute them again" in err
+    with Project.open(root) as p:
+        left = [(r["source"], r["target"]) for r in p.pair_results()]
+    assert left == [("LAA-0001", "LAA-0002"), ("LAA-0002", "LAA-0001")]   # PAT-1's 4 are gone
