@@ -32,3 +32,22 @@ def artifacts() -> Path:
     """A folder for screenshots and other test outputs a person can look at."""
     ARTIFACTS.mkdir(exist_ok=True)
     return ARTIFACTS
+
+
+SHARED_DATA_SKIP = "shared data folder not found"
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """Say loudly when the real-anatomy tests did not run (no ../shared/data): a green run without
+    them proves nothing about real scans and atria."""
+    skipped = [r for r in terminalreporter.stats.get("skipped", [])
+               if SHARED_DATA_SKIP in str(getattr(r, "longrepr", ""))]
+    if not skipped:
+        return
+    tr = terminalreporter
+    tr.section("REAL-ANATOMY TESTS NOT RUN", sep="!", red=True, bold=True)
+    tr.line(f"{len(skipped)} test(s) on real CT / real atria were SKIPPED: {SHARED_DATA} is missing.",
+            red=True, bold=True)
+    tr.line("Set LAA_SHARED_DATA to the shared data folder to run them.", red=True)
+    for r in skipped[:20]:
+        tr.line(f"  skipped: {r.nodeid}")

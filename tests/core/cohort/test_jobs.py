@@ -257,3 +257,30 @@ def test_a_pair_that_kills_its_worker_is_recorded_and_the_run_goes_on(cohort_pro
         assert all("worker process died" in r["error"] for r in failed)
         assert len(p.pair_results(preset_key("test"), status="ok")) == 9
         assert p.check() == []
+
+
+def test_an_unreachable_scheduler_is_one_clear_error_and_loses_nothing(cohort_project, capsys, monkeypatch):
+    """A Dask address where nothing listens: one error line that names it, exit 2 (after the
+    30 s connection timeout); the results already stored stay, nothing is half-written."""
+    pytest.importorskip("distributed")
+    import socket
+
+    from laa_core.cli import main
+
+    with socket.socket() as s:                      # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", "laa_core.cohort.standin:fake_match")
+    key = preset_key("test")
+    with Project.open(cohort_project) as p:
+        p.save_pair("LAA-0001", "LAA-0002", key, {"distance": 5.0})
+    capsys.readouterr()
+    assert main(["distances", str(cohort_project), "--preset", "test", "--scheduler", address]) == 2
+    err = capsys.readouterr().err
+    errors = [ln for ln in err.splitlines() if "error" in ln]
+    assert len(errors) == 1 and f"cannot reach the Dask scheduler at {address}" in errors[0]
+    assert "Traceback" not in err
+    with Project.open(cohort_project) as p:
+        assert [(r["source"], r["target"], r["distance"]) for r in p.pair_results()] == [("LAA-0001", "LAA-0002", 5.0)]
+        assert p.check() == []
