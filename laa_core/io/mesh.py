@@ -7,7 +7,7 @@ closed ones are both allowed.
 from __future__ import annotations
 
 import logging
-import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -222,7 +222,9 @@ def _read_vtk_isolated(path: Path):
 
     from laa_core.system import redact_paths
 
-    method = "fork" if (hasattr(os, "fork") and threading.active_count() == 1) else "spawn"
+    # fork only on Linux and from a single-threaded process (macOS frameworks and threads do not
+    # survive a fork); spawn elsewhere, ~1.5 s per file
+    method = "fork" if (sys.platform.startswith("linux") and threading.active_count() == 1) else "spawn"
     if method == "fork":  # import VTK once here: each forked reader then starts in milliseconds
         import pyvista  # noqa: F401
     ctx = mp.get_context(method)
