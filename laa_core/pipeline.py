@@ -66,17 +66,36 @@ def _checked_atrium(mesh: TriMesh) -> tuple[TriMesh, list[str]]:
 
 
 def clip_and_store(project, pid: str, atrium: TriMesh, plane, target_edge_mm=None) -> dict:
-    """Clip ``atrium`` with ``plane``, measure, and store plane, LAA and measurements."""
+    """Clip ``atrium`` with ``plane``, measure, and store plane, LAA and measurements.
+
+    An automatic proposal (``plane.meta`` from :func:`laa_core.surface.propose_plane`) is
+    judged on the cut first (:func:`laa_core.surface.ostium.assess_cut`): a refused one
+    raises :class:`SurfaceError` naming why, before anything is stored; its confidence and
+    reason are stored with the measurements (``plane_confidence``, ``plane_reason``).
+    """
     from laa_core.surface import clip_laa, measure_laa
+    from laa_core.surface.ostium import assess_cut
 
     laa = clip_laa(atrium, plane, target_edge_mm=target_edge_mm)
     meas = measure_laa(laa, plane)
+    verdict = assess_cut(plane, meas)
+    if verdict["refused"]:
+        raise SurfaceError(f"the automatic ostium was refused: {verdict['reason']}")
     meas["plane_source"] = plane.source
+    if verdict["confidence"] is not None:
+        meas["plane_confidence"] = verdict["confidence"]
+        meas["plane_reason"] = verdict["reason"]
+        meas["apex_source"] = (plane.meta or {}).get("apex_source", "")
     project.set_plane(pid, plane.origin, plane.normal, source=plane.source)
     project.set_mesh(pid, "laa", laa)
     project.set_measurements(pid, meas)
+    warnings = []
+    if verdict["unsure"]:
+        warnings.append(f"the automatic ostium is unsure (confidence {verdict['confidence']:.2f}: "
+                        f"{verdict['reason']}); check it in the Ostium tab or give the LAA tip")
     return {"patient_id": pid, "plane": plane.to_dict(), "measurements": meas, "laa": laa,
-            "atrium": atrium, "warnings": []}
+            "atrium": atrium, "warnings": warnings, "confidence": verdict["confidence"],
+            "reason": verdict["reason"]}
 
 
 def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appendage_points=None) -> dict:
@@ -89,19 +108,27 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appen
     """
     from laa_core.surface import propose_plane
 
+    from laa_core.surface.plausibility import prepare_atrium
+
+    name = ""
     if not isinstance(mesh, TriMesh):
+        name = Path(mesh).name
         mesh = load_mesh(mesh)
     mesh, notes = _checked_atrium(mesh)
+    mesh, more = prepare_atrium(mesh, name)  # refuses metres / x1000; closes holes
+    notes += more
     with _project(project, create=True) as p:
         pid = _ensure_patient(p, pid)
         p.set_mesh(pid, "atrium", mesh)
         try:
             plane = propose_plane(mesh, apex=apex, appendage_points=appendage_points)
+            out = clip_and_store(p, pid, mesh, plane, target_edge_mm)
         except SurfaceError as exc:
-            raise SurfaceError(f"patient {pid}: the atrium is stored but no ostium plane could be proposed "
-                               f"({exc}); place it with 'laa-studio clip --origin x y z --normal x y z'") from None
-        out = clip_and_store(p, pid, mesh, plane, target_edge_mm)
-    out["warnings"] = notes + list(out["laa"].meta.get("warnings", []))
+            hint = ("give the LAA tip (--apex X Y Z, or one click on it in the Ostium tab)" if apex is None
+                    else "place it with 'laa-studio clip --origin x y z --normal x y z'")
+            raise SurfaceError(f"patient {pid}: the atrium is stored but no ostium plane was proposed "
+                               f"({exc}); {hint}") from None
+    out["warnings"] = notes + out["warnings"] + list(out["laa"].meta.get("warnings", []))
     out["apex"] = list(plane.meta.get("apex", [])) if plane.meta else []
     out["apex_source"] = plane.meta.get("apex_source", "") if plane.meta else ""
     return out

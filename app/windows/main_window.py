@@ -493,6 +493,7 @@ class MainWindow(QtWidgets.QMainWindow):
             return None
         from laa_core.io.mesh import load_mesh
         from laa_core.io.mesh_check import check_mesh, fit_face_budget
+        from laa_core.surface.plausibility import check_laa, enforce, prepare_atrium
 
         try:
             mesh, report = check_mesh(load_mesh(path), repair=True)
@@ -503,6 +504,12 @@ class MainWindow(QtWidgets.QMainWindow):
                 kind = "laa" if report.n_boundary_loops == 1 else "atrium"
             if kind not in ("laa", "atrium"):
                 raise ValueError(f"unknown mesh kind {kind!r}: use 'laa' or 'atrium'.")
+            # Plausibility (units, a closed surface or a whole atrium as an LAA, holes): a
+            # refusal raises before anything is stored.
+            if kind == "laa":
+                warnings = enforce(check_laa(mesh), Path(path).name)
+            else:
+                mesh, warnings = prepare_atrium(mesh, Path(path).name)
             pid = self._patient_for(path, patient_id)
             self.project.set_mesh(pid, kind, mesh)
         except Exception as exc:
@@ -512,7 +519,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.select_patient(pid)
         self.show_tab("Ostium" if kind == "atrium" else "Patient")
         fixes = f" (repaired: {', '.join(report.repairs)})" if report.repairs else ""
-        self.status(f"Imported {kind} mesh {Path(path).name} for patient {pid}{fixes}")
+        warned = f"; warning: {'; '.join(warnings)}" if warnings else ""
+        self.status(f"Imported {kind} mesh {Path(path).name} for patient {pid}{fixes}{warned}")
         return pid
 
     def import_paths(self, paths) -> list[str]:

@@ -69,6 +69,7 @@ def _check(path: Path, repair: bool):
     from laa_core.cohort.store import ProjectError, validate_mesh
     from laa_core.io.mesh import MeshError, load_mesh
     from laa_core.io.mesh_check import check_mesh, fit_face_budget
+    from laa_core.surface.plausibility import ImportCheckError, check_laa, enforce
 
     mesh = load_mesh(path)
     try:
@@ -78,7 +79,8 @@ def _check(path: Path, repair: bool):
         mesh, notes = fit_face_budget(fixed)
         notes = list(report.repairs) + ([notes] if notes else [])
         validate_mesh(mesh, path.name)
-    except (MeshError, ProjectError) as exc:
+        notes += enforce(check_laa(mesh))  # units, closed surface / whole atrium, holes
+    except (MeshError, ProjectError, ImportCheckError) as exc:
         msg = str(exc)
         raise MeshError(msg if msg.startswith(f"{path.name}: ") else f"{path.name}: {msg}") from None
     return mesh, notes

@@ -59,7 +59,8 @@ def _print_result(res: dict, as_json: bool) -> None:
     m = res["measurements"]
     if as_json:
         print(json.dumps({"patient_id": res["patient_id"], "plane": res["plane"], "measurements": m,
-                          "apex_source": res.get("apex_source"), "warnings": res.get("warnings", [])},
+                          "apex_source": res.get("apex_source"), "confidence": res.get("confidence"),
+                          "reason": res.get("reason"), "warnings": res.get("warnings", [])},
                          indent=2))
         return
     pl = res["plane"]
@@ -67,6 +68,8 @@ def _print_result(res: dict, as_json: bool) -> None:
           f"{' '.join(f'{x:.1f}' for x in pl['origin'])} mm, normal {' '.join(f'{x:.3f}' for x in pl['normal'])})")
     if res.get("apex_source"):
         print(f"  LAA apex from: {res['apex_source']}")
+    if res.get("confidence") is not None:
+        print(f"  ostium confidence {res['confidence']:.2f}: {res.get('reason', '')}")
     for key, label, unit in _MEAS:
         if key in m:
             print(f"  {label:<32} {m[key]:8.1f} {unit}")

@@ -235,15 +235,16 @@ def find_neck(profile: dict, start_mm: float = 0.0) -> dict:
             tube = min(SOLID_TUBE, float(np.nanmedian(base)) - 0.005)
 
     def returns_to_tube(i):
-        """A convex section within RETURN_MM beyond i, not much wider than the one before i:
+        """Convex sections for 3 mm within RETURN_MM beyond i, not much wider than the one before i:
         the branch goes on as a tube (a curled or lobulated appendage whose sections briefly
         caught its own fold), not into the body."""
         if sol is None:
             return False
         before = big[max(i - 1, 0)]
         limit = min(MAX_NECK_DEQ_MM, 1.3 * before + 2.0) if np.isfinite(before) else MAX_NECK_DEQ_MM
-        k = slice(i + 1, i + 1 + back)
-        return bool(np.any((big[k] <= limit) & (sol[k] >= tube)))
+        ok = (big[i + 1: i + 1 + back] <= limit) & (sol[i + 1: i + 1 + back] >= tube)
+        run = int(round(3.0 / STEP_MM))  # for 3 mm in a row: a tube goes on, a flicker does not
+        return bool(np.any(np.convolve(ok.astype(int), np.ones(run, int), "valid") >= run)) if ok.size >= run else False
 
     def reached_body(i):
         return i + 3 <= m and bool(bodyish[i:i + 3].all()) and not returns_to_tube(i)
@@ -843,14 +844,12 @@ def _confidence(prof: dict, neck: dict, cands, tip: int) -> tuple[float, str]:
         others = len(cands) - 1
         if len(scores) > 1 and scores[1] > 0:
             ratio = scores[1] / scores[0]
-            if ratio > 0.67:
+            if ratio > 0.5:
+                # An atrium without an appendage (or one the segmentation left out) has only
+                # veins, none standing out: such a proposal is refused, not cut.
                 conf *= 0.55
                 why.append(f"another protrusion looks almost as much like an appendage "
                            f"(score {scores[1]:.1f} vs {scores[0]:.1f})")
-            elif ratio > 0.5:
-                conf *= 0.8
-                why.append(f"it stands out from {others} other protrusions only moderately "
-                           f"(score {scores[0]:.1f} vs {scores[1]:.1f})")
             else:
                 why.append(f"it stands out from {others} other protrusions "
                            f"(score {scores[0]:.1f} vs {scores[1]:.1f})")
@@ -871,7 +870,8 @@ LABEL_GAP_MM = 2.5
 
 
 def label_neck(profile: dict, neck: dict, points: np.ndarray) -> dict:
-    """The neck moved to where the centreline leaves the appendage label, if that is farther
+    """The neck moved to the narrowest section of the last 6 mm before the centreline leaves
+    the appendage label, if that is farther
     from the tip than the shape's neck (a fold inside a lobulated appendage is not its
     junction). ``points`` (k, 3): labelled voxel centres, mm. The label's end: the first
     centreline point beyond which three in a row lie more than :data:`LABEL_GAP_MM` from
@@ -886,6 +886,12 @@ def label_neck(profile: dict, neck: dict, points: np.ndarray) -> dict:
     i = max(k - 1, 0)
     if i <= neck["index"]:
         return neck
+    # The narrowest section over the label's last 6 mm: the neck proper, not a section that
+    # already slides along the body wall.
+    a = np.where(np.isfinite(profile["area"]), profile["area"], np.inf)
+    lo = max(neck["index"] + 1, i - int(round(6.0 / STEP_MM)))
+    if np.isfinite(a[lo:i + 1]).any():
+        i = lo + int(np.argmin(a[lo:i + 1]))
     jump = min(i + 1, len(profile["s"]) - 1)
     return {"index": int(i), "jump": int(jump), "found": True, "rule": "label"}
 
@@ -902,3 +908,51 @@ def snap_to_tip(mesh: TriMesh, vertex: int, graph=None, radius_mm: float = 30.0)
     g = dijkstra(graph, indices=int(vertex), limit=radius_mm)
     near = [(g[t], t) for t in tips if np.isfinite(g[t])]
     return int(min(near)[1]) if near else int(vertex)
+
+
+#: Typical adult LAA numbers (CLINICAL.md): outside them a cut is doubted, outside the hard
+#: limits it is refused. (volume mL, ostium maximum diameter mm, depth mm)
+TYPICAL = {"volume_ml": (2.0, 15.0), "ostium_dmax_mm": (15.0, 35.0), "depth_mm": (15.0, 50.0)}
+HARD = {"volume_ml": (0.5, 40.0), "ostium_dmax_mm": (8.0, 50.0), "depth_mm": (8.0, 70.0)}
+_WHAT = {"volume_ml": ("volume", "mL"), "ostium_dmax_mm": ("ostium max diameter", "mm"),
+         "depth_mm": ("depth", "mm")}
+#: An automatic proposal less sure than this is refused (the user clicks the LAA tip).
+REFUSE_BELOW = 0.5
+#: Below this it is kept but flagged "unsure: check it".
+UNSURE_BELOW = 0.6
+
+
+def assess_cut(plane: Plane, measurements: dict) -> dict:
+    """How far to trust a proposed plane once the LAA is cut and measured.
+
+    Starts from ``plane.meta["confidence"]`` (:func:`propose_plane`); each of volume, ostium
+    maximum diameter and depth outside :data:`TYPICAL` multiplies it by 0.7. Returns
+    ``{"confidence", "reason", "refused": bool, "unsure": bool}``: refused when a number is
+    outside :data:`HARD`, or (automatic proposals only) when the confidence is below
+    :data:`REFUSE_BELOW`; a proposal from a given apex (a click, a landmark) is refused only
+    on the hard limits. A plane without proposal meta (placed by hand) gets confidence None.
+    """
+    meta = plane.meta or {}
+    if "confidence" not in meta:
+        return {"confidence": None, "reason": "placed by hand", "refused": False, "unsure": False}
+    conf = float(meta["confidence"])
+    why = [meta.get("reason", "")]
+    refused = False
+    for key, (lo, hi) in TYPICAL.items():
+        v = measurements.get(key)
+        if v is None:
+            continue
+        name, unit = _WHAT[key]
+        hlo, hhi = HARD[key]
+        if not (hlo <= v <= hhi):
+            refused = True
+            why.append(f"the cut's {name} would be {v:.1f} {unit}, impossible for an appendage "
+                       f"({hlo:g}-{hhi:g} {unit})")
+        elif not (lo <= v <= hi):
+            conf *= 0.7
+            why.append(f"its {name} is {v:.1f} {unit} (typical {lo:g}-{hi:g} {unit})")
+    auto = meta.get("apex_source") == "auto"
+    if auto and conf < REFUSE_BELOW:
+        refused = True
+    return {"confidence": round(conf, 3), "reason": "; ".join(w for w in why if w), "refused": refused,
+            "unsure": (not refused) and conf < UNSURE_BELOW}

@@ -1,0 +1,198 @@
+"""Import plausibility checks for atrium and LAA meshes: units, holes, a closed surface or a
+whole atrium where an LAA is expected. Run before anything enters a project.
+
+Each check returns a list of :class:`Finding` (``level`` "refuse" or "warn", a sentence
+naming the problem and what to do). :func:`enforce` raises :class:`ImportCheckError` on
+the first refusal and returns the warnings' messages. All sizes in mm, volumes in mL.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from laa_core.io.mesh import TriMesh
+from laa_core.surface.errors import SurfaceError
+from laa_core.surface.plane import Plane, polygon_area_2d
+from laa_core.surface.topology import boundary_loops, cap_holes, signed_volume
+
+#: Bounding-box diagonals (mm) of a left atrium surface (with vein stubs) and of an LAA;
+#: outside ``*_WARN`` a warning, outside ``*_REFUSE`` a refusal (units: m, cm, um, x1000).
+ATRIUM_WARN = (50.0, 300.0)
+ATRIUM_REFUSE = (15.0, 1000.0)
+LAA_WARN = (12.0, 90.0)
+LAA_REFUSE = (4.0, 400.0)
+#: An "LAA" larger than this (mL enclosed with its ostium closed) is a whole atrium.
+LAA_MAX_ML = 40.0
+
+
+class ImportCheckError(SurfaceError):
+    """A mesh that must not enter the project (the message names the problem)."""
+
+
+@dataclass
+class Finding:
+    level: str  # "refuse" or "warn"
+    message: str
+
+
+@dataclass
+class Opening:
+    """A boundary loop of an open surface: what it looks like."""
+
+    kind: str  # "mitral", "vein" or "hole"
+    center: np.ndarray  # (3,) mm
+    diameter_mm: float
+    n_edges: int
+
+
+def _loop_frame(mesh: TriMesh, loop: np.ndarray):
+    pts = mesh.verts[loop]
+    c = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
+    n = vt[2]
+    pl = Plane(c, n)
+    area = polygon_area_2d(pl.to_2d(pts))
+    d = 2.0 * np.sqrt(area / np.pi)
+    flat = float(np.sqrt(np.mean(((pts - c) @ n) ** 2)))
+    return c, n, d, flat
+
+
+def classify_openings(mesh: TriMesh) -> list[Opening]:
+    """Every boundary loop of ``mesh`` as "mitral" (the largest, if at least 15 mm across),
+    "vein" (a flat loop at the end of a tube or of a stub on the body) or "hole" (anything
+    else: a defect of the surface). Largest first."""
+    from laa_core.surface.ostium import LocalSections
+
+    loops = boundary_loops(mesh)
+    if not loops:
+        return []
+    capped, _ = cap_holes(mesh)
+    sections = LocalSections(capped, radius=60.0)
+    out = []
+    for k, loop in enumerate(loops):
+        c, n, d, flat = _loop_frame(mesh, loop)
+        if k == 0 and d >= 15.0 and len(loops) > 1:
+            out.append(Opening("mitral", c, d, len(loop)))
+            continue
+        # Inward: the side where the surface near the loop lies. A cut vein is a flat loop
+        # with a tube behind it (the section 3 mm in has about the loop's size) or, for a
+        # stub cut at the body, the body itself (a section many times wider, or none closed
+        # around the point); a hole in a wall or at a tip has the wall's curve behind it.
+        near = mesh.verts[np.linalg.norm(mesh.verts - c, axis=1) < max(d, 10.0)]
+        side = np.sign(np.mean((near - c) @ n)) or 1.0
+        sec = sections.section(c + side * 3.0 * n, n)
+        ratio = np.inf if sec is None or d <= 0 else 2.0 * np.sqrt(sec[0] / np.pi) / d
+        tube = flat < 0.15 * d and d >= 2.0 and (0.6 <= ratio <= 1.6 or ratio >= 3.5)
+        out.append(Opening("vein" if tube else "hole", c, d, len(loop)))
+    return out
+
+
+def _diag(mesh: TriMesh) -> float:
+    return float(np.linalg.norm(np.ptp(mesh.verts, axis=0)))
+
+
+def _size_finding(diag: float, what: str, warn, refuse, typical: str) -> list[Finding]:
+    if diag > refuse[1]:
+        return [Finding("refuse", f"the {what} is {diag / 1000:.1f} m across ({diag:.0f} mm): far larger than "
+                                  f"{typical}; the file is probably in micrometres or scaled x1000 - "
+                                  "convert it to mm")]
+    if diag < refuse[0]:
+        return [Finding("refuse", f"the {what} is only {diag:.2f} mm across: {typical}; the file is "
+                                  "probably in metres or centimetres - convert it to mm")]
+    if not (warn[0] <= diag <= warn[1]):
+        return [Finding("warn", f"the {what} is {diag:.0f} mm across, unusual for {typical}: check its units")]
+    return []
+
+
+def check_atrium(mesh: TriMesh) -> list[Finding]:
+    """Findings for a left-atrium surface about to be imported (``import-atrium``)."""
+    out = _size_finding(_diag(mesh), "atrium surface", ATRIUM_WARN, ATRIUM_REFUSE,
+                        "a left atrium (about 60-200 mm)")
+    if any(f.level == "refuse" for f in out):
+        return out
+    holes = [o for o in classify_openings(mesh) if o.kind == "hole"]
+    if holes:
+        big = max(holes, key=lambda o: o.diameter_mm)
+        out.append(Finding("warn", f"the atrium surface has {len(holes)} hole(s) that are neither cut veins nor "
+                                   f"the mitral opening (the largest {big.diameter_mm:.0f} mm across at "
+                                   f"{' '.join(f'{x:.0f}' for x in big.center)} mm): the surface may be "
+                                   "incomplete; check the proposed ostium, or give the LAA tip"))
+    if not boundary_loops(mesh):
+        capped = mesh
+    else:
+        capped, _ = cap_holes(mesh)
+    vol = abs(signed_volume(capped)) / 1000.0
+    if vol < 15.0 and not any(f.level == "refuse" for f in out):
+        out.append(Finding("warn", f"the atrium encloses only {vol:.1f} mL (a left atrium: 40-200 mL): "
+                                   "is this an LAA or part of an atrium?"))
+    return out
+
+
+def check_laa(mesh: TriMesh) -> list[Finding]:
+    """Findings for an LAA surface about to enter the cohort (``project add``)."""
+    diag = _diag(mesh)
+    out = _size_finding(diag, "LAA mesh", LAA_WARN, LAA_REFUSE, "an appendage (about 15-80 mm)")
+    if any(f.level == "refuse" for f in out):
+        return out
+    loops = boundary_loops(mesh)
+    capped = cap_holes(mesh)[0] if loops else mesh
+    vol = abs(signed_volume(capped)) / 1000.0
+    if not loops:
+        whole = " - it looks like a whole atrium" if vol > LAA_MAX_ML else ""
+        return [Finding("refuse", f"the LAA mesh is a closed surface ({vol:.0f} mL{whole}): an LAA is open at "
+                                  "its ostium (one boundary loop); import an atrium with 'import-atrium' "
+                                  "to have its appendage cut off")]
+    if vol > LAA_MAX_ML:
+        out.append(Finding("refuse", f"the LAA mesh encloses {vol:.0f} mL with its openings closed (an "
+                                     f"appendage: 2-20 mL): it looks like a whole atrium; import it with "
+                                     "'import-atrium' to have its appendage cut off"))
+        return out
+    if len(loops) > 1:
+        sizes = ", ".join(f"{len(b)}" for b in loops[1:4])
+        out.append(Finding("warn", f"the LAA mesh has {len(loops) - 1} hole(s) besides its ostium (boundary loops of "
+                                   f"{sizes} edges): the shape there is missing"))
+    return out
+
+
+def enforce(findings: list[Finding], name: str = "") -> list[str]:
+    """Raise :class:`ImportCheckError` for the first refusal (prefixed by ``name``); else
+    return the warnings' messages."""
+    prefix = f"{name}: " if name else ""
+    for f in findings:
+        if f.level == "refuse":
+            raise ImportCheckError(prefix + f.message)
+    return [f.message for f in findings if f.level == "warn"]
+
+
+def close_holes(mesh: TriMesh) -> tuple[TriMesh, int]:
+    """``mesh`` with its "hole" loops (:func:`classify_openings`) closed by a fan from their
+    centroid (cut veins and the mitral opening stay open); returns ``(mesh, n_closed)``."""
+    loops = boundary_loops(mesh)
+    if not loops:
+        return mesh, 0
+    kinds = classify_openings(mesh)
+    verts, faces = [mesh.verts], [mesh.faces]
+    nv = mesh.n_verts
+    n = 0
+    for loop, o in zip(loops, kinds):
+        if o.kind != "hole":
+            continue
+        verts.append(mesh.verts[loop].mean(axis=0)[None])
+        faces.append(np.stack([np.roll(loop, -1), loop, np.full(len(loop), nv)], axis=1))
+        nv += 1
+        n += 1
+    if not n:
+        return mesh, 0
+    return TriMesh(np.vstack(verts), np.vstack(faces), dict(mesh.meta)), n
+
+
+def prepare_atrium(mesh: TriMesh, name: str = "") -> tuple[TriMesh, list[str]]:
+    """The import's checks on an atrium surface: refuse (:class:`ImportCheckError`) or
+    warn (:func:`check_atrium`), then close its holes so that an appendage with a hole is
+    still found as a blind pouch. Returns ``(mesh, warnings)``."""
+    warnings = enforce(check_atrium(mesh), name)
+    mesh, n = close_holes(mesh)
+    if n:
+        warnings.append(f"closed {n} hole(s) of the atrium surface before looking for the appendage")
+    return mesh, warnings

@@ -1,0 +1,121 @@
+"""Import checks (units, holes, a closed surface or a whole atrium as an LAA) and the
+one-click apex path, on analytic shapes: a finger (the appendage) on a ball (the body)."""
+import numpy as np
+import pytest
+
+from laa_core.cli import main
+from laa_core.io.mesh import TriMesh, save_mesh
+from laa_core.surface import clip_laa, propose_plane
+from laa_core.surface.plausibility import (ImportCheckError, check_atrium, check_laa, classify_openings,
+                                           enforce, prepare_atrium)
+from laa_core.surface.topology import boundary_loops, compact
+
+
+@pytest.fixture(scope="module")
+def finger():
+    """(atrium surface, tip (3,), axis (3,)): a finger r 8 mm, 35 mm out of a ball r 25 mm."""
+    from surface_shapes import ball_with_finger
+
+    from laa_core.surface import mask_to_mesh
+
+    img, tip, axis = ball_with_finger(spacing=1.5)
+    return mask_to_mesh(img), tip, axis
+
+
+def _punch(mesh, point, radius):
+    c = mesh.verts[mesh.faces].mean(axis=1)
+    return compact(TriMesh(mesh.verts, mesh.faces[np.linalg.norm(c - point, axis=1) > radius]))
+
+
+def test_hole_near_the_tip_is_named_closed_and_the_appendage_still_found(finger, tmp_path, capsys):
+    atrium, tip, axis = finger
+    on_tip = atrium.verts[np.argmin(np.linalg.norm(atrium.verts - tip, axis=1))]
+    holed = _punch(atrium, on_tip, 4.0)
+    assert [o.kind for o in classify_openings(holed)] == ["hole"]
+    warn = check_atrium(holed)
+    assert warn and warn[0].level == "warn" and "hole" in warn[0].message
+    fixed, notes = prepare_atrium(holed)
+    assert not boundary_loops(fixed) and any("closed 1 hole" in n for n in notes)
+    # The import cuts the appendage where it would without the hole, and says why it warns.
+    save_mesh(holed, tmp_path / "holed.vtp")
+    rc = main(["import-atrium", str(tmp_path / "p"), str(tmp_path / "holed.vtp"), "--id", "H1"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "hole" in out
+    ref = propose_plane(atrium)
+    from laa_core.cohort.store import Project
+
+    with Project.open(tmp_path / "p") as p:
+        plane = p.get_plane("H1")
+        meas = p.get_measurements("H1")
+    assert np.linalg.norm(np.asarray(plane["origin"]) - ref.origin) < 3.0
+    assert meas["plane_confidence"] >= 0.6 and meas["apex_source"] == "auto"
+
+
+def test_open_tube_end_is_a_vein_not_a_hole(finger):
+    """The finger cut flat across near its tip is a cut vein: not warned about, and then
+    not an appendage (a vein ends in a cut loop; an LAA is blind)."""
+    atrium, tip, axis = finger
+    c = atrium.verts[atrium.faces].mean(axis=1)
+    cut = compact(TriMesh(atrium.verts, atrium.faces[(c - tip) @ axis < -12.0]))
+    assert [o.kind for o in classify_openings(cut)] == ["vein"]
+    assert check_atrium(cut) == []
+    with pytest.raises(ValueError, match="no protrusion"):
+        propose_plane(cut)
+
+
+def test_closed_surface_or_whole_atrium_as_an_laa_is_refused(finger, tmp_path, capsys):
+    from laa_core.cohort.store import Project
+
+    atrium, tip, _ = finger
+    [f] = check_laa(atrium)
+    assert f.level == "refuse" and "closed surface" in f.message and "whole atrium" in f.message
+    # Open but atrium-sized (a hole cut in the ball, away from the finger): refused too.
+    opened = _punch(atrium, atrium.verts[np.argmin(atrium.verts[:, 2])], 6.0)
+    assert any(f.level == "refuse" and "whole atrium" in f.message for f in check_laa(opened))
+    # A real clipped LAA passes.
+    laa = clip_laa(atrium, propose_plane(atrium))
+    assert check_laa(laa) == []
+    # `project add` refuses before anything enters the cohort, and adds the good one.
+    for name, m in (("closed.vtp", atrium), ("opened.vtp", opened), ("laa.vtp", laa)):
+        save_mesh(m, tmp_path / name)
+    main(["project", "create", str(tmp_path / "p")])
+    rc = main(["project", "add", str(tmp_path / "p"), *(str(tmp_path / n) for n in ("closed.vtp", "opened.vtp", "laa.vtp"))])
+    err = capsys.readouterr().err
+    assert rc == 2 and "closed surface" in err and "whole atrium" in err
+    with Project.open(tmp_path / "p") as p:
+        assert len(p.patient_ids()) == 1
+
+
+def test_meshes_in_the_wrong_units_are_refused(finger, tmp_path):
+    atrium, _, _ = finger
+    laa = clip_laa(atrium, propose_plane(atrium))
+    with pytest.raises(ImportCheckError, match="micrometres or scaled x1000"):
+        enforce(check_laa(TriMesh(laa.verts * 1000.0, laa.faces)), "laa.stl")
+    with pytest.raises(ImportCheckError, match="metres"):
+        enforce(check_laa(TriMesh(laa.verts / 1000.0, laa.faces)))
+    save_mesh(TriMesh(atrium.verts * 1000.0, atrium.faces), tmp_path / "um.vtp")
+    from laa_core.pipeline import import_atrium
+
+    with pytest.raises(ImportCheckError, match="um.vtp: the atrium surface is"):
+        import_atrium(tmp_path / "p", "U1", tmp_path / "um.vtp")
+    assert not (tmp_path / "p" / "project.sqlite").exists()  # refused before anything was stored
+
+
+def test_one_click_on_the_appendage_gives_the_automatic_plane(finger, tmp_path, capsys):
+    """A click on the finger 10 mm from its tip (not on the tip) starts at the tip, and the
+    CLI's --apex goes the same way."""
+    atrium, tip, axis = finger
+    auto = propose_plane(atrium)
+    click = atrium.verts[np.argmin(np.linalg.norm(atrium.verts - (tip - 10.0 * axis + 8.0 * np.cross(axis, [0, 0, 1])), axis=1))]
+    plane = propose_plane(atrium, apex=click)
+    assert plane.meta["apex_source"] == "given"
+    assert np.linalg.norm(np.asarray(plane.meta["apex"]) - tip) < 3.0  # snapped to the tip
+    assert np.linalg.norm(plane.origin - auto.origin) < 1.0 and plane.normal @ auto.normal > 0.99
+    save_mesh(atrium, tmp_path / "a.vtp")
+    assert main(["import-atrium", str(tmp_path / "p"), str(tmp_path / "a.vtp"), "--id", "C1", "--json",
+                 "--apex", *map(str, click)]) == 0
+    import json
+
+    res = json.loads(capsys.readouterr().out)
+    assert res["apex_source"] == "given"
+    assert np.allclose(res["plane"]["origin"], plane.origin, atol=1e-6)
