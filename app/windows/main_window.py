@@ -11,10 +11,11 @@ from types import SimpleNamespace
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from app import core_api
-from app.settings import add_recent_project, app_settings, recent_projects
+from app.settings import app_settings
 from app.views.jobs_panel import JobsPanel
 from app.workers import JobManager, ThreadJob
 from laa_core.cohort.store import Project
+from laa_core.system import add_recent_project, recent_projects
 
 LOG = logging.getLogger("laa_studio")
 
@@ -484,7 +485,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.patient_changed.emit(pid, "scan")
         self.select_patient(pid)
         self.show_tab("Segmentation")
-        self.status(f"Imported CT {Path(path).name} as patient {pid}")
+        self.status(f"Imported the CT as patient {pid}")  # (file names may hold a patient's name: not logged)
         return pid
 
     def import_mesh(self, path, kind: str | None = None, patient_id=None) -> str | None:
@@ -520,7 +521,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.show_tab("Ostium" if kind == "atrium" else "Patient")
         fixes = f" (repaired: {', '.join(report.repairs)})" if report.repairs else ""
         warned = f"; warning: {'; '.join(warnings)}" if warnings else ""
-        self.status(f"Imported {kind} mesh {Path(path).name} for patient {pid}{fixes}{warned}")
+        self.status(f"Imported the {kind} mesh for patient {pid}{fixes}{warned}")
         return pid
 
     def import_paths(self, paths) -> list[str]:

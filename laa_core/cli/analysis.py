@@ -10,13 +10,18 @@ def register(subparsers) -> None:
     c = subparsers.add_parser("cluster", help="cluster the cohort from its distance matrix (MDS, K-means, "
                                               "agglomerative) and store the run")
     c.add_argument("dir", type=Path, help="project folder")
-    c.add_argument("--k", default="auto", help="number of clusters, or 'auto' for the elbow rule (default)")
+    c.add_argument("--k", default="auto",
+                   help="number of clusters, or a rule: 'auto' (default: the knee of the inertia curve), "
+                        "'knee', 'elbow' (the paper's rule), 'silhouette', 'gap'")
     c.add_argument("--method", choices=("kmeans", "agglomerative"), default="kmeans",
                    help="whose labels become the cohort's clusters (default kmeans, as the paper)")
-    c.add_argument("--kmax", type=int, default=8, help="largest K of the elbow curve (default 8)")
+    c.add_argument("--kmax", type=int, default=8, help="largest K of the inertia curve (default 8)")
     c.add_argument("--runs", type=int, default=100, help="K-means runs (default 100)")
     c.add_argument("--seed", type=int, default=0, help="first K-means seed (default 0)")
     c.add_argument("--dims", type=int, default=2, help="MDS dimension m (default 2, as the paper)")
+    c.add_argument("--bootstrap", type=int, default=100, metavar="N",
+                   help="bootstrap resamples for the cluster stability, plus leave-one-out (default 100; "
+                        "0 skips the stability)")
     c.add_argument("--preset", default=None, help="use the distances of this elastic preset "
                                                   "(default: the project's preset)")
     c.add_argument("--json", dest="json_out", type=Path, default=None, metavar="OUT",
@@ -69,7 +74,7 @@ def _out_ok(dir_, out, force: bool, suffix: str | None = None) -> Path:
     out = Path(out)
     if suffix and out.suffix.lower() != suffix and not out.is_dir():
         raise ValueError(f"{out.name}: the output is written as {suffix}; give a {suffix} file name")
-    return check_output(out, force=force, protected=protected_paths(dir_))
+    return check_output(out, force=force, protected=protected_paths(dir_, out=out))
 
 
 def _write_json(out: Path, data: dict) -> None:
@@ -84,18 +89,21 @@ def _key(project, preset):
         key = project.current_key()
         preset = project.get_setting("preset", "laa")
     else:
-        from laa_core.cohort.jobs import resolve_key
+        from laa_core.elastic.presets import preset_key
 
-        key = resolve_key(preset)
+        key = preset_key(preset)
     return key, preset
 
 
 def _cluster(args) -> int:
     import numpy as np
 
-    from laa_core.analysis import MissingStepError, analyse, use_method
+    from laa_core.analysis import AnalysisError, MissingStepError, analyse, use_method
 
-    k = args.k if args.k == "auto" else _int(args.k, "--k", "'auto'")
+    from laa_core.analysis.choose_k import RULES
+
+    k = (args.k if args.k == "auto" or args.k in RULES
+         else _int(args.k, "--k", "'auto' or a rule name (" + ", ".join(RULES) + ")"))
     if args.json_out is not None:
         _out_ok(args.dir, args.json_out, args.force)
     with _open(args.dir) as project:
@@ -113,6 +121,12 @@ def _cluster(args) -> int:
                                    f"(preset {preset}); run `laa-studio distances {args.dir}` first")
         result = analyse(D, ids, k=k, kmax=args.kmax, n_runs=args.runs, seed=args.seed, m=args.dims)
         result = use_method(result, D, args.method)
+        if args.bootstrap < 0:
+            raise AnalysisError(f"--bootstrap must be 0 or more, got {args.bootstrap}")
+        if args.bootstrap:
+            from laa_core.analysis.stability import stability
+
+            result["stability"] = stability(D, result, n_boot=args.bootstrap, seed=args.seed)
         result["key"] = key
         result["preset"] = preset
         run_id = project.save_clustering(result)
@@ -130,6 +144,23 @@ def _print_cluster_summary(r: dict) -> None:
     print(f"clustering run {r['run_id']}: {r['n']} patients, K = {r['k']} ({r['k_method']}), "
           f"labels from {r.get('method', 'kmeans')}")
     print(f"  MDS stress (Kruskal stress-1): {f3(r['stress'])}")
+    rules = r.get("k_rules") or {}
+    if rules.get("choices"):
+        from laa_core.analysis.choose_k import RULE_LABELS
+
+        print("  K by each rule: " + ", ".join(f"{RULE_LABELS[n]} {k if k is not None else 'n/a'}"
+                                               for n, k in rules["choices"].items()))
+        if rules.get("disagreement"):
+            print(f"  note: {rules['disagreement']}")
+    from laa_core.analysis.stability import reliability
+
+    stab = r.get("stability")
+    if stab:
+        print("  stability (bootstrap Jaccard per cluster): " +
+              ", ".join(f"cluster {c} {v:.2f}" for c, v in stab["cluster"].items()))
+    for w in reliability(r, stab)["warnings"]:
+        if w != (rules.get("disagreement") or None):
+            print(f"  warning: {w}")
     km, ag = r["kmeans"], r["agglomerative"]
     print(f"  {'score':<20} {'K-means mean (95% interval)':<34} agglomerative")
     for name, label in (("silhouette", "silhouette"), ("calinski_harabasz", "Calinski-Harabasz"),
@@ -175,7 +206,6 @@ def _place(args) -> int:
     from laa_core.analysis import place
     from laa_core.cohort import jobs
     from laa_core.io.mesh import load_mesh
-
     from laa_core.io.mesh_check import check_mesh, fit_face_budget
 
     jobs.check_device(args.device)

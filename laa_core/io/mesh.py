@@ -130,7 +130,7 @@ def load_mesh(path) -> TriMesh:
     except MeshError as exc:
         raise MeshError(f"{path.name}: {exc}") from None
     except Exception as exc:  # readers raise many types on corrupt files
-        from laa_core.io.deid import redact_paths
+        from laa_core.system import redact_paths
 
         raise MeshError(f"{path.name}: could not read the mesh, the file is damaged or not a {suffix} mesh "
                         f"({type(exc).__name__}: {redact_paths(str(exc), path)[:160]})") from None
@@ -177,7 +177,7 @@ def _read_meshio(path: Path):
 
 
 def _first_line(exc) -> str:
-    from laa_core.io.deid import redact_paths
+    from laa_core.system import redact_paths
 
     text = str(exc).strip().splitlines()
     return redact_paths(text[0] if text else type(exc).__name__)[:160]
@@ -220,7 +220,7 @@ def _read_vtk_isolated(path: Path):
     import multiprocessing as mp
     import threading
 
-    from laa_core.io.deid import redact_paths
+    from laa_core.system import redact_paths
 
     method = "fork" if (hasattr(os, "fork") and threading.active_count() == 1) else "spawn"
     if method == "fork":  # import VTK once here: each forked reader then starts in milliseconds
@@ -237,8 +237,13 @@ def _read_vtk_isolated(path: Path):
             msg = parent.recv()
         except EOFError:
             proc.join(5)
-            raise MeshError(f"the file is damaged: the VTK reader crashed on it (exit {proc.exitcode}); "
-                            "export the mesh again") from None
+            code = proc.exitcode
+            if code is not None and code < 0:  # killed by a signal: the reader crashed on the data
+                raise MeshError(f"the file is damaged: the VTK reader crashed on it (signal {-code}); "
+                                "export the mesh again") from None
+            log.error("the mesh reader process (%s) ended with exit code %s before answering", method, code)
+            raise MeshError(f"the mesh reader process could not run (exit {code}); the file was not read. "
+                            "See the log file") from None
     finally:
         if proc.is_alive():
             proc.terminate()

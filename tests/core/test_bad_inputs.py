@@ -101,6 +101,16 @@ def test_truncated_nii_gz_is_refused(tmp_path, capsys):
     assert store_checksum(root) == before
 
 
+def test_dicom_series_with_an_unreadable_edge_slice_is_refused(tmp_path, capsys):
+    from bad_inputs_kit import dicom_with_truncated_first_slice
+
+    folder = dicom_with_truncated_first_slice(tmp_path)
+    with pytest.raises(ScanError, match="1 DICOM file.* cannot be read .first: slice_0000.dcm"):
+        load_scan(folder)
+    one_error(*run(capsys, ["import-ct", tmp_path / "p", folder, "--id", "CT-1"])[::2], "incomplete")
+    assert not (tmp_path / "p").exists()
+
+
 def test_import_ct_has_series_option(tmp_path, capsys):
     import SimpleITK as sitk
 
@@ -201,6 +211,32 @@ def test_malformed_database_refuses_reads_and_writes_and_check_reports_it(tmp_pa
     assert file_checksum(root) == before
 
 
+def test_damage_that_reads_would_not_notice_is_found_on_open(tmp_path, capsys):
+    """An index page zeroed: the tables still read, so without the check on opening 'list' would
+    print a table and 'cluster' would write into the damaged file."""
+    root = _checkpointed_cohort(tmp_path / "p")
+    with Project.open(root) as p:
+        for a in p.patient_ids():
+            for b in p.patient_ids():
+                if a != b:
+                    p.save_pair(a, b, "K", {"distance": 1.0})
+    con = sqlite3.connect(root / DB_NAME)
+    con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    con.execute("PRAGMA journal_mode = DELETE")
+    page = con.execute("SELECT rootpage FROM sqlite_master WHERE name = 'sqlite_autoindex_pairs_1'").fetchone()[0]
+    size = con.execute("PRAGMA page_size").fetchone()[0]
+    con.close()
+    _zero_pages(root / DB_NAME, start=(page - 1) * size, n=size)
+    con = sqlite3.connect(f"file:{root / DB_NAME}?mode=ro", uri=True)
+    assert con.execute("SELECT COUNT(*) FROM patients").fetchone()[0] == 12   # reads still work
+    assert con.execute("PRAGMA quick_check").fetchone()[0] != "ok"
+    con.close()
+    before = file_checksum(root)
+    one_error(*run(capsys, ["project", "list", root])[::2], "damaged", "project check")
+    one_error(*run(capsys, ["project", "add", root, good_ply(tmp_path)])[::2], "damaged")
+    assert file_checksum(root) == before
+
+
 def test_project_check_finds_missing_damaged_and_stale_files(tmp_path, capsys):
     root = cohort_project(tmp_path / "p")
     rc, out, _ = run(capsys, ["project", "check", root])
@@ -217,6 +253,11 @@ def test_project_check_finds_missing_damaged_and_stale_files(tmp_path, capsys):
     assert "damaged file" in out and "LAA-0004" in out
     assert "1 stale pair results" in out
     one_error(rc, err, "3 problems")
+    rc, out, err = run(capsys, ["project", "check", root, "--remove-stale"])
+    assert "removed 1 stale pair results" in out and "stale" not in out.split("results", 1)[1]
+    one_error(rc, err, "2 problems")
+    with Project.open(root) as p:
+        assert p.pair_results() == []
 
 
 def test_project_backup_is_a_complete_project(tmp_path, capsys):
@@ -260,6 +301,7 @@ def test_failed_distance_run_leaves_the_settings(tmp_path, capsys, monkeypatch):
     with Project.open(root) as p:
         settings, n_ok = p.settings(), len(p.pair_results(status="ok"))
     assert n_ok == 6
+    assert settings["preset"] == "test" and settings["distance_key"]["preset"] == "test"  # a run that ran
     before = store_checksum(root)
     from laa_core.cohort import jobs
 
@@ -395,3 +437,22 @@ def test_place_validates_landmarks(tmp_path, capsys, monkeypatch):
     assert rc == 0 and "matched against 3 members" in out
     assert run(capsys, ["place", root, new, "--landmarks", "all"])[0] == 0
     assert store_checksum(root) == before       # placing never changes the cohort
+
+
+def test_export_file_refuses_any_enclosing_projects_files_and_writes_atomically(tmp_path):
+    """The helper behind the GUI's report and animation exports and the CLI's outputs."""
+    from laa_core.cohort.store import protected_paths
+    from laa_core.io.files import OutputError, export_file
+
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    for target in (root / DB_NAME, root / "arrays" / "meshes" / "anim.gif", root / "arrays" / "new" / "x.gif"):
+        with pytest.raises(OutputError, match="project's own files"):
+            export_file(target, lambda tmp: tmp.write_bytes(b"GIF89a"), force=True,
+                        protected=protected_paths(out=target))
+    assert store_checksum(root) == before and not (root / "arrays" / "new").exists()
+    out = export_file(root / "anim.gif", lambda tmp: tmp.write_bytes(b"GIF89a"), protected=protected_paths(out=root))
+    assert out.read_bytes() == b"GIF89a" and not list(root.glob(".tmp-*"))
+    with pytest.raises(OutputError, match="exists"):
+        export_file(out, lambda tmp: tmp.write_bytes(b"x"))
+    assert out.read_bytes() == b"GIF89a"
