@@ -1,4 +1,10 @@
-"""The jobs dock: one row per background job with a progress bar, ETA and Cancel."""
+"""The jobs dock: one row per background job with a progress bar, ETA and Cancel.
+
+The rows sit in a scroll area: the panel asks for room for at most ``VISIBLE_ROWS`` rows
+(``preferred_height``) and says when that changes (``rows_changed``), so the window sizes
+its dock to fit a few jobs, scrolls past them, and shrinks the dock again when finished
+rows are cleared.
+"""
 from __future__ import annotations
 
 from PySide6 import QtCore, QtWidgets
@@ -50,7 +56,13 @@ class JobRow(QtWidgets.QWidget):
 
 
 class JobsPanel(QtWidgets.QWidget):
-    """Lists the jobs of a JobManager, newest at the top; finished rows can be cleared."""
+    """Lists the jobs of a JobManager, newest at the top; finished rows can be cleared.
+
+    ``rows_changed(n)``: rows were added or cleared (the window resizes its dock).
+    """
+
+    VISIBLE_ROWS = 3
+    rows_changed = QtCore.Signal(int)
 
     def __init__(self, manager: JobManager, parent=None):
         super().__init__(parent)
@@ -58,19 +70,49 @@ class JobsPanel(QtWidgets.QWidget):
         self.rows: list[JobRow] = []
         outer = QtWidgets.QVBoxLayout(self)
         outer.setContentsMargins(2, 2, 2, 2)
+        outer.setSpacing(2)
         top = QtWidgets.QHBoxLayout()
         self.empty = QtWidgets.QLabel("No background jobs.")
         self.empty.setStyleSheet("color:#666")
-        clear = QtWidgets.QPushButton("Clear finished")
-        clear.clicked.connect(self.clear_finished)
+        self.clear_button = QtWidgets.QPushButton("Clear finished")
+        self.clear_button.clicked.connect(self.clear_finished)
         top.addWidget(self.empty)
         top.addStretch(1)
-        top.addWidget(clear)
+        top.addWidget(self.clear_button)
         outer.addLayout(top)
-        self.list = QtWidgets.QVBoxLayout()
-        outer.addLayout(self.list)
-        outer.addStretch(1)
+        self._top = top
+        holder = QtWidgets.QWidget()
+        self.list = QtWidgets.QVBoxLayout(holder)
+        self.list.setContentsMargins(0, 0, 0, 0)
+        self.list.setSpacing(0)
+        self.list.addStretch(1)
+        self.scroll = QtWidgets.QScrollArea()
+        self.scroll.setObjectName("jobs-scroll")
+        self.scroll.setWidgetResizable(True)
+        self.scroll.setFrameShape(QtWidgets.QFrame.NoFrame)
+        self.scroll.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarAlwaysOff)
+        self.scroll.setWidget(holder)
+        self.scroll.setMinimumHeight(0)
+        self.scroll.hide()
+        outer.addWidget(self.scroll, 1)
         manager.job_added.connect(self.add_job)
+
+    def row_height(self) -> int:
+        return self.rows[0].sizeHint().height() if self.rows else 0
+
+    def preferred_height(self) -> int:
+        """Height (px) that shows the header and up to ``VISIBLE_ROWS`` rows (then it scrolls)."""
+        m = self.layout().contentsMargins()
+        head = self._top.sizeHint().height() + m.top() + m.bottom()
+        n = min(len(self.rows), self.VISIBLE_ROWS)
+        return head + (n * self.row_height() + self.layout().spacing() + 2 if n else 0)
+
+    def sizeHint(self):  # noqa: N802
+        return QtCore.QSize(super().sizeHint().width(), self.preferred_height())
+
+    def minimumSizeHint(self):  # noqa: N802 - never forces the dock taller than the header
+        return QtCore.QSize(super().minimumSizeHint().width(),
+                            self._top.sizeHint().height() + 4)
 
     @QtCore.Slot(object)
     def add_job(self, job: Job):
@@ -78,6 +120,10 @@ class JobsPanel(QtWidgets.QWidget):
         self.rows.insert(0, row)
         self.list.insertWidget(0, row)
         self.empty.hide()
+        self.scroll.show()
+        self.scroll.verticalScrollBar().setValue(0)
+        self.updateGeometry()
+        self.rows_changed.emit(len(self.rows))
 
     def row_for(self, job: Job) -> JobRow | None:
         return next((r for r in self.rows if r.job is job), None)
@@ -88,3 +134,6 @@ class JobsPanel(QtWidgets.QWidget):
             row.setParent(None)
             row.deleteLater()
         self.empty.setVisible(not self.rows)
+        self.scroll.setVisible(bool(self.rows))
+        self.updateGeometry()
+        self.rows_changed.emit(len(self.rows))

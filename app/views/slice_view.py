@@ -44,11 +44,20 @@ def axis_of(orientation: str) -> int:
     return {"axial": 0, "coronal": 1, "sagittal": 2}[orientation]
 
 
+BRUSH_CURSOR_COLOUR = (80, 255, 120)  # the brush outline (green: seen on grey and on the mask)
+
+
 class SliceView(QtWidgets.QWidget):
-    """Shows one orientation. Signals: ``clicked(zyx)`` (voxel index) and ``scrolled(step)``."""
+    """Shows one orientation. Signals: ``clicked(zyx)`` (voxel index, on press), ``dragged(zyx)``
+    (moved with the left button down), ``released()`` (left button up) and ``scrolled(step)``.
+
+    ``brush_radius_mm`` set (not None): a circle of that radius (mm) follows the mouse,
+    centred on the voxel under it (the brush's footprint in this slice).
+    """
 
     clicked = QtCore.Signal(tuple)
     dragged = QtCore.Signal(tuple)
+    released = QtCore.Signal()
     scrolled = QtCore.Signal(int)
 
     def __init__(self, orientation: str, parent=None):
@@ -64,7 +73,9 @@ class SliceView(QtWidgets.QWidget):
         self.opacity = 0.4
         self._image = None
         self._rect = QtCore.QRectF()
-        self.setMouseTracking(False)
+        self.brush_radius_mm: float | None = None
+        self.hover_zyx = None  # the voxel under the mouse (None: the mouse is not over the image)
+        self.setMouseTracking(True)
         self.setFocusPolicy(QtCore.Qt.ClickFocus)
 
     # ---- data ------------------------------------------------------------------------------
@@ -75,6 +86,11 @@ class SliceView(QtWidgets.QWidget):
     def set_cursor(self, zyx):
         self.cursor_zyx = tuple(int(v) for v in zyx)
         self.update_image()
+
+    def set_brush(self, radius_mm: float | None):
+        """Show (radius in mm) or hide (None) the brush cursor."""
+        self.brush_radius_mm = None if radius_mm is None else float(radius_mm)
+        self.update()
 
     def slice_index(self) -> int:
         return self.cursor_zyx[axis_of(self.orientation)]
@@ -190,6 +206,30 @@ class SliceView(QtWidgets.QWidget):
         p.drawText(QtCore.QRectF(6, H - 17, W, 16), QtCore.Qt.AlignLeft,
                    f"{self.orientation} {self.slice_index() + 1}/{n}  "
                    f"W{self.width_hu:.0f} L{self.level_hu:.0f}")
+        self._paint_brush(p, r)
+
+    def brush_outline(self) -> QtCore.QRectF | None:
+        """The brush cursor's circle (widget coordinates), None when it is not drawn."""
+        if self.brush_radius_mm is None or self.hover_zyx is None or self._image is None:
+            return None
+        r = self._layout_rect()
+        c = self.widget_pos_of_voxel(self.hover_zyx)
+        px_per_mm = r.width() / (self._image.width() * self.pixel_size()[0])
+        rad = max(self.brush_radius_mm * px_per_mm, 2.0)
+        return QtCore.QRectF(c.x() - rad, c.y() - rad, 2 * rad, 2 * rad)
+
+    def _paint_brush(self, p, r):
+        ring = self.brush_outline()
+        if ring is None:
+            return
+        p.setClipRect(r)
+        p.setRenderHint(QtGui.QPainter.Antialiasing, True)
+        pen = QtGui.QPen(QtGui.QColor(*BRUSH_CURSOR_COLOUR))
+        pen.setWidthF(1.5)
+        p.setPen(pen)
+        p.setBrush(QtCore.Qt.NoBrush)
+        p.drawEllipse(ring)
+        p.setClipping(False)
 
     def mousePressEvent(self, event):  # noqa: N802
         self.setFocus()
@@ -199,10 +239,25 @@ class SliceView(QtWidgets.QWidget):
                 self.clicked.emit(v)
 
     def mouseMoveEvent(self, event):  # noqa: N802
-        if event.buttons() & QtCore.Qt.LeftButton and self.vol is not None:
-            v = self.voxel_at(event.position())
-            if v is not None:
-                self.dragged.emit(v)
+        if self.vol is None:
+            return
+        v = self.voxel_at(event.position())
+        if v != self.hover_zyx:
+            self.hover_zyx = v
+            if self.brush_radius_mm is not None:
+                self.update()
+        if event.buttons() & QtCore.Qt.LeftButton and v is not None:
+            self.dragged.emit(v)
+
+    def mouseReleaseEvent(self, event):  # noqa: N802
+        if event.button() == QtCore.Qt.LeftButton:
+            self.released.emit()
+
+    def leaveEvent(self, event):  # noqa: N802
+        self.hover_zyx = None
+        if self.brush_radius_mm is not None:
+            self.update()
+        super().leaveEvent(event)
 
     def wheelEvent(self, event):  # noqa: N802
         step = 1 if event.angleDelta().y() > 0 else -1

@@ -37,6 +37,8 @@ class MainWindow(QtWidgets.QMainWindow):
     patient_selected = QtCore.Signal(object)
     #: (patient id, or None for the whole cohort; one of CHANGES): stored data changed.
     patient_changed = QtCore.Signal(object, str)
+    #: (patient id, job): the CNN started on a patient's scan (``start_segmentation``).
+    segmentation_started = QtCore.Signal(str, object)
 
     def __init__(self, parent=None, ask=None):
         super().__init__(parent)
@@ -50,6 +52,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.jobs = JobManager(self)
         self.jobs.job_ended.connect(self._on_job_ended)
         self._interrupted = set()  # jobs stopped by closing the project: still pending
+        self._segmenting: dict = {}  # patient id -> its CNN job (while it runs)
         # weights trained in this session, used by 'Run CNN' (None: the installed ones)
         self.segmenter_weights: str | None = None
         self.last_error: str | None = None
@@ -115,8 +118,15 @@ class MainWindow(QtWidgets.QMainWindow):
                          | QtWidgets.QDockWidget.DockWidgetClosable)
         dock.setWidget(self.jobs_panel)
         self.addDockWidget(QtCore.Qt.BottomDockWidgetArea, dock)
-        self.resizeDocks([dock], [80], QtCore.Qt.Vertical)
         self.jobs_dock = dock
+        self.jobs_panel.rows_changed.connect(lambda _n: self._fit_jobs_dock())
+        self._fit_jobs_dock()
+
+    def _fit_jobs_dock(self):
+        """The jobs dock as tall as its rows need, up to a few (then the rows scroll)."""
+        title = self.jobs_dock.style().pixelMetric(QtWidgets.QStyle.PM_TitleBarHeight)
+        self.resizeDocks([self.jobs_dock], [self.jobs_panel.preferred_height() + title],
+                         QtCore.Qt.Vertical)
 
     def _build_menus(self):
         m = self.menuBar().addMenu("&File")
@@ -484,7 +494,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self.patient_changed.emit(pid, "scan")
         self.select_patient(pid)
         self.show_tab("Segmentation")
-        self.status(f"Imported CT {Path(path).name} as patient {pid}")
+        self.start_segmentation(pid)  # the CNN starts at once; the user reviews its mask
+        self.status(f"Imported CT {Path(path).name} as patient {pid}; the CNN segments it "
+                    "in the background (Jobs dock).")
         return pid
 
     def import_mesh(self, path, kind: str | None = None, patient_id=None) -> str | None:
@@ -634,6 +646,46 @@ class MainWindow(QtWidgets.QMainWindow):
         self.jobs.submit(job)
         self.jobs_dock.show()
         return job
+
+    def start_segmentation(self, pid: str):
+        """Segment patient ``pid``'s scan with the CNN in a worker process (mask kind 'model').
+
+        One job per patient at a time (a second call returns the running one). When it ends
+        the window emits ``patient_changed(pid, "mask")``; panels follow its progress through
+        ``segmentation_started``.
+        """
+        from app.workers import ProcessJob
+
+        if not self._require_project("Run CNN"):
+            return None
+        pid = str(pid)
+        running = self.segmentation_job(pid)
+        if running is not None:
+            return running
+        job = ProcessJob(f"Segment {pid}", "app.job_targets:segment_patient",
+                         args=(str(self.project_dir), pid),
+                         kwargs={"weights": self.segmenter_weights}, kind="segment")
+
+        def done(summary):
+            self.status(f"CNN segmentation of {pid} done "
+                        f"({summary.get('atrium_ml', 0):.1f} mL atrium).")
+            self.patient_changed.emit(pid, "mask")
+
+        def ended(state):
+            if state in ("done", "failed", "cancelled") and self._segmenting.get(pid) is job:
+                del self._segmenting[pid]
+
+        job.state_changed.connect(ended)
+        job.finished.connect(done)
+        self._segmenting[pid] = job
+        self.jobs.submit(job)
+        self.segmentation_started.emit(pid, job)
+        return job
+
+    def segmentation_job(self, pid) -> "ProcessJob | None":
+        """The CNN job running on patient ``pid``'s scan, or None."""
+        job = self._segmenting.get(str(pid)) if pid is not None else None
+        return job if job is not None and job.active else None
 
     def train_dialog(self):
         minutes, ok = QtWidgets.QInputDialog.getInt(
