@@ -11,10 +11,11 @@ from types import SimpleNamespace
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from app import core_api
-from app.settings import add_recent_project, app_settings, recent_projects
+from app.settings import app_settings
 from app.views.jobs_panel import JobsPanel
 from app.workers import JobManager, ThreadJob
 from laa_core.cohort.store import Project
+from laa_core.system import add_recent_project, recent_projects
 
 LOG = logging.getLogger("laa_studio")
 
@@ -495,8 +496,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self.select_patient(pid)
         self.show_tab("Segmentation")
         self.start_segmentation(pid)  # the CNN starts at once; the user reviews its mask
-        self.status(f"Imported CT {Path(path).name} as patient {pid}; the CNN segments it "
-                    "in the background (Jobs dock).")
+        # (file names may hold a patient's name: not logged)
+        self.status(f"Imported the CT as patient {pid}; the CNN segments it in the background "
+                    "(Jobs dock).")
         return pid
 
     def import_mesh(self, path, kind: str | None = None, patient_id=None) -> str | None:
@@ -524,7 +526,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.select_patient(pid)
         self.show_tab("Ostium" if kind == "atrium" else "Patient")
         fixes = f" (repaired: {', '.join(report.repairs)})" if report.repairs else ""
-        self.status(f"Imported {kind} mesh {Path(path).name} for patient {pid}{fixes}")
+        self.status(f"Imported the {kind} mesh for patient {pid}{fixes}")
         return pid
 
     def import_paths(self, paths) -> list[str]:

@@ -11,23 +11,12 @@ import io
 import numpy as np
 
 from laa_core.analysis.errors import MissingStepError
+from laa_core.measurements import MEASUREMENTS  # noqa: F401 - re-exported; defined once in laa_core.measurements
 
 FORMAT_NOTE = ("Numbers: scores, distances and MDS coordinates with 3 decimals; lengths (mm) and "
                "areas (mm²) with 1 decimal; volumes (mL) with 2 decimals.")
 RESEARCH_NOTE = ("Research tool, not a diagnosis. LAA Studio computes shape statistics for research; "
                  "its output must not be used on its own to make clinical decisions.")
-
-#: (label, key, unit, decimals) of the measurements shown, in order.
-MEASUREMENTS = [
-    ("Ostium minimum diameter", "ostium_dmin_mm", "mm", 1),
-    ("Ostium maximum diameter", "ostium_dmax_mm", "mm", 1),
-    ("Ostium equivalent diameter", "ostium_deq_mm", "mm", 1),
-    ("Ostium perimeter", "ostium_perimeter_mm", "mm", 1),
-    ("Ostium area", "ostium_area_mm2", "mm²", 1),
-    ("LAA depth", "depth_mm", "mm", 1),
-    ("LAA volume", "volume_ml", "mL", 2),
-    ("LAA wall area", "surface_area_mm2", "mm²", 1),
-]
 
 
 class ReportError(MissingStepError):
