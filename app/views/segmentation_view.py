@@ -270,6 +270,10 @@ class SegmentationPanel(Panel):
             atrium = self.project.get_mesh(self.patient_id, "atrium")
         if atrium is None:
             if self.mask is not None and self.mask.any():
+                if not self.preview_actors:
+                    self._clear_3d()
+                    v.plotter  # noqa: B018 - made now, so it is shown before the preview comes
+                    v.show_message("Meshing the current mask for the 3-D view…")
                 self.update_preview()
                 return
             self._clear_3d()
@@ -277,8 +281,9 @@ class SegmentationPanel(Panel):
                            is not None else v.message.text())
             return
         self._preview_gen += 1  # a preview still computing is not shown over the surface
+        self.preview_timer.stop()
         self._clear_3d()
-        self._has_surface = True
+        self._has_surface = self._showing_atrium = True
         v.show_message("")
         v.add_mesh(atrium, color=ATRIUM_COLOUR, opacity=0.55, specular=0.4)
         v.plotter.add_text("Atrium surface (accepted)", font_size=9, color="#222222")
@@ -289,7 +294,13 @@ class SegmentationPanel(Panel):
         self.viewer.clear()
         self._marker = None
         self.preview_actors = {}
-        self._has_surface = False
+        self._has_surface = self._showing_atrium = False
+
+    _showing_atrium = False  # the stored atrium surface is drawn (the mask is the stored one)
+
+    def _wants_preview(self) -> bool:
+        return self.mask is not None and self.image is not None and not self.viewer.closed and (
+            self.edited or not self._showing_atrium)
 
     def _reset_camera_once(self):
         """Frame the scene when the patient changes, not after every edit."""
@@ -304,7 +315,7 @@ class SegmentationPanel(Panel):
 
     def update_preview(self):
         """Mesh the current mask coarsely off the GUI thread; the newest result is drawn."""
-        if self.mask is None or self.image is None or self.viewer.closed:
+        if not self._wants_preview():
             return None
         if self._preview_job is not None and self._preview_job.active:
             self._preview_again = True  # one at a time: the next starts when this one ends
@@ -332,7 +343,7 @@ class SegmentationPanel(Panel):
             QtCore.QTimer.singleShot(0, self.update_preview)
 
     def _on_preview(self, gen, surfaces):
-        if gen != self._preview_gen or self.viewer.closed:
+        if gen != self._preview_gen or not self._wants_preview():
             return
         self._clear_3d()
         v = self.viewer

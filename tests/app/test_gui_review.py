@@ -109,7 +109,8 @@ def test_segmentation_review_edit_undo_accept(make_window, phantom, tmp_path, ar
     assert np.array_equal(sitk.GetArrayFromImage(user), panel.mask)
     p = win.project.get_patient("PH1")
     assert p.state["reviewed"] and p.state["atrium"]
-    wait_for(qtbot, lambda: panel.viewer.has_plotter and panel._marker is not None, 20, "3-D view")
+    wait_for(qtbot, lambda: panel.viewer.has_plotter and panel._marker is not None
+             and actor_by_colour(panel.viewer, "#d98880") is not None, 20, "the atrium in 3-D")
     # the accepted surface and the cursor marker are drawn, each in its colour, the marker where
     # the cursor voxel is
     surface = actor_by_colour(panel.viewer, "#d98880")
@@ -216,4 +217,5 @@ def test_import_ct_file_shows_slices(make_window, phantom, tmp_path, qtbot):
     panel = win.panels["Segmentation"]
     assert panel.vol is not None and panel.vol.shape == sitk.GetArrayViewFromImage(image).shape
     assert _grey(panel.views["coronal"]).std() > 5
-    assert "no mask" in panel.info.text()
+    # the CNN starts at once in the background; the info line follows it
+    assert win.segmentation_job(pid) is not None and "CNN segmentation" in panel.info.text()

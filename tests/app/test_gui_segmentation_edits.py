@@ -1,0 +1,177 @@
+"""Segmentation review as a clinician does it: a brush stroke is one undo step, the brush's size
+is drawn on the slice, the 3-D view follows the mask before Accept, the info line says when the
+mask was edited; importing a CT starts the CNN at once."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from gui_helpers import _grab_array, hue_fraction, save_shot, wait_for
+
+pytestmark = pytest.mark.gui
+
+SPACING = (1.2, 1.2, 2.0)          # x, y, z mm: anisotropic, the brush is round in mm
+CENTRE = (20, 32, 28)              # z, y, x of the atrium stand-in (a ball of radius 18 mm)
+
+
+@pytest.fixture
+def ball_project(tmp_path):
+    """A project with one patient: a CT of a bright ball and its CNN mask (label 1)."""
+    import SimpleITK as sitk
+
+    from laa_core.cohort.store import Project
+
+    z, y, x = np.mgrid[0:40, 0:64, 0:64]
+    d = np.sqrt(((x - CENTRE[2]) * SPACING[0]) ** 2 + ((y - CENTRE[1]) * SPACING[1]) ** 2
+                + ((z - CENTRE[0]) * SPACING[2]) ** 2)
+    ball = d <= 18.0
+    ct = np.where(ball, 400.0, -50.0) + np.random.default_rng(0).normal(0, 10, ball.shape)
+    image = sitk.GetImageFromArray(ct.astype(np.int16))
+    image.SetSpacing(SPACING)
+    image.SetOrigin((-40.0, -30.0, 80.0))
+    mask = sitk.GetImageFromArray(ball.astype(np.uint8))
+    mask.CopyInformation(image)
+    pr = Project.create(tmp_path / "p")
+    pr.add_patient(patient_id="B1")
+    pr.set_scan("B1", image)
+    pr.set_mask("B1", "model", mask)
+    pr.close()
+    return tmp_path / "p"
+
+
+def _mouse(view, kind, zyx, buttons):
+    """Send a real mouse event at voxel ``zyx`` of a slice view (press / move / release)."""
+    types = {"press": QtCore.QEvent.MouseButtonPress, "move": QtCore.QEvent.MouseMove,
+             "release": QtCore.QEvent.MouseButtonRelease}
+    pos = view.widget_pos_of_voxel(zyx)
+    button = QtCore.Qt.NoButton if kind == "move" else QtCore.Qt.LeftButton
+    ev = QtGui.QMouseEvent(types[kind], pos, view.mapToGlobal(pos), button, buttons,
+                           QtCore.Qt.NoModifier)
+    QtWidgets.QApplication.sendEvent(view, ev)
+
+
+def _stroke(view, points):
+    _mouse(view, "press", points[0], QtCore.Qt.LeftButton)
+    for p in points[1:]:
+        _mouse(view, "move", p, QtCore.Qt.LeftButton)
+    _mouse(view, "release", points[-1], QtCore.Qt.NoButton)
+
+
+def _green(arr):
+    """Pixels of the brush cursor's colour (bright green, whatever the antialiasing)."""
+    a = arr.astype(int)
+    return (a[..., 1] > 170) & (a[..., 0] < 150) & (a[..., 2] < 190) & (a[..., 1] - a[..., 0] > 80)
+
+
+def _amber_fraction(panel):
+    from app.views.segmentation_view import hex_colour
+    from app.views.slice_view import MASK_COLOURS
+
+    return hue_fraction(np.asarray(panel.viewer.screenshot()), hex_colour(MASK_COLOURS[2]), tol_deg=10)
+
+
+def test_stroke_is_one_undo_step_cursor_preview_and_edited_flag(make_window, ball_project, qtbot,
+                                                               artifacts):
+    win = make_window(project=ball_project)
+    win.select_patient("B1")
+    win.show_tab("Segmentation")
+    panel = win.panels["Segmentation"]
+    ax = panel.views["axial"]
+    assert panel.mask is not None and not panel.edited
+    assert "CNN mask" in panel.info.text() and "edited" not in panel.info.text()
+    # before Accept the 3-D view shows the CNN mask (no atrium surface is stored yet)
+    wait_for(qtbot, lambda: 1 in panel.preview_actors, 30, "the 3-D preview of the mask")
+    assert 2 not in panel.preview_actors and _amber_fraction(panel) < 1e-4
+
+    # the brush cursor: a circle of the brush's radius in mm around the voxel under the mouse
+    panel.tool_box.setCurrentText("Brush")
+    panel.label_box.setCurrentIndex(1)         # 2 appendage
+    panel.radius.setValue(3)
+    z = CENTRE[0]
+    panel.set_cursor((z, 32, 28))
+    hover = (z, 50, 12)
+    _mouse(ax, "move", hover, QtCore.Qt.NoButton)
+    ring = ax.brush_outline()
+    assert ring is not None and ax.hover_zyx == hover
+    r = ax._layout_rect()
+    px_per_mm = r.width() / (ax._image.width() * SPACING[0])
+    assert ring.width() / 2 == pytest.approx(3 * min(SPACING) * px_per_mm, rel=0.01)
+    shot = _grab_array(ax.grab())
+    c = ring.center()
+    angles = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    on_ring = sum(_green(shot[int(round(c.y() + s * ring.height() / 2)) - 1:
+                              int(round(c.y() + s * ring.height() / 2)) + 2,
+                              int(round(c.x() + k * ring.width() / 2)) - 1:
+                              int(round(c.x() + k * ring.width() / 2)) + 2]).any()
+                  for k, s in zip(np.cos(angles), np.sin(angles)))
+    assert on_ring >= 14, f"the brush circle is drawn at only {on_ring} of 16 points of its outline"
+    QtGui.QImage(ax.grab().toImage()).save(str(artifacts / "gui_brush_cursor.png"))
+    panel.tool_box.setCurrentText("Navigate")   # no brush: no circle
+    assert ax.brush_outline() is None and not _green(_grab_array(ax.grab())).any()
+    panel.tool_box.setCurrentText("Brush")
+
+    # one stroke of 31 mouse positions outside the ball (anterior to it): ONE undo step
+    before = panel.mask.copy()
+    n_hist = len(panel.editor.history_labels())
+    points = [(z, 8, x) for x in range(20, 51)]
+    _stroke(ax, points)
+    after = panel.mask.copy()
+    assert all(after[p] == 2 for p in points)
+    assert after[z + 1, 8, 35] == 0                     # a disc in the slice
+    assert (after != before).sum() >= 31 * 5
+    assert len(panel.editor.history_labels()) == n_hist + 1
+    assert panel.edited and "edited since the CNN" in panel.info.text()
+    # the 3-D preview follows: the painted appendage label appears, in its colour
+    wait_for(qtbot, lambda: 2 in panel.preview_actors, 30, "the preview after the stroke")
+    qtbot.wait(50)
+    amber = _amber_fraction(panel)
+    assert amber > 0.002, f"the stroke is not drawn in 3-D ({100 * amber:.2f} % amber pixels)"
+    lo, hi = np.array(panel.preview_actors[2].GetBounds()).reshape(3, 2).T
+    for p in (points[0], points[-1]):
+        xyz = np.array(panel.image.TransformIndexToPhysicalPoint((p[2], p[1], p[0])))
+        assert np.all(xyz >= lo - 4) and np.all(xyz <= hi + 4)
+    save_shot(win, artifacts, "gui_segmentation_stroke")
+    # Ctrl+Z undoes the whole stroke at once, Ctrl+Shift+Z redoes it
+    ax.setFocus()
+    qtbot.keyClick(ax, QtCore.Qt.Key_Z, QtCore.Qt.ControlModifier)
+    assert np.array_equal(panel.mask, before)
+    assert not panel.edited and "edited" not in panel.info.text()
+    wait_for(qtbot, lambda: 2 not in panel.preview_actors and 1 in panel.preview_actors, 30,
+             "the preview after undo")
+    assert _amber_fraction(panel) < 1e-4
+    qtbot.keyClick(ax, QtCore.Qt.Key_Z, QtCore.Qt.ControlModifier | QtCore.Qt.ShiftModifier)
+    assert np.array_equal(panel.mask, after) and panel.edited
+    # Accept stores the edited mask: the info line no longer calls it edited
+    qtbot.mouseClick(panel.accept_button, QtCore.Qt.LeftButton)
+    wait_for(qtbot, lambda: win.project.get_mesh("B1", "atrium") is not None, 60, "the atrium")
+    wait_for(qtbot, lambda: not panel.edited, 10, "the accepted state")
+    assert "accepted mask" in panel.info.text() and "edited" not in panel.info.text()
+
+
+def test_import_ct_starts_the_cnn_with_progress(make_window, shared_data, tmp_path, qtbot, artifacts):
+    cta = shared_data / "ct" / "cta_heart_crop.nii.gz"
+    if not cta.is_file():
+        pytest.skip("the shared CT is not there")
+    win = make_window()
+    assert win.new_project(tmp_path / "p")
+    pid = win.import_ct(cta)
+    assert pid is not None, win.last_error
+    panel = win.panels["Segmentation"]
+    job = win.segmentation_job(pid)
+    assert job is not None and job.kind == "segment" and job in win.jobs.jobs   # started at once
+    assert win.jobs_panel.row_for(job) is not None
+    assert "CNN segmentation" in panel.info.text() and not panel.tool_box.isEnabled()
+    seen = []
+    job.progress.connect(lambda f, _eta, _msg: seen.append(f))
+    save_shot(win, artifacts, "gui_import_ct_cnn_running")
+    wait_for(qtbot, lambda: not job.active, 240, "the CNN")
+    assert job.state == "done", job.error
+    assert seen and max(seen) > 0.5                       # its progress came through
+    assert win.project.get_mask(pid, "model") is not None
+    wait_for(qtbot, lambda: panel.mask is not None and panel.mask.any(), 30, "the CNN mask")
+    assert panel.tool_box.isEnabled() and panel.info.text().startswith("CNN mask")
+    wait_for(qtbot, lambda: bool(panel.preview_actors), 30, "the 3-D preview")
+    save_shot(win, artifacts, "gui_segmentation_cta_cnn")
+    # a second import of the same patient's scan does not start a second CNN while one runs
+    assert win.start_segmentation(pid) is not job
