@@ -27,7 +27,7 @@ def test_bad_files_from_the_import_dialogs(make_window, cohort_dir, tmp_path, ar
     before = store_checksum(cohort_dir)
     for case, path in bad.items():
         win.last_error = None
-        if case == "truncated nii.gz":
+        if case in ("truncated nii.gz", "DICOM series, first slice truncated"):
             assert win.import_ct(path) is None, case
             assert "truncated" in _message(win)
             continue
