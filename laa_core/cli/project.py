@@ -27,6 +27,9 @@ def register(subparsers) -> None:
                                       "stale results")
     ck.add_argument("dir", type=Path, help="project folder")
     ck.add_argument("--quick", action="store_true", help="skip reading every geodesic path file")
+    ck.add_argument("--remove-stale", action="store_true",
+                    help="delete pair results computed on an LAA mesh that changed since (recomputed by "
+                         "'laa-studio distances')")
     ck.set_defaults(func=_check_cmd)
 
     bk = sub.add_parser("backup", help="copy a project (a consistent snapshot, safe while it is in use)")
@@ -69,6 +72,7 @@ def _check(path: Path, repair: bool):
     from laa_core.cohort.store import ProjectError, validate_mesh
     from laa_core.io.mesh import MeshError, load_mesh
     from laa_core.io.mesh_check import check_mesh, fit_face_budget
+    from laa_core.surface.plausibility import ImportCheckError, check_laa, enforce
 
     mesh = load_mesh(path)
     try:
@@ -78,7 +82,8 @@ def _check(path: Path, repair: bool):
         mesh, notes = fit_face_budget(fixed)
         notes = list(report.repairs) + ([notes] if notes else [])
         validate_mesh(mesh, path.name)
-    except (MeshError, ProjectError) as exc:
+        notes += enforce(check_laa(mesh))  # units, closed surface / whole atrium, holes
+    except (MeshError, ProjectError, ImportCheckError) as exc:
         msg = str(exc)
         raise MeshError(msg if msg.startswith(f"{path.name}: ") else f"{path.name}: {msg}") from None
     return mesh, notes
@@ -141,6 +146,8 @@ def _check_cmd(args) -> int:
 
     with Project.open(args.dir, allow_damaged=True) as project:
         damage = list(project.damage)
+        if args.remove_stale and not damage:
+            print(f"removed {project.remove_stale_pairs()} stale pair results")
         problems = damage or project.check(deep=not args.quick)
         orphans = [] if damage else project.orphan_files()
         n_patients = len(project.patient_ids()) if not damage else None

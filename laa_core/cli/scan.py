@@ -5,9 +5,7 @@ import json
 import sys
 from pathlib import Path
 
-_MEAS = (("ostium_area_mm2", "ostium area", "mm^2"), ("ostium_perimeter_mm", "ostium perimeter", "mm"),
-         ("ostium_dmin_mm", "ostium diameter min", "mm"), ("ostium_dmax_mm", "ostium diameter max", "mm"),
-         ("depth_mm", "depth (from the ostium plane)", "mm"), ("volume_ml", "volume", "mL"))
+from laa_core.measurements import format_measurements
 
 
 def register(subparsers) -> None:
@@ -59,7 +57,8 @@ def _print_result(res: dict, as_json: bool) -> None:
     m = res["measurements"]
     if as_json:
         print(json.dumps({"patient_id": res["patient_id"], "plane": res["plane"], "measurements": m,
-                          "apex_source": res.get("apex_source"), "warnings": res.get("warnings", [])},
+                          "apex_source": res.get("apex_source"), "confidence": res.get("confidence"),
+                          "reason": res.get("reason"), "warnings": res.get("warnings", [])},
                          indent=2))
         return
     pl = res["plane"]
@@ -67,33 +66,56 @@ def _print_result(res: dict, as_json: bool) -> None:
           f"{' '.join(f'{x:.1f}' for x in pl['origin'])} mm, normal {' '.join(f'{x:.3f}' for x in pl['normal'])})")
     if res.get("apex_source"):
         print(f"  LAA apex from: {res['apex_source']}")
-    for key, label, unit in _MEAS:
-        if key in m:
-            print(f"  {label:<32} {m[key]:8.1f} {unit}")
+    if res.get("confidence") is not None:
+        print(f"  ostium confidence {res['confidence']:.2f}: {res.get('reason', '')}")
+    for label, value in format_measurements(m):
+        print(f"  {label:<32} {value}")
     for w in res.get("warnings", []):
         print(f"  warning: {w}")
 
 
-def _guard_existing(dir_, pid: str, replace: bool, what: str) -> None:
-    """Refuse to overwrite an existing patient's data unless ``--replace``; say what is lost."""
+def _pair_count(dir_, pid: str) -> int:
     from laa_core.cohort.store import DB_NAME, Project
 
     if not (Path(dir_) / DB_NAME).is_file():
-        return
+        return 0
     with Project.open(dir_) as p:
         if pid not in p.patient_ids():
-            return
+            return 0
+        return sum(1 for r in p.pair_results() if pid in (r["source"], r["target"]))
+
+
+def _guard_existing(dir_, pid: str, replace: bool, what: str) -> int:
+    """Refuse to overwrite an existing patient's data unless ``--replace``; say what is lost.
+    Returns the patient's number of pair results now."""
+    from laa_core.cohort.store import DB_NAME, Project
+
+    if not (Path(dir_) / DB_NAME).is_file():
+        return 0
+    with Project.open(dir_) as p:
+        if pid not in p.patient_ids():
+            return 0
         state = p.get_patient(pid).state
-        n_pairs = sum(1 for r in p.pair_results() if pid in (r["source"], r["target"]))
+    n_pairs = _pair_count(dir_, pid)
     held = [k for k in ("scan", "mask_model", "mask_user", "atrium", "plane", "laa") if state.get(k)]
     if not held:
-        return
-    lost = f"its {what}" + (f" and its {n_pairs} pair distances (recomputed by 'laa-studio distances')"
-                            if n_pairs else "")
+        return n_pairs
+    lost = f"its {what}" + (f"; a changed LAA also deletes its {n_pairs} pair distances (recomputed by "
+                            "'laa-studio distances')" if n_pairs else "")
     if not replace:
         raise ValueError(f"patient {pid} already exists (it has: {', '.join(held)}); pass --replace to "
                          f"replace {lost}, or choose another --id")
     print(f"replacing {lost} of patient {pid}", file=sys.stderr)
+    return n_pairs
+
+
+def _say_recompute(dir_, pid: str, before: int) -> None:
+    """After a replacement: how many of the patient's distances were deleted (to recompute)."""
+    if before:
+        gone = before - _pair_count(dir_, pid)
+        print(f"{gone} of {pid}'s {before} pair distances deleted" + (
+            f"; compute them again with 'laa-studio distances {dir_}'" if gone else " (the LAA did not change)"),
+            file=sys.stderr)
 
 
 def _import_ct(args) -> int:
@@ -101,8 +123,8 @@ def _import_ct(args) -> int:
     from laa_core.pipeline import import_ct
 
     check_device(args.device)
-    _guard_existing(args.dir, args.id, args.replace, "scan, segmentation, atrium, ostium plane, LAA and "
-                                                       "measurements")
+    before = _guard_existing(args.dir, args.id, args.replace, "scan, segmentation, atrium, ostium plane, LAA "
+                                                                "and measurements")
 
     def progress(f, msg):
         if sys.stderr.isatty():
@@ -113,6 +135,7 @@ def _import_ct(args) -> int:
     if sys.stderr.isatty():
         print(file=sys.stderr)
     _print_result(res, args.json)
+    _say_recompute(args.dir, args.id, before)
     return 0
 
 
@@ -121,8 +144,9 @@ def _import_atrium(args) -> int:
     from laa_core.pipeline import import_atrium
 
     mesh = load_mesh(args.mesh)  # a damaged file is refused before the project is touched
-    _guard_existing(args.dir, args.id, args.replace, "atrium, ostium plane, LAA and measurements")
+    before = _guard_existing(args.dir, args.id, args.replace, "atrium, ostium plane, LAA and measurements")
     _print_result(import_atrium(args.dir, args.id, mesh, apex=args.apex), args.json)
+    _say_recompute(args.dir, args.id, before)
     return 0
 
 

@@ -9,8 +9,9 @@ printed, never one patient's values. The statistics are those of
 from __future__ import annotations
 
 from laa_core.cohort.covariates import SYNTHETIC_SETTING
+from laa_core.measurements import MEASUREMENTS
 
-from .common import MEASUREMENTS, esc, fmt_meas, styles, table
+from .common import esc, fmt_meas, styles, table
 
 
 def fmt_p(p) -> str:

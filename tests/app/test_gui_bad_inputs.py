@@ -27,7 +27,7 @@ def test_bad_files_from_the_import_dialogs(make_window, cohort_dir, tmp_path, ar
     before = store_checksum(cohort_dir)
     for case, path in bad.items():
         win.last_error = None
-        if case == "truncated nii.gz":
+        if case in ("truncated nii.gz", "DICOM series, first slice truncated"):
             assert win.import_ct(path) is None, case
             assert "truncated" in _message(win)
             continue
@@ -44,7 +44,7 @@ def test_bad_files_from_the_import_dialogs(make_window, cohort_dir, tmp_path, ar
     from PySide6 import QtWidgets
 
     QtWidgets.QApplication.processEvents()
-    assert win.error_box is not None and "crashed" in win.error_box.text()
+    assert win.error_box is not None and "crashed on it" in win.error_box.text()
     win.error_box.grab().save(str(artifacts / "gui_bad_mesh_error.png"))
 
 
