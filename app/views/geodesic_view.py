@@ -3,7 +3,9 @@
 ``Project.load_path(src, tgt)`` gives the path (T+1, n, 3) mm on the
 source's connectivity, in the target's frame. The moving shape is drawn
 opaque, the aligned source (path[0]) as a faint wireframe and the target's
-stored mesh translucent. Play/pause, scrub, speed and loop; frames between
+stored mesh translucent; beside them, the end of the stored path and the mesh it
+was matching, side by side, and the info line says how close the end got
+(``laa_core.elastic.result.describe_fit``). Play/pause, scrub, speed and loop; frames between
 stored time points are linearly interpolated for a smooth display. Export to
 GIF (Pillow) or MP4 (when imageio-ffmpeg is installed).
 """
@@ -232,11 +234,13 @@ class GeodesicPanel(Panel):
         v.add_mesh(self.end_mesh, color="#e8a33d", specular=0.4, label="end of the path")
         v.add_mesh(aim_mesh, color="#c44e52", specular=0.4, label="its target")
         v.plotter.add_text(f"{src} to {tgt}", font_size=10, color="#222222")
-        v.plotter.add_text("right: end of the path | its target", position="upper_right", font_size=9,
-                           color="#222222")
+        tips = np.array([np.asarray(self.end_mesh.points).mean(0), np.asarray(aim_mesh.points).mean(0)])
+        v.plotter.add_point_labels(tips, ["end of the path", "its target"], font_size=11, text_color="#222222",
+                                   shape_opacity=0.6, show_points=False, always_visible=True)
         legend = [[f"{src} (start, wireframe)", "#4e79a7"], [f"{tgt} (target)", "#e15759"],
-                  ["deforming shape", "#f2b447"]]
-        v.plotter.add_legend(legend, bcolor="white", size=(0.28, 0.12), loc="lower left")
+                  ["deforming shape", "#f2b447"], ["beside: end of the path", "#e8a33d"],
+                  ["beside: its target", "#c44e52"]]
+        v.plotter.add_legend(legend, bcolor="white", size=(0.28, 0.18), loc="lower left")
         v.plotter.reset_camera()
 
     # ---- playback -------------------------------------------------------------------------

@@ -61,8 +61,14 @@ class StepBasis:
     """
 
     def __init__(self, verts, faces, coeffs, dtype=torch.float32, device="cpu"):
-        K = metric_operator(verts, faces, coeffs).toarray()
-        C = torch.linalg.cholesky(torch.as_tensor(K))  # lower, float64
+        K = torch.as_tensor(metric_operator(verts, faces, coeffs).toarray())
+        scale = float(torch.diagonal(K).abs().mean())
+        for jitter in (0.0, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2):  # degenerate faces can make K indefinite
+            C, info = torch.linalg.cholesky_ex(K + jitter * scale * torch.eye(K.shape[0], dtype=K.dtype))
+            if int(info) == 0:
+                break
+        else:
+            C = torch.diag(torch.sqrt(torch.diagonal(K).abs() + scale))  # a diagonal scaling at worst
         self.CT = C.T.contiguous().to(dtype=dtype, device=device)  # upper
 
     def solve(self, Z: torch.Tensor) -> torch.Tensor:

@@ -95,3 +95,36 @@ def test_geodesic_explains_missing_path(make_window, tmp_path, qtbot):
     assert not panel.load_pair("A", "B")
     assert "compute the distances" in panel.viewer.message.text()
     assert not panel.play_button.isEnabled()
+
+
+def test_geodesic_shows_the_end_beside_its_target_and_the_fit(make_window, cohort_dir, artifacts):
+    """Issue 13: the end of the path and the mesh it was matching are drawn side by side, and
+    the info line says how close the end got (a poor fit says so)."""
+    import json
+    import sqlite3
+
+    from laa_core.cohort.store import Project
+
+    with Project.open(cohort_dir) as p:
+        ids, key = p.laa_ids(), p.current_key()
+        row = next(r for r in p.pair_results(key) if r["source"] == ids[0] and r["target"] == ids[1])
+        params = dict(row["params"], fit={"mean_mm": 2.5, "p95_mm": 6.0}, target_diameter_mm=50.0)
+    con = sqlite3.connect(cohort_dir / "project.sqlite")
+    with con:
+        con.execute("UPDATE pairs SET params = ? WHERE id = ?", (json.dumps(params), row["id"]))
+    con.close()
+    win = make_window(project=cohort_dir)
+    win.show_tab("Geodesic")
+    panel = win.panels["Geodesic"]
+    assert panel.load_pair(ids[0], ids[1]) and not panel.reversed
+    text = panel.info.text()
+    assert "poor fit: endpoint 2.50 mm from the target" in text and "p95 6.00 mm" in text
+    end = actor_by_colour(panel.viewer, "#e8a33d")
+    aim = actor_by_colour(panel.viewer, "#c44e52")
+    assert end is not None and aim is not None
+    # the copies sit beside the animation, the target to the right of the end of the path
+    assert np.allclose(panel.end_mesh.points - panel.path[-1], panel.end_mesh.points[0] - panel.path[-1][0])
+    assert aim.GetBounds()[0] > end.GetBounds()[0] > panel.path[-1][:, 0].max()
+    assert_view_renders(panel.viewer, "geodesic fit", {"end of the path": (end, "#e8a33d"),
+                                                       "its target": (aim, "#c44e52")})
+    save_shot(win, artifacts, "gui_geodesic_fit")
