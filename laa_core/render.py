@@ -192,3 +192,38 @@ def thumbnail(mesh: TriMesh, size: int = 160, color=(0.75, 0.55, 0.45), **kw) ->
 def image_variance(img: np.ndarray) -> float:
     """Pixel variance of an image (a blank render has ~0): for not-blank checks."""
     return float(np.asarray(img, dtype=np.float64).var())
+
+
+def render_atrium_plane(atrium: TriMesh, laa: TriMesh, origin, normal, size=(420, 340),
+                        laa_color=(0.85, 0.45, 0.3)) -> np.ndarray:
+    """The atrium (translucent grey) with the LAA in colour and the ostium plane as a
+    translucent disc, seen from the side of the plane (its normal at right angles to the view)
+    so the plane reads as where the LAA was cut. ``origin``/``normal``: the plane (mm).
+    Returns an (h, w, 3) uint8 image; ``size`` = (w, h)."""
+    import pyvista as pv
+
+    ensure_offscreen()
+    o = np.asarray(origin, dtype=float)
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    with OffscreenRenderer(size) as r:
+        pl = r._pl
+        pl.add_mesh(atrium.to_pyvista(), color=(0.78, 0.78, 0.8), opacity=0.35, smooth_shading=True)
+        pl.add_mesh(laa.to_pyvista(), color=laa_color, smooth_shading=True, specular=0.2)
+        radius = 0.75 * float(np.ptp(laa.verts, axis=0).max())
+        disc = pv.Disc(center=tuple(o), inner=0.0, outer=radius, normal=tuple(n), c_res=48)
+        pl.add_mesh(disc, color=(0.05, 0.35, 0.95), opacity=0.6)
+        c = 0.5 * (atrium.verts.mean(axis=0) + laa.verts.mean(axis=0))
+        side = np.cross(n, [0.0, 0.0, 1.0])
+        if np.linalg.norm(side) < 1e-6:
+            side = np.cross(n, [0.0, 1.0, 0.0])
+        side /= np.linalg.norm(side)
+        view = 0.7 * side + 0.5 * n              # oblique: the disc reads as an ellipse
+        extent = float(np.linalg.norm(np.ptp(atrium.verts, axis=0)))
+        pl.camera.focal_point = tuple(c)
+        pl.camera.position = tuple(c + view / np.linalg.norm(view) * extent * 2.2)
+        pl.camera.up = tuple(n if abs(n[2]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+        pl.reset_camera()
+        pl.camera.zoom(1.2)
+        img = pl.screenshot(return_img=True)
+    return np.ascontiguousarray(np.asarray(img)[..., :3], dtype=np.uint8)

@@ -170,9 +170,11 @@ def agreement(partitions: list[np.ndarray], reference) -> tuple[list[float], lis
 
 
 def summary(values) -> dict:
-    """``{mean, lo, hi}``: mean and the 2.5 and 97.5 percentiles (NumPy linear) of ``values``."""
+    """``{mean, median, lo, hi}``: mean, median and the 2.5 and 97.5 percentiles (NumPy linear)
+    of ``values``. The mean may lie outside [lo, hi] when a few runs are outliers; the median
+    never does."""
     v = np.asarray([x for x in values if x is not None], dtype=np.float64)
     if v.size == 0:
-        return {"mean": None, "lo": None, "hi": None}
-    return {"mean": float(v.mean()), "lo": float(np.percentile(v, 2.5)),
+        return {"mean": None, "median": None, "lo": None, "hi": None}
+    return {"mean": float(v.mean()), "median": float(np.median(v)), "lo": float(np.percentile(v, 2.5)),
             "hi": float(np.percentile(v, 97.5))}

@@ -13,11 +13,14 @@ from scipy.spatial.distance import cdist
 import laa_core
 from laa_core import render
 from laa_core.analysis.choose_k import RULE_LABELS, RULE_NAMES
+from laa_core.analysis.descriptors import DESCRIPTORS, describe
+from laa_core.analysis.references import family_label, nearest, stored_references
+from laa_core.analysis.stability import reliability, stability
 
 from . import figures
 from .common import (FORMAT_NOTE, MEASUREMENTS, RESEARCH_NOTE, array_image, display_params, esc, f3,
                      fmt_meas, interval, make_doc, png_image, styles, table)
-from .data import cohort_matrix, matching_params, project_name, report_date, require_clustering
+from .data import cohort_matrix, export_date, matching_params, project_name, require_clustering
 
 #: Thumbnails are rendered for every patient up to this cohort size; above, only for the medoids
 #: on the map and for the medoid + the first members of each cluster section (half of
@@ -27,7 +30,7 @@ MAX_SECTION_THUMBS = 24
 THUMB_PX = 160
 
 SECTION_TITLES = ("Summary", "Distance matrices", "MDS map", "Elbow", "Dendrogram",
-                  "Clustering quality")
+                  "Clustering quality", "Appendix: elastic metric and matching parameters")
 
 
 def _k_text(result: dict) -> str:
@@ -45,39 +48,98 @@ def _k_text(result: dict) -> str:
     if rules.get("choices"):
         text += ". K by each rule: " + ", ".join(f"{RULE_LABELS[r]} {k if k is not None else 'n/a'}"
                                               for r, k in rules["choices"].items())
-        if rules.get("disagreement"):
-            text += ". " + esc(rules["disagreement"])
     return text
 
 
+def _range_cell(vals, dec, total) -> str:
+    """'mean (min–max), n = k of N' of the measured values (or 'not measured')."""
+    vals = [float(v) for v in vals if v is not None]
+    if not vals:
+        return "not measured"
+    text = f"{fmt_meas(np.mean(vals), dec)} ({fmt_meas(min(vals), dec)}–{fmt_meas(max(vals), dec)})"
+    return text + (f", n = {len(vals)} of {total}" if len(vals) < total else "")
+
+
 def cluster_measurements(project, members) -> list[list[str]]:
-    """Rows ``[label, mean ± SD (n measured)]`` of the members' measurements."""
+    """Rows ``[label, mean (min–max), n measured]`` of the members' ostium and LAA measurements."""
     meas = {pid: (project.get_measurements(pid) or {}) for pid in members}
     rows = []
     for label, key, unit, dec in MEASUREMENTS:
-        vals = [float(m[key]) for m in meas.values() if m.get(key) is not None]
-        if not vals:
-            rows.append([f"{label} ({unit})", "not measured"])
-            continue
-        sd = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
-        rows.append([f"{label} ({unit})",
-                     f"{fmt_meas(np.mean(vals), dec)} ± {fmt_meas(sd, dec)} (n = {len(vals)} of {len(members)})"])
+        vals = [m.get(key) for m in meas.values()]
+        rows.append([f"{label} ({unit})", _range_cell(vals, dec, len(members))])
     return rows
 
 
-def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covariates: bool = False) -> Path:
+def cluster_descriptors(desc: dict, members) -> list[list[str]]:
+    """Rows ``[label, mean (min–max)]`` of the shape descriptors of the members."""
+    rows = []
+    for label, key, unit, dec in DESCRIPTORS:
+        vals = [desc[i][key] for i in members if i in desc and desc[i].get(key) is not None]
+        rows.append([f"{label}" + (f" ({unit})" if unit else ""), _range_cell(vals, dec, len(members))])
+    return rows
+
+
+def _descriptors(project, ids) -> dict:
+    out = {}
+    for pid in ids:
+        mesh = project.get_mesh(pid, "laa")
+        if mesh is None:
+            continue
+        try:
+            out[pid] = describe(mesh)
+        except ValueError:                  # a closed or flat mesh: no descriptors, said in the table
+            continue
+    return out
+
+
+def model_label(project, result: dict, saved: bool, model_name: str | None = None) -> str:
+    """The sentence naming the model a report shows."""
+    kind = "agglomerative (average linkage)" if result.get("method") == "agglomerative" else "K-means"
+    what = (f"K = {result['k']}, {kind}, MDS in {result.get('m', 2)} dimensions")
+    if model_name:
+        return f"{esc(model_name)} ({what})"
+    if saved:
+        created = str(result.get("created") or "")[:10] or "undated"
+        return f"the saved cohort model, run {result.get('run_id', '?')} of {created} ({what})"
+    return f"the clustering shown on screen, not saved as the cohort model ({what})"
+
+
+SCORES_IN_WORDS = (
+    "<b>How to read the numbers.</b> Each LAA is compared with every other by an elastic shape "
+    "distance: the energy needed to deform one surface into the other (0 = the same shape; the "
+    "distances between the clusters' typical shapes are on this page for scale). The map places "
+    "patients so that similar shapes lie close together; clusters are groups of similar shapes. "
+    "<b>Silhouette</b> (−1 to 1) says how much closer a patient is to its own cluster than to the next: "
+    "above 0.7 strong separation, 0.5–0.7 reasonable, 0.25–0.5 weak, below 0.25 no real structure. "
+    "<b>Stability</b> (0 to 1) is how often a cluster (Jaccard index) or a patient (its cluster-mates) "
+    "is found again when the cohort is resampled (bootstrap) and clustered again: above 0.85 highly "
+    "stable, 0.6–0.85 a pattern worth noting, below 0.6 not to be relied on. "
+    "<b>Nearest conventional morphology</b> is a reference drawn from synthetic examples of the four "
+    "categories, not a diagnosis.")
+
+
+def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covariates: bool = False,
+                        result: dict | None = None, model_name: str | None = None,
+                        n_boot: int = 50) -> Path:
     """Write the cohort report of ``project`` (a :class:`laa_core.cohort.store.Project`) to ``out``.
 
-    Needs the project's latest clustering (``laa-studio cluster``) and its
-    distances; raises :class:`ReportError` naming the missing step. ``date``:
-    the date printed (default: the clustering run's date), so two builds of
-    the same project give identical bytes. ``covariates``: add the clinical covariates pages
-    (:mod:`laa_core.report.covariates`; sensitive, so only when asked). Returns the output path.
+    ``result``: the clustering to show (an :func:`laa_core.analysis.analyse` dict, e.g. the one
+    on screen); default the project's saved model (its latest clustering run), named as such on
+    page 1. Needs the distances; raises :class:`ReportError` naming the missing step.
+    ``date``: the export date printed (default today, UTC). The stability is the result's own
+    (``result["stability"]``) or computed here with ``n_boot`` bootstrap resamples.
+    ``covariates``: add the clinical covariates pages (:mod:`laa_core.report.covariates`;
+    sensitive, so only when asked). Returns the output path.
+
+    Page 1 is for a clinician: the map with IDs, the clusters with their medoids, sizes,
+    descriptors and stability, warnings and what the scores mean; the detail follows; the
+    solver parameters are in the appendix.
     """
     from reportlab.lib.units import mm
-    from reportlab.platypus import KeepTogether, PageBreak, Paragraph, Spacer
+    from reportlab.platypus import KeepTogether, PageBreak, Paragraph, Spacer, Table
 
-    result = require_clustering(project)
+    saved = result is None
+    result = require_clustering(project) if saved else result
     D = cohort_matrix(project, result)
     ids = list(result.get("ids") or result["labels"])
     labels = {i: int(result["labels"][i]) for i in ids}
@@ -89,7 +151,13 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     name = project_name(project)
-    when = report_date(result, date)
+    when = export_date(date)
+    stab = result.get("stability") or stability(D, result, n_boot=n_boot, seed=int(result.get("seed", 0)))
+    rel = reliability(result, stab)
+    refs = stored_references(project, result)
+    near = nearest(result, refs) if refs else None
+    desc = _descriptors(project, ids)
+    method_word = "agglomerative" if result.get("method") == "agglomerative" else "K-means"
 
     # thumbnails (rendered once, reused on the map and in the sections)
     big = len(ids) > MAX_MAP_THUMBS
@@ -107,51 +175,128 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
 
     story = []
     W = 180 * mm
-    # --- title page
-    story += [Spacer(1, 12 * mm), Paragraph("LAA Studio cohort report", st["title"]),
-              Paragraph(f"Project: {esc(name)}", st["h2"])]
-    rows = [["Project", esc(name)], ["Patients clustered", str(len(ids))], ["Date", esc(when)],
-            ["Software", f"LAA Studio (laa_core) {laa_core.__version__}"],
-            ["Number of clusters", str(result["k"])],
-            ["How K was chosen", Paragraph(_k_text(result), st["cell"])],
-            ["MDS", Paragraph(f"metric MDS into R<super>{result.get('m', 2)}</super> (classical start + SMACOF); "
-                              f"Kruskal stress-1 = {f3(result['stress'])}", st["cell"])],
-            ["K-means", f"{result['kmeans'].get('n_runs', '?')} runs, seed {result.get('seed', 0)}"],
-            ["Distance key", esc(result.get("key") or "n/a")]]
-    story += [table(rows, col_widths=[45 * mm, 135 * mm], header=False, font_size=9), Spacer(1, 5 * mm)]
-    params = display_params(matching_params(project, result))
-    story.append(Paragraph("Elastic metric and matching parameters", st["h2"]))
-    if params:
-        half = (len(params) + 1) // 2        # two column pairs to keep the title page to one page
-        left, right = params[:half], params[half:] + [("", "")] * (2 * half - len(params))
-        story.append(table([["Parameter", "Value", "Parameter", "Value"]] +
-                           [[esc(a), Paragraph(esc(b), st["cell"]), esc(c), Paragraph(esc(d), st["cell"])]
-                            for (a, b), (c, d) in zip(left, right)],
-                           col_widths=[45 * mm, 45 * mm, 45 * mm, 45 * mm], font_size=7.5))
-    else:
-        story.append(Paragraph("The stored pair results carry no parameters.", st["body"]))
-    story += [Spacer(1, 4 * mm), Paragraph(FORMAT_NOTE, st["small"]), Paragraph(RESEARCH_NOTE, st["note"]),
-              PageBreak()]
+    # --- page 1: the cohort in one picture, for a clinician
+    story += [Paragraph("LAA Studio cohort report", st["title"]),
+              Paragraph(f"<b>Project</b> {esc(name)} · <b>exported</b> {esc(when)} · <b>{len(ids)} patients</b> · "
+                        f"<b>{result['k']} clusters</b>", st["body"]),
+              Paragraph(f"<b>Model shown:</b> {model_label(project, result, saved, model_name)}. "
+                        f"{_k_text(result)}.", st["small"])]
+    if rel["warnings"]:
+        story.append(Paragraph("<b>Warnings.</b> " + " ".join(esc(w) for w in rel["warnings"]), st["note"]))
+    ref_pos = near["positions"] if near else None
+    ref_fam = near["families"] if near else None
+    story.append(png_image(figures.mds_map(result["mds"], labels, None, show_ids=True, size=(7.0, 3.9),
+                                           title="The cohort: each patient at its place on the shape map",
+                                           references=ref_pos, reference_families=ref_fam), 135 * mm))
+    head = ["Cluster", "Medoid (typical shape)", "Patients", "Stability", "Bend (°)", "Lobes", "Length / width",
+            "Volume (mL)", "Nearest conventional morphology"]
+    rows = [[Paragraph(f"<b>{h}</b>", st["cell"]) for h in head]]
+    for c in clusters:
+        members = [i for i in ids if labels[i] == c]
+        med = medoids[c]
+        cell = [array_image(thumbs[med], 13 * mm)] if med in thumbs else []
+        cell.append(Paragraph(esc(med), st["small"]))
+        js = stab["cluster"].get(str(c)) if stab else None
+        vols = [(project.get_measurements(i) or {}).get("volume_ml") for i in members]
+        dsc = {key: [desc[i][key] for i in members if i in desc and desc[i].get(key) is not None]
+               for key in ("bend_deg", "n_lobes", "length_width")}
+        nc = near["clusters"].get(str(c)) if near else None
+        rows.append([Paragraph(f"<b>{c}</b>", st["cell"]), cell,
+                     f"{len(members)} ({100 * len(members) / len(ids):.0f} %)",
+                     (f"{js:.2f}" if js is not None and rel["confident"] else
+                      ("not reliable" if js is not None else "n/a")),
+                     _range_cell(dsc["bend_deg"], 0, len(members)), _range_cell(dsc["n_lobes"], 0, len(members)),
+                     _range_cell(dsc["length_width"], 1, len(members)),
+                     Paragraph(_range_cell(vols, 1, len(members)), st["cell"]),
+                     Paragraph(f"{family_label(nc['family'])} (distance {f3(nc['mean_distance'])})" if nc
+                               else "not computed", st["cell"])])
+    t = table(rows, col_widths=[16 * mm, 22 * mm, 18 * mm, 17 * mm, 20 * mm, 14 * mm, 20 * mm, 24 * mm, 29 * mm],
+              font_size=7.5)
+    from reportlab.lib import colors as rl_colors
+    from reportlab.platypus import TableStyle
 
-    # --- matrices, map
+    t.setStyle(TableStyle([("BACKGROUND", (0, r), (0, r), rl_colors.HexColor(figures.cluster_color(c)))
+                           for r, c in enumerate(clusters, start=1)]))
+    story += [t, Spacer(1, 2 * mm)]
+    med_ids = [medoids[c] for c in clusters]
+    if len(med_ids) > 1:
+        md = D[np.ix_([ids.index(m) for m in med_ids], [ids.index(m) for m in med_ids])]
+        off = md[~np.eye(len(med_ids), dtype=bool)]
+        story.append(Paragraph(f"Elastic distance between the clusters' typical shapes: {f3(off.min())} to "
+                               f"{f3(off.max())}; median distance between two patients of the same cluster: "
+                               f"{f3(_within_median(D, ids, labels))}.", st["small"]))
+    story += [Paragraph(SCORES_IN_WORDS, st["small"]), Paragraph(RESEARCH_NOTE, st["note"]), PageBreak()]
+
+    # --- one section per cluster
+    med_views = {}
+    for c in clusters:
+        mesh = project.get_mesh(medoids[c], "laa")
+        if mesh is not None:
+            med_views[c] = render.render_views(mesh, size=(220, 220), color=figures.cluster_rgb(c))
+    for c in clusters:
+        members = [i for i in ids if labels[i] == c]
+        med = medoids[c]
+        js = stab["cluster"].get(str(c)) if stab else None
+        section = [Paragraph(f"Cluster {c}", st["h1"]),
+                   Paragraph(f"{len(members)} of {len(ids)} patients ({100 * len(members) / len(ids):.0f} %); "
+                             f"typical shape (medoid) <b>{esc(med)}</b>, the member with the smallest sum of "
+                             "elastic distances to the others"
+                             + (f"; bootstrap stability {js:.2f}" if js is not None and rel["confident"] else "")
+                             + ".", st["body"])]
+        if c in med_views:
+            section.append(Table([[array_image(v, 45 * mm) for v in med_views[c]],
+                                  [Paragraph(f"{esc(med)}: {t_}", st["small"]) for t_ in ("front", "side",
+                                                                                         "into the ostium")]],
+                                 colWidths=[55 * mm] * 3, hAlign="LEFT"))
+        nc = near["clusters"].get(str(c)) if near else None
+        if nc:
+            others = ", ".join(f"{family_label(f)} {f3(v)}" for f, v in sorted(nc["by_family"].items(),
+                                                                                 key=lambda kv: kv[1]))
+            section.append(Paragraph(f"Nearest conventional morphology (a reference, not a diagnosis): "
+                                     f"<b>{family_label(nc['family'])}</b>; mean elastic distance of the members "
+                                     f"to each category: {others}.", st["small"]))
+        story += [KeepTogether(section), Spacer(1, 2 * mm),
+                  KeepTogether([Paragraph("Measurements and shape descriptors: mean (range)", st["h2"]),
+                                table([["Measurement", "mean (min–max)"]] + cluster_measurements(project, members)
+                                      + cluster_descriptors(desc, members), col_widths=[70 * mm, 90 * mm])])]
+        cells, row = [], []
+        shown = [i for i in [med] + [j for j in members if j != med] if i in thumbs][:per_section]
+        for pid in shown:
+            ps = stab["patient"].get(pid) if stab else None
+            cap = f"{esc(pid)}" + (" (medoid)" if pid == med else "") + (
+                f"<br/>stability {ps:.2f}" if ps is not None and rel["confident"] else "")
+            row.append([array_image(thumbs[pid], 28 * mm), Paragraph(cap, st["small"])])
+            if len(row) == 6:
+                cells.append(row)
+                row = []
+        if row:
+            cells.append(row + [""] * (6 - len(row)))
+        if cells:
+            story += [Paragraph("Members", st["h2"]), Table(cells, colWidths=[30 * mm] * 6, hAlign="LEFT")]
+        rest = [i for i in members if i not in shown]
+        if rest:
+            story.append(Paragraph(f"Also in this cluster: {esc(', '.join(rest))}.", st["small"]))
+        story.append(PageBreak())
+
+    # --- the detail: matrices, elbow, map with shapes, dendrogram, scores
     story += [Paragraph("Distance matrices", st["h1"]),
               Paragraph("Left: the elastic H2 distances (mean of both matching directions). Right: the "
                         "Euclidean distances between the patients' MDS positions. Rows and columns are "
                         "ordered by cluster; white lines separate the clusters.", st["body"]),
               png_image(figures.heatmaps(D, Dmds, ids, labels), W)]
-    # --- elbow, dendrogram
     inertia = result["inertia"]
     story += [Paragraph("Elbow", st["h1"]),
               Paragraph(f"{_k_text(result)}. Inertia I(K) is the lowest K-means inertia over repeated runs "
-                        "for each K.", st["body"]),
+                        "for each K; the markers show the K each rule chooses.", st["body"]),
               png_image(figures.elbow_plot(inertia, result["k"], result.get("k_method", ""),
-                                                   (result.get("k_rules") or {}).get("choices")), 160 * mm),
+                                           (result.get("k_rules") or {}).get("choices")), 160 * mm),
               table([["K"] + [str(k) for k in range(1, len(inertia) + 1)],
                      ["I(K)"] + [f3(v) for v in inertia]], font_size=7.5), PageBreak()]
     story += [Paragraph("MDS map", st["h1"]),
               Paragraph("Each LAA at its MDS position, framed in its cluster's colour"
                         + ("" if len(ids) <= MAX_MAP_THUMBS else " (thumbnails of the medoids only)")
-                        + ".", st["body"]),
+                        + f". Metric MDS into R<super>{result.get('m', 2)}</super>, Kruskal stress-1 = "
+                        f"{f3(result['stress'])} (0.1 fair, 0.2 poor).", st["body"]),
               png_image(figures.mds_map(result["mds"], labels, map_thumbs), W), PageBreak()]
 
     dend = result["dendrogram"]
@@ -161,71 +306,72 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
                         f"{f3(dend['cut_height'])}. Leaves are coloured by cluster.", st["body"]),
               png_image(figures.dendrogram_plot(dend["linkage"], ids, labels, dend["cut_height"]), W)]
 
-    # --- scores
     km, ag = result["kmeans"], result["agglomerative"]
     if result.get("method") == "agglomerative":
-        whose = ("The cohort's clusters (maps, sections) are the agglomerative ones (chosen with "
-                 "--method agglomerative). ")
+        whose = "The cohort's clusters (map, sections) are the agglomerative ones. "
     else:
         whose = (f"The cohort's clusters are those of the most frequent K-means partition "
                  f"({km.get('modal_count', '?')} of {km.get('n_runs', '?')} runs). ")
+    stab_rows = [["Cluster", "Members", "Medoid", "Bootstrap Jaccard", "Leave-one-out Jaccard"]]
+    for c in clusters:
+        b = (stab.get("bootstrap") or {}).get("clusters", {}).get(str(c)) if stab else None
+        lo = (stab.get("loo") or {}).get("clusters", {}).get(str(c)) if stab else None
+        stab_rows.append([f"Cluster {c}", str(sum(1 for i in ids if labels[i] == c)), esc(medoids[c]), f3(b), f3(lo)])
     story += [KeepTogether([Paragraph("Clustering quality", st["h1"]),
-              Paragraph(f"K-means: mean and 95% interval (2.5th to 97.5th percentile) over "
+              Paragraph(f"K-means: median, 95% of runs (2.5th to 97.5th percentile) and mean over "
                         f"{km.get('n_runs', '?')} runs. " + whose +
                         "Agglomerative: one deterministic result. ARI and NMI compare each K-means run "
-                        "with the agglomerative partition.", st["body"]), Spacer(1, 3 * mm),
-              table([["Score", "K-means mean (95% interval)", "Agglomerative"],
-                     ["Silhouette (higher is better)", interval(km["silhouette"]), f3(ag["silhouette"])],
-                     ["Calinski-Harabasz (higher is better)", interval(km["calinski_harabasz"]),
-                      f3(ag["calinski_harabasz"])],
-                     ["Davies-Bouldin (lower is better)", interval(km["davies_bouldin"]), f3(ag["davies_bouldin"])]],
-                    col_widths=[65 * mm, 70 * mm, 40 * mm]),
+                        "with the agglomerative partition. Silhouette and Calinski-Harabasz: higher means "
+                        "better separated clusters; Davies-Bouldin: lower is better.", st["body"]),
               Spacer(1, 3 * mm),
-              table([["Agreement K-means vs agglomerative", "mean (95% interval)"],
+              table([["Score", "K-means: median (95% of runs); mean", "Agglomerative"],
+                     ["Silhouette", interval(km["silhouette"]), f3(ag["silhouette"])],
+                     ["Calinski-Harabasz", interval(km["calinski_harabasz"]), f3(ag["calinski_harabasz"])],
+                     ["Davies-Bouldin", interval(km["davies_bouldin"]), f3(ag["davies_bouldin"])]],
+                    col_widths=[45 * mm, 90 * mm, 40 * mm]),
+              Spacer(1, 3 * mm),
+              table([["Agreement K-means vs agglomerative", "median (95% of runs); mean"],
                      ["Adjusted Rand index (ARI)", interval(result["ari"])],
                      ["Normalised mutual information (NMI)", interval(result["nmi"])]],
-                    col_widths=[95 * mm, 80 * mm]),
+                    col_widths=[80 * mm, 95 * mm]),
               Spacer(1, 3 * mm),
-              table([["Cluster", "Members", "Medoid"]] +
-                    [[f"Cluster {c}", str(sum(1 for i in ids if labels[i] == c)), esc(medoids[c])] for c in clusters],
-                    col_widths=[40 * mm, 30 * mm, 60 * mm])]),
-              PageBreak()]
-
-    # --- one section per cluster
-    for c in clusters:
-        members = [i for i in ids if labels[i] == c]
-        med = medoids[c]
-        section = [Paragraph(f"Cluster {c}", st["h1"]),
-                   Paragraph(f"{len(members)} members; medoid <b>{esc(med)}</b> (the member with the smallest "
-                            "sum of elastic distances to the others).", st["body"]), Spacer(1, 2 * mm)]
-        cells, row = [], []
-        shown = [i for i in [med] + [j for j in members if j != med] if i in thumbs][:per_section]
-        for pid in shown:
-            cap = f"{esc(pid)}" + (" (medoid)" if pid == med else "")
-            row.append([array_image(thumbs[pid], 28 * mm), Paragraph(cap, st["small"])])
-            if len(row) == 6:
-                cells.append(row)
-                row = []
-        if row:
-            cells.append(row + [""] * (6 - len(row)))
-        if cells:
-            from reportlab.platypus import Table
-
-            section.append(Table(cells, colWidths=[30 * mm] * 6, hAlign="LEFT"))
-        rest = [i for i in members if i not in shown]
-        if rest:
-            section.append(Paragraph(f"Also in this cluster: {esc(', '.join(rest))}.", st["small"]))
-        story += [KeepTogether(section), Spacer(1, 3 * mm),
-                  KeepTogether([Paragraph("Mean ostium and LAA measurements", st["h2"]),
-                                table([["Measurement", "mean ± SD (n measured)"]] + cluster_measurements(project, members),
-                                      col_widths=[70 * mm, 90 * mm])]),
-                  Spacer(1, 6 * mm)]
+              Paragraph(f"Stability of the {method_word} clusters: each resample is clustered again (MDS, "
+                        f"{method_word}, K = {result['k']}) and compared with these clusters "
+                        f"({(stab.get('bootstrap') or {}).get('n_resamples', 0) if stab else 0} bootstrap "
+                        "resamples; leave-one-out: each patient left out once).", st["body"]),
+              table(stab_rows, col_widths=[30 * mm, 20 * mm, 45 * mm, 35 * mm, 40 * mm])])]
 
     if covariates:
         from .covariates import covariate_section
 
         story += [PageBreak()] + covariate_section(project, result, W)
+
+    # --- appendix: the solver
+    story += [PageBreak(), Paragraph("Appendix: elastic metric and matching parameters", st["h1"]),
+              table([["Distance key", esc(result.get("key") or "n/a")],
+                     ["Software", f"LAA Studio (laa_core) {laa_core.__version__}"],
+                     ["K-means", f"{km.get('n_runs', '?')} runs, seed {result.get('seed', 0)}"]],
+                    col_widths=[45 * mm, 135 * mm], header=False, font_size=8)]
+    params = display_params(matching_params(project, result))
+    story.append(Paragraph("Elastic metric and matching parameters", st["h2"]))
+    if params:
+        half = (len(params) + 1) // 2
+        left, right = params[:half], params[half:] + [("", "")] * (2 * half - len(params))
+        story.append(table([["Parameter", "Value", "Parameter", "Value"]] +
+                           [[esc(a), Paragraph(esc(b), st["cell"]), esc(c), Paragraph(esc(d), st["cell"])]
+                            for (a, b), (c, d) in zip(left, right)],
+                           col_widths=[45 * mm, 45 * mm, 45 * mm, 45 * mm], font_size=7.5))
+    else:
+        story.append(Paragraph("The stored pair results carry no parameters.", st["body"]))
+    story.append(Paragraph(FORMAT_NOTE, st["small"]))
+
     doc, on_page = make_doc(out, f"LAA Studio cohort report: {name}",
-                            f"LAA Studio {laa_core.__version__} | {name} | {when} | research tool, not a diagnosis")
+                            f"LAA Studio {laa_core.__version__} | {name} | exported {when} | "
+                            "research tool, not a diagnosis")
     doc.build(story, onFirstPage=on_page, onLaterPages=on_page)
     return out
+
+
+def _within_median(D, ids, labels) -> float:
+    vals = [D[a, b] for a in range(len(ids)) for b in range(a + 1, len(ids)) if labels[ids[a]] == labels[ids[b]]]
+    return float(np.median(vals)) if vals else float("nan")

@@ -48,10 +48,20 @@ def fmt_meas(x, decimals: int) -> str:
 
 
 def interval(s: dict) -> str:
-    """'mean (lo–hi)' of a {mean, lo, hi} summary, 3 decimals."""
+    """'median (lo to hi); mean m' of a {median, lo, hi, mean} summary over runs, 3 decimals.
+
+    The central value is the median, which always lies inside the 2.5–97.5 percentile interval;
+    the mean is printed beside it (a few outlying runs can pull the mean outside the interval,
+    e.g. 98 runs at 0.598 and 2 at 0.4). A summary without a median (older runs) prints the
+    mean first when it lies inside the interval, else 'mean m; 95% of runs lo to hi'.
+    """
     if not s or s.get("mean") is None:
         return "n/a"
-    return f"{f3(s['mean'])} ({f3(s['lo'])} to {f3(s['hi'])})"
+    if s.get("median") is not None:
+        return f"{f3(s['median'])} ({f3(s['lo'])} to {f3(s['hi'])}); mean {f3(s['mean'])}"
+    if s["lo"] - 1e-12 <= s["mean"] <= s["hi"] + 1e-12:
+        return f"{f3(s['mean'])} ({f3(s['lo'])} to {f3(s['hi'])})"
+    return f"mean {f3(s['mean'])}; 95% of runs {f3(s['lo'])} to {f3(s['hi'])}"
 
 
 def styles():

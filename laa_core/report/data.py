@@ -70,9 +70,46 @@ def report_date(result: dict, date=None) -> str:
     return created[:10] if created else "undated"
 
 
+def export_date(date=None) -> str:
+    """The export date printed on a report: ``date`` if given, else today (UTC, YYYY-MM-DD)."""
+    if date is not None:
+        return str(date)
+    from datetime import datetime, timezone
+
+    return datetime.now(timezone.utc).date().isoformat()
+
+
 def project_name(project) -> str:
     name = project.get_setting("project_name", None) if hasattr(project, "get_setting") else None
     if name:
         return str(name)
     root = getattr(project, "root", None)
     return root.name if root is not None and hasattr(root, "name") else "LAA Studio project"
+
+
+def provenance(project, pid: str) -> dict:
+    """Where the patient's LAA came from, in words: ``{"mask": ..., "plane": ...}``.
+
+    Mask: a corrected mask stored (``user``) means it was edited by hand; only the network's
+    (``model``) means the CNN segmentation was used as it came; neither: the mesh was imported.
+    Plane: ``source`` "user" = placed or moved by hand, "auto" = the automatic proposal; a
+    plane record may carry more detail (``edited``, ``status``), which is added.
+    """
+    if project.get_mask(pid, "user") is not None:
+        mask = "CNN segmentation, edited by hand"
+    elif project.get_mask(pid, "model") is not None:
+        mask = "CNN segmentation, not edited"
+    else:
+        mask = "no segmentation stored (the LAA mesh was imported)"
+    plane = project.get_plane(pid)
+    if plane is None:
+        text = "no plane stored (the LAA was imported already clipped)"
+    else:
+        text = ("placed or moved by hand" if plane.get("source") == "user"
+                else "proposed automatically, not edited")
+        for key in ("status", "edited"):
+            if plane.get(key) not in (None, "", False):
+                text += f" ({key}: {plane[key]})"
+        if plane.get("updated"):
+            text += f", saved {str(plane['updated'])[:10]}"
+    return {"mask": mask, "plane": text}

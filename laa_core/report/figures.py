@@ -67,10 +67,13 @@ def heatmaps(D: np.ndarray, Dmds: np.ndarray, ids, labels: dict) -> bytes:
 
 
 def mds_map(pos: dict, labels: dict, thumbs: dict | None = None, highlight: str | None = None,
-            highlight_pos=None, title: str = "MDS map", size=(7.0, 7.0)) -> bytes:
+            highlight_pos=None, title: str = "MDS map", size=(7.0, 7.0), show_ids: bool = False,
+            references: dict | None = None, reference_families: dict | None = None) -> bytes:
     """Patients at their MDS positions in cluster colours; ``thumbs`` {id: (h, w, 3) uint8}
     are drawn at the positions (with a frame in the cluster colour); ``highlight`` (an id)
-    or ``highlight_pos`` ((2,) a new patient) is marked with a large black ring."""
+    or ``highlight_pos`` ((2,) a new patient) is marked with a large black ring.
+    ``show_ids`` writes each patient's ID beside its dot; ``references`` {ref id: position}
+    draws the reference morphologies as grey crosses labelled by ``reference_families``."""
     from matplotlib.offsetbox import AnnotationBbox, OffsetImage
 
     ids = list(pos)
@@ -83,6 +86,22 @@ def mds_map(pos: dict, labels: dict, thumbs: dict | None = None, highlight: str 
                    zorder=3, edgecolors="black", linewidths=0.3)
     if thumbs:
         _draw_thumbnails(ax, X, ids, labels, thumbs, min(size) * 0.82)
+    if show_ids:
+        for j, i in enumerate(ids):
+            ax.annotate(i, X[j], xytext=(3, 3), textcoords="offset points", fontsize=6, color="#333333")
+    if references:
+        R = np.array([list(references[r])[:2] + [0.0] * (2 - len(references[r][:2])) for r in references])
+        ax.scatter(R[:, 0], R[:, 1], marker="x", s=30, color="#777777", zorder=4,
+                   label="reference morphologies")
+        fams = reference_families or {}
+        done = set()
+        for (r, _), p in zip(references.items(), R):
+            f = fams.get(r, r)
+            if f in done:
+                continue
+            done.add(f)
+            ax.annotate(f.replace("_", " ") + " (ref.)", p, xytext=(3, -8), textcoords="offset points",
+                        fontsize=6, color="#555555", style="italic")
     hp = None
     if highlight is not None and highlight in pos:
         hp = X[ids.index(highlight)]
@@ -231,4 +250,58 @@ def dendrogram_plot(Z, ids, labels: dict, cut_height: float) -> bytes:
             tick.set_color(cluster_color(labels[ids[leaf]]))
     ax.set_ylabel("MDS distance (average linkage)", fontsize=7)
     ax.tick_params(axis="y", labelsize=7)
+    return _png(fig)
+
+
+def _plane_axes(n):
+    n = np.asarray(n, dtype=float)
+    n = n / np.linalg.norm(n)
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(n, a)
+    u /= np.linalg.norm(u)
+    return n, u, np.cross(n, u)
+
+
+def sample_oblique(image, centre, ax1, ax2, half_mm: float = 35.0, px: int = 160) -> np.ndarray:
+    """HU of a SimpleITK ``image`` on the square of side 2·half_mm (mm) centred at ``centre``
+    spanned by the unit vectors ``ax1`` (columns) and ``ax2`` (rows, upwards): (px, px) float,
+    trilinear, -1024 outside the scan."""
+    import SimpleITK as sitk
+    from scipy.ndimage import map_coordinates
+
+    arr = sitk.GetArrayViewFromImage(image)                    # (z, y, x)
+    s = np.linspace(-half_mm, half_mm, px)
+    P = (np.asarray(centre, float)[None, None, :] + s[None, :, None] * np.asarray(ax1)[None, None, :]
+         + s[::-1, None, None] * np.asarray(ax2)[None, None, :])
+    origin = np.array(image.GetOrigin())
+    spacing = np.array(image.GetSpacing())
+    direction = np.array(image.GetDirection()).reshape(3, 3)
+    idx = ((P - origin) @ direction) / spacing                 # continuous (x, y, z) index
+    coords = np.stack([idx[..., 2], idx[..., 1], idx[..., 0]])
+    return map_coordinates(np.asarray(arr, dtype=np.float32), coords, order=1, cval=-1024.0)
+
+
+def ct_plane_slices(image, origin, normal, ostium_pts=None, half_mm: float = 35.0) -> bytes:
+    """Two oblique CT slices (cardiac window W 600 / L 200): in the ostium plane with the ostium
+    contour (red), and across it (the plane's normal pointing up) with the plane as a line —
+    the views readers use to check the plane against the ridge."""
+    n, u, v = _plane_axes(normal)
+    o = np.asarray(origin, dtype=float)
+    fig = _fig(6.4, 3.3)
+    axes = fig.subplots(1, 2)
+    lo, hi = 200 - 300, 200 + 300
+    a = sample_oblique(image, o, u, v, half_mm)
+    axes[0].imshow(a, cmap="gray", vmin=lo, vmax=hi, extent=(-half_mm, half_mm, -half_mm, half_mm))
+    if ostium_pts is not None and len(ostium_pts):
+        q = np.asarray(ostium_pts, float) - o
+        loop = np.vstack([q, q[:1]])
+        axes[0].plot(loop @ u, loop @ v, color="#E00000", lw=1.2)
+    axes[0].set_title("In the ostium plane (red: ostium)", fontsize=8)
+    b = sample_oblique(image, o, u, n, half_mm)
+    axes[1].imshow(b, cmap="gray", vmin=lo, vmax=hi, extent=(-half_mm, half_mm, -half_mm, half_mm))
+    axes[1].axhline(0.0, color="#1E6FE0", lw=1.4)
+    axes[1].set_title("Across the plane (blue: ostium plane, LAA above)", fontsize=8)
+    for ax in axes:
+        ax.set_xlabel("mm", fontsize=7)
+        ax.tick_params(labelsize=6)
     return _png(fig)

@@ -12,11 +12,14 @@ from pathlib import Path
 import laa_core
 from laa_core import render
 from laa_core.analysis import assign
+from laa_core.analysis.references import NOTE as REFERENCE_NOTE
+from laa_core.analysis.references import family_label, nearest, stored_references
+from laa_core.analysis.stability import reliability
 
 from . import figures
 from .common import (FORMAT_NOTE, MEASUREMENTS, RESEARCH_NOTE, ReportError, array_image, esc, f3,
                      fmt_meas, make_doc, png_image, styles, table)
-from .data import cohort_matrix, project_name, report_date, require_clustering
+from .data import cohort_matrix, export_date, project_name, provenance, require_clustering
 
 VIEW_PX = 300
 VIEW_TITLES = {"front": "Front", "side": "Side", "ostium": "Into the ostium"}
@@ -48,15 +51,21 @@ def patient_assignment(project, pid: str, result: dict, placement: dict | None =
 
 
 def build_patient_report(project, patient_id: str, out, include_name: bool = False, date=None,
-                         placement: dict | None = None) -> Path:
+                         placement: dict | None = None, result: dict | None = None,
+                         model_name: str | None = None) -> Path:
     """Write the report of one patient of ``project`` to ``out``; returns the path.
 
-    Needs the patient's LAA mesh and the project's latest clustering (or a
-    ``placement`` dict for a patient outside it). ``date``: the date printed
-    (default: the clustering run's date) for reproducible bytes.
+    Needs the patient's LAA mesh and a clustering: ``result`` (e.g. the one on screen) or the
+    project's saved model (latest run); a patient outside it needs ``placement``. ``date``:
+    the export date printed (default today, UTC). Shows the LAA (three views), the atrium with
+    the ostium plane and the CT slices through it when they are stored, the provenance of the
+    mask and the plane, the measurements, the cluster with its stability (or a warning where
+    the cohort cannot support one) and the nearest conventional morphology when computed.
     """
     from reportlab.lib.units import mm
     from reportlab.platypus import KeepTogether, Paragraph, Spacer, Table
+
+    from .cohort import model_label
 
     pid = str(patient_id)
     try:
@@ -67,22 +76,30 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
     mesh = project.get_mesh(pid, "laa")
     if mesh is None:
         raise ReportError(f"patient {pid} has no LAA mesh; clip the LAA first (`laa-studio clip`)")
-    result = require_clustering(project)
+    saved = result is None
+    result = require_clustering(project) if saved else result
     asg = patient_assignment(project, pid, result, placement)
     meas = project.get_measurements(pid) or {}
     st = styles()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     name = project_name(project)
-    when = report_date(result, date)
+    when = export_date(date)
     color = figures.cluster_rgb(asg["cluster"])
     views = render.render_views(mesh, views=tuple(VIEW_TITLES), size=(VIEW_PX, VIEW_PX), color=color)
+    prov = provenance(project, pid)
+    stab = result.get("stability")
+    rel = reliability(result, stab)
+    agglo = result.get("method") == "agglomerative"
+    method_word = "agglomerative (average linkage)" if agglo else "K-means"
 
     story = [Paragraph("LAA Studio patient report", st["title"]), Paragraph(RESEARCH_NOTE, st["note"])]
     rows = [["Patient ID", esc(pid)]]
     if include_name and patient.name:
         rows.append(["Name", esc(patient.name)])
-    rows += [["Project", esc(name)], ["Date", esc(when)],
+    rows += [["Project", esc(name)], ["Exported", esc(when)],
+             ["Cohort model", Paragraph(model_label(project, result, saved, model_name), st["cell"])],
+             ["Segmentation", esc(prov["mask"])], ["Ostium plane", esc(prov["plane"])],
              ["Software", f"LAA Studio (laa_core) {laa_core.__version__}"]]
     story += [table(rows, col_widths=[40 * mm, 140 * mm], header=False, font_size=9), Spacer(1, 1 * mm),
               Paragraph(FORMAT_NOTE, st["small"])]
@@ -95,6 +112,25 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
              [Paragraph(t, st["small"]) for t in VIEW_TITLES.values()]]
     story.append(Table(cells, colWidths=[55 * mm] * 3, hAlign="LEFT"))
 
+    plane = project.get_plane(pid)
+    atrium = project.get_mesh(pid, "atrium")
+    scan = project.get_scan(pid) if plane is not None else None
+    if plane is not None and (atrium is not None or scan is not None):
+        story.append(Paragraph("Ostium plane", st["h1"]))
+        row, caps = [], []
+        if atrium is not None:
+            img = render.render_atrium_plane(atrium, mesh, plane["origin"], plane["normal"], laa_color=color)
+            row.append(array_image(img, 70 * mm))
+            caps.append("The atrium (grey) with the LAA and the ostium plane (blue disc).")
+        if scan is not None:
+            from laa_core.io.mesh_check import boundary_loops
+
+            loops = boundary_loops(mesh)
+            pts = mesh.verts[max(loops, key=len)] if loops else None
+            row.append(png_image(figures.ct_plane_slices(scan, plane["origin"], plane["normal"], pts), 105 * mm))
+            caps.append("CT through the plane (cardiac window W 600 / L 200).")
+        story.append(Table([row, [Paragraph(c, st["small"]) for c in caps]], hAlign="LEFT"))
+
     story.append(Paragraph("Ostium and LAA measurements", st["h1"]))
     if meas:
         story.append(table([["Measurement", "Value"]] +
@@ -105,12 +141,27 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
                                st["body"]))
 
     story.append(Paragraph("Cluster assignment", st["h1"]))
-    how = ("its K-means cluster in the latest clustering" if asg["member"] else
-           "the nearest cluster of its out-of-sample MDS position (placed against the stored cohort)")
-    story.append(Paragraph(f"Assigned cluster: <b>Cluster {asg['cluster']}</b>, confidence "
-                           f"<b>{f3(asg['confidence'])}</b> ({how}; confidence = the Gaussian soft-assignment "
-                           "probability of that cluster in the MDS space). MDS position: "
-                           f"({', '.join(f3(v) for v in asg['position'])}).", st["body"]))
+    how = (f"its {method_word} cluster in the cohort model" if asg["member"] else
+           "the nearest cluster of its out-of-sample MDS position (placed against the cohort model)")
+    text = f"Assigned cluster: <b>Cluster {asg['cluster']}</b> ({how})."
+    if rel["confident"]:
+        text += (f" Confidence <b>{f3(asg['confidence'])}</b> (the Gaussian soft-assignment probability of "
+                 "that cluster in the MDS space).")
+        ps = (stab or {}).get("patient", {}).get(pid) if asg["member"] else None
+        cs = (stab or {}).get("cluster", {}).get(str(asg["cluster"]))
+        if ps is not None:
+            text += (f" Stability: this patient keeps its cluster-mates in <b>{ps:.2f}</b> of bootstrap "
+                     f"resamples (Jaccard); the cluster is found again with Jaccard <b>{cs:.2f}</b>.")
+    else:
+        text += " No confidence is given: the cohort cannot support one (see the warnings)."
+    story.append(Paragraph(text, st["body"]))
+    if rel["warnings"]:
+        story.append(Paragraph("<b>Warnings.</b> " + " ".join(esc(w) for w in rel["warnings"]), st["note"]))
+    refs = stored_references(project, result) if asg["member"] else None
+    if refs:
+        nr = nearest(result, refs)["patients"][pid]
+        story.append(Paragraph(f"Nearest conventional morphology: <b>{family_label(nr['family'])}</b> "
+                               f"(elastic distance {f3(nr['distance'])}). {REFERENCE_NOTE}", st["body"]))
     story.append(Spacer(1, 2 * mm))
     med = result["medoids"]
     story.append(table([["Cluster", "Medoid", "Elastic distance to the medoid"]] +
@@ -126,7 +177,7 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
                                png_image(png, 160 * mm)]))
 
     doc, on_page = make_doc(out, f"LAA Studio patient report: {pid}",
-                            f"LAA Studio {laa_core.__version__} | patient {pid} | {when} | "
+                            f"LAA Studio {laa_core.__version__} | patient {pid} | exported {when} | "
                             "research tool, not a diagnosis")
     doc.build(story, onFirstPage=on_page, onLaterPages=on_page)
     return out

@@ -55,7 +55,7 @@ def test_cohort_report_text_has_sections_and_numbers(cohort_project, cohort_pdf)
     # the stored pair results' parameters and the version are on the title page
     assert "metric.a1" in text and "matching.time_steps" in text and "0.1.0" in text
     # the unmeasured patient shows as such, measured means are there
-    assert "not measured" in text and "14.1 ± 0.2 (n = 2 of 2)" in text
+    assert "not measured" in text and "14.1 (14.0–14.2)" in text
     # pseudonymous IDs only: no names in a cohort report
     assert "Doe" not in text
 
@@ -65,8 +65,9 @@ def test_cohort_report_pages_not_blank_and_thumbnails_drawn(cohort_pdf, tmp_path
     assert len(imgs) >= 5
     for im in imgs:
         assert im.var() > 50
-    # cluster pages carry coloured thumbnails: strongly saturated pixels that text never has
-    sat = [(im.max(axis=2) - im.min(axis=2) > 80).mean() for im in imgs[-2:]]
+    # page 1 and the cluster pages after it carry coloured shapes: strongly saturated pixels that
+    # text never has
+    sat = [(im.max(axis=2) - im.min(axis=2) > 80).mean() for im in imgs[:3]]
     assert min(sat) > 0.005
 
 
