@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import logging
 import logging.handlers
+import math
 import os
 import re
 import sys
@@ -151,21 +152,54 @@ def add_recent_project(path) -> list[str]:
     return items[:MAX_RECENT]
 
 
+def format_eta(seconds) -> str:
+    """Time left in words, for the GUI and the CLI: ``"ETA 1 min 05 s"``; ``""`` when unknown."""
+    if seconds is None or not math.isfinite(seconds) or seconds < 0:
+        return ""
+    s = int(round(seconds))
+    if s >= 3600:
+        return f"ETA {s // 3600} h {s % 3600 // 60:02d} min"
+    if s >= 60:
+        return f"ETA {s // 60} min {s % 60:02d} s"
+    return f"ETA {s} s"
+
+
 # ----------------------------------------------------------------------------- logging
 _IDENTIFYING = ("PatientName", "PatientBirthDate", "PatientAddress", "OtherPatientNames",
                 "PatientTelephoneNumbers", "PatientMotherBirthName", "ReferringPhysicianName",
                 "PerformingPhysicianName", "InstitutionName", "InstitutionAddress")
 _REDACT_RE = re.compile(r"(\b(?:%s)\b['\"]?\s*[=:]\s*)('[^']*'|\"[^\"]*\"|[^,;\s)}\]]+)" % "|".join(_IDENTIFYING))
+# Paths in library messages (VTK, ITK) can hold a patient's name (a folder named after them):
+# absolute POSIX / Windows / home paths, and bare names of scan and mesh files.
+_PATH_RE = re.compile(r"(?<![\w:/.~\-])(?:[A-Za-z]:[\\/]|~/|/)(?:[^\s'\"<>|,;()\[\]{}]+)")
+_FILE_RE = re.compile(r"(?<![\w\-])[\w.\-^]+\.(?:ply|stl|obj|vtk|vtp|off|nii\.gz|nii|nrrd|nhdr|mha|mhd|dcm|ima)\b",
+                      re.IGNORECASE)
+
+
+def redact_paths(text: str, *paths) -> str:
+    """``text`` with file-system paths and scan/mesh file names replaced by ``<path>`` / ``<file>``.
+
+    ``paths``: specific paths whose every appearance (whole, or its name alone) is also replaced.
+    """
+    text = str(text)
+    for p in paths:
+        p = str(p)
+        if p:
+            text = text.replace(p, "<path>")
+            name = os.path.basename(p.rstrip("/\\"))
+            if len(name) >= 3:
+                text = text.replace(name, "<file>")
+    # source files of a traceback (``.../laa_core/x.py``) are kept: they name code, not patients
+    text = _PATH_RE.sub(lambda m: m.group(0) if m.group(0).endswith(".py") else "<path>", text)
+    return _FILE_RE.sub("<file>", text)
 
 
 class RedactFilter(logging.Filter):
     """Masks the values of identifying DICOM keywords (``PatientName=...`` -> ``PatientName=<redacted>``)
-    and file paths (a folder may be named after a patient: :func:`laa_core.io.deid.redact_paths`),
+    and file paths (a folder may be named after a patient: :func:`redact_paths`),
     in messages and in tracebacks."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        from laa_core.io.deid import redact_paths
-
         msg = record.getMessage()
         red = redact_paths(_REDACT_RE.sub(r"\1<redacted>", msg))
         if red != msg:

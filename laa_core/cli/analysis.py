@@ -89,9 +89,9 @@ def _key(project, preset):
         key = project.current_key()
         preset = project.get_setting("preset", "laa")
     else:
-        from laa_core.cohort.jobs import resolve_key
+        from laa_core.elastic.presets import preset_key
 
-        key = resolve_key(preset)
+        key = preset_key(preset)
     return key, preset
 
 
@@ -206,7 +206,6 @@ def _place(args) -> int:
     from laa_core.analysis import place
     from laa_core.cohort import jobs
     from laa_core.io.mesh import load_mesh
-
     from laa_core.io.mesh_check import check_mesh, fit_face_budget
 
     jobs.check_device(args.device)

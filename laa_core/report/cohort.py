@@ -16,9 +16,10 @@ from laa_core.analysis.choose_k import RULE_LABELS, RULE_NAMES
 from laa_core.analysis.descriptors import DESCRIPTORS, describe
 from laa_core.analysis.references import family_label, nearest, stored_references
 from laa_core.analysis.stability import reliability, stability
+from laa_core.measurements import MEASUREMENTS
 
 from . import figures
-from .common import (FORMAT_NOTE, MEASUREMENTS, RESEARCH_NOTE, array_image, display_params, esc, f3,
+from .common import (FORMAT_NOTE, RESEARCH_NOTE, array_image, display_params, esc, f3,
                      fmt_meas, interval, make_doc, png_image, styles, table)
 from .data import cohort_matrix, export_date, matching_params, project_name, require_clustering
 

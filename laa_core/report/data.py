@@ -62,14 +62,6 @@ def matching_params(project, result: dict) -> dict:
     return dict(rows[0]["params"]) if rows else {}
 
 
-def report_date(result: dict, date=None) -> str:
-    """The date printed on a report: ``date`` if given, else the clustering run's date (YYYY-MM-DD)."""
-    if date is not None:
-        return str(date)
-    created = str(result.get("created") or "")
-    return created[:10] if created else "undated"
-
-
 def export_date(date=None) -> str:
     """The export date printed on a report: ``date`` if given, else today (UTC, YYYY-MM-DD)."""
     if date is not None:

@@ -15,9 +15,10 @@ from laa_core.analysis import assign
 from laa_core.analysis.references import NOTE as REFERENCE_NOTE
 from laa_core.analysis.references import family_label, nearest, stored_references
 from laa_core.analysis.stability import reliability
+from laa_core.measurements import MEASUREMENTS
 
 from . import figures
-from .common import (FORMAT_NOTE, MEASUREMENTS, RESEARCH_NOTE, ReportError, array_image, esc, f3,
+from .common import (FORMAT_NOTE, RESEARCH_NOTE, ReportError, array_image, esc, f3,
                      fmt_meas, make_doc, png_image, styles, table)
 from .data import cohort_matrix, export_date, project_name, provenance, require_clustering
 
