@@ -44,6 +44,14 @@ def register(subparsers) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing JSON file")
     p.set_defaults(func=_place)
 
+    f = subparsers.add_parser("references", help="place the reference library of the four conventional "
+                                                 "morphologies against the clustered cohort (elastic distances)")
+    f.add_argument("dir", type=Path, help="project folder (clustered)")
+    f.add_argument("--per-family", type=int, default=2, metavar="N",
+                   help="reference shapes per morphology (default 2)")
+    f.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    f.set_defaults(func=_references)
+
     r = subparsers.add_parser("report", help="write the cohort report, or one patient's report, as PDF")
     r.add_argument("dir", type=Path, help="project folder (clustered)")
     r.add_argument("--out", type=Path, required=True, help="output PDF")
@@ -245,6 +253,29 @@ def _place(args) -> int:
     if args.json_out is not None:
         _write_json(Path(args.json_out), out)
         print(f"wrote {args.json_out}")
+    return 0
+
+
+def _references(args) -> int:
+    from laa_core.analysis import AnalysisError
+    from laa_core.analysis.references import compute_references, family_label, nearest
+    from laa_core.cohort import jobs
+
+    if args.per_family < 1:
+        raise AnalysisError(f"--per-family must be at least 1, got {args.per_family}")
+
+    def progress(fraction, message):
+        print(f"\r{fraction * 100:5.1f}% {message:<40}", end="", file=sys.stderr, flush=True)
+
+    with _open(args.dir) as project:
+        rec = compute_references(project, match_fn=jobs.default_match_fn(), n_per_family=args.per_family,
+                                 progress=progress, device=args.device)
+        result = project.latest_clustering()
+    print(file=sys.stderr)
+    near = nearest(result, rec)
+    for c, v in near["clusters"].items():
+        print(f"cluster {c}: nearest conventional morphology {family_label(v['family'])} "
+              f"(mean distance {v['mean_distance']:.3f}; a reference, not a diagnosis)")
     return 0
 
 

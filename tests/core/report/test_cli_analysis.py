@@ -90,3 +90,17 @@ def test_place_a_new_mesh(unclustered, tmp_path, capsys, monkeypatch):
     assert main(["report", str(unclustered), "--patient", "NEW-1", "--placement", str(out_json),
                  "--out", str(pdf), "--date", "2026-02-03"]) == 0
     assert pdf.read_bytes().startswith(b"%PDF")
+
+
+def test_references_command_stores_and_names_the_nearest_morphology(tmp_path, capsys, monkeypatch):
+    prj = build_project(tmp_path / "refs", n_per_family=2, real_shapes=False)
+    prj.close()
+    monkeypatch.setattr(jobs, "default_match_fn", lambda: fake_match)
+    assert main(["references", str(tmp_path / "refs"), "--per-family", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "nearest conventional morphology" in out and "not a diagnosis" in out
+    with Project.open(tmp_path / "refs") as p:
+        r = p.latest_clustering()
+        rec = p.get_setting(f"references:{r['key']}")
+    assert len(rec["families"]) == 4 and set(next(iter(rec["distances"].values()))) == set(r["ids"])
+    assert main(["references", str(tmp_path / "refs"), "--per-family", "0"]) == 2
