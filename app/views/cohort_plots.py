@@ -71,20 +71,33 @@ def draw_scatter(fig, result: dict, method: str, selected=None, placed: dict | N
 
 
 def draw_elbow(fig, result: dict):
-    """Inertia I(K) for K = 1..kmax with the chosen K marked."""
+    """Inertia I(K) for K = 1..kmax with the K used ringed and each K rule's choice marked;
+    a line under the plot says when the rules disagree."""
+    from laa_core.analysis.choose_k import RULE_LABELS
+    from laa_core.report.figures import draw_rule_markers
+
     fig.clear()
     ax = fig.add_subplot(111)
     inertia = result.get("inertia") or []
     ks = np.arange(1, len(inertia) + 1)
     ax.plot(ks, inertia, "o-", color="#4e79a7")
     k = result["k"]
+    rules = result.get("k_rules") or {}
+    method = result.get("k_method", "")
     if 1 <= k <= len(inertia):
         ax.plot([k], [inertia[k - 1]], "o", ms=13, mfc="none", mec="#e15759", mew=2,
-                label=f"K = {k} ({result.get('k_method', '')})")
+                label=f"K = {k} used ({RULE_LABELS.get(method, method)})")
+    if inertia:
+        draw_rule_markers(ax, inertia, rules.get("choices"))
         ax.legend(fontsize=8)
     ax.set_xlabel("number of clusters K")
     ax.set_ylabel("K-means inertia (MDS units²)")
-    ax.set_title("Elbow", fontsize=10)
+    ax.set_title("Elbow: the K each rule chooses", fontsize=10)
+    if rules.get("disagreement"):
+        import textwrap
+
+        fig.text(0.01, 0.005, "\n".join(textwrap.wrap(rules["disagreement"], 95)), fontsize=7,
+                 color="#8B0000", va="bottom")
     ax.set_xticks(ks)
     ax.grid(alpha=0.25)
     _draw(fig)
@@ -154,11 +167,12 @@ def draw_heatmaps(fig, result: dict, D: np.ndarray, ids: list[str], method: str)
 
 
 def quality_rows(result: dict) -> list[tuple[str, str, str]]:
-    """[(score, K-means 'mean [lo, hi]', agglomerative value)] for the quality table."""
+    """[(score, K-means 'median (lo to hi); mean', agglomerative value)] for the quality table
+    (the median is central so no value lies outside its own interval)."""
+    from laa_core.report.common import interval
+
     def iv(s):
-        if not s or s.get("mean") is None:
-            return "–"
-        return f"{s['mean']:.3f}  [{s['lo']:.3f}, {s['hi']:.3f}]"
+        return "–" if not s or s.get("mean") is None else interval(s)
 
     km, ag = result.get("kmeans", {}), result.get("agglomerative", {})
     rows = []
@@ -174,4 +188,18 @@ def quality_rows(result: dict) -> list[tuple[str, str, str]]:
     if n_runs:
         rows.append(("K-means runs (modal partition count)",
                      f"{n_runs} ({km.get('modal_count', '?')})", ""))
+    stab = result.get("stability")
+    if stab:
+        for c, v in stab.get("cluster", {}).items():
+            lo = (stab.get("loo") or {}).get("clusters", {}).get(c)
+            rows.append((f"Stability of cluster {c} (bootstrap Jaccard; leave-one-out)", f"{v:.2f}",
+                         "" if lo is None else f"{lo:.2f}"))
+        pat = [v for v in stab.get("patient", {}).values() if v is not None]
+        if pat:
+            rows.append(("Patient stability (cluster-mates kept), median [min]",
+                         f"{np.median(pat):.2f}  [{min(pat):.2f}]", ""))
+    from laa_core.analysis.stability import reliability
+
+    for w in reliability(result, stab)["warnings"]:
+        rows.append(("Warning", w, ""))
     return rows

@@ -28,16 +28,21 @@ def mds_layout(result: dict, sizes: dict) -> tuple[dict, float]:
     """``({id: (x, y, 0) mm}, scale)``: MDS positions scaled so meshes of typical size fit.
 
     ``sizes``: {id: bounding-box diagonal, mm}. The scale makes the map about
-    ``1.4 * sqrt(n)`` mesh sizes wide.
+    ``1.4 * sqrt(n)`` mesh sizes wide; patients closer than 0.75 mesh sizes are pushed apart
+    until their squares do not overlap (:func:`laa_core.report.figures.spread_boxes`).
     """
     ids = list(result["mds"].keys())
     X = np.array([result["mds"][i] for i in ids], dtype=float)
     if X.shape[1] < 2:
         X = np.column_stack([X[:, 0], np.zeros(len(X))])
+    from laa_core.report.figures import spread_boxes
+
     size = float(np.median(list(sizes.values()))) if sizes else 30.0
     spread = float(np.max(np.ptp(X[:, :2], axis=0))) or 1.0
     scale = 1.4 * np.sqrt(len(ids)) * size / spread
-    return {i: (float(x[0] * scale), float(x[1] * scale), 0.0) for i, x in zip(ids, X)}, scale
+    # shapes drawn upright are as tall as they are wide: nudge apart those that would overlap
+    P = spread_boxes(X[:, :2] * scale, 0.75 * size)
+    return {i: (float(p[0]), float(p[1]), 0.0) for i, p in zip(ids, P)}, scale
 
 
 class CohortPanel(Panel):
@@ -65,8 +70,16 @@ class CohortPanel(Panel):
 
         lay = QtWidgets.QVBoxLayout(self)
         bar = QtWidgets.QHBoxLayout()
-        self.auto_k = QtWidgets.QCheckBox("K by elbow")
+        self.auto_k = QtWidgets.QCheckBox("K by")
         self.auto_k.setChecked(True)
+        from laa_core.analysis.choose_k import RULE_LABELS, RULES
+
+        self.rule_box = QtWidgets.QComboBox()
+        for r in RULES:
+            self.rule_box.addItem(RULE_LABELS[r] + (" (default)" if r == RULES[0] else ""), r)
+        self.rule_box.setToolTip("The rule that chooses K. Knee: the bend of the inertia curve a person sees "
+                                 "(default).\nPaper's elbow: largest |second difference| (reproduces the "
+                                 "paper).\nThe Elbow tab shows every rule's choice.")
         self.k_spin = QtWidgets.QSpinBox()
         self.k_spin.setRange(2, 12)
         self.k_spin.setValue(4)
@@ -89,16 +102,31 @@ class CohortPanel(Panel):
         self.place_button = QtWidgets.QPushButton("Place selected patient")
         self.info = QtWidgets.QLabel("")
         self.info.setStyleSheet("color:#444")
-        for w in (self.auto_k, self.k_spin, self.m_spin, QtWidgets.QLabel("Method:"), self.method_box,
-                  self.save_button, self.dist_button, self.place_button):
+        self.stability_button = QtWidgets.QPushButton("Stability")
+        self.stability_button.setToolTip("Bootstrap and leave-one-out: how often each cluster and each "
+                                         "patient is found again (Quality tab)")
+        self.scanner_frame = QtWidgets.QCheckBox("Scanner frame")
+        self.scanner_frame.setToolTip("Draw the meshes as scanned; unchecked: each in its own frame, "
+                                      "ostium down and long axis up, so shapes compare by eye")
+        for w in (self.auto_k, self.rule_box, self.k_spin, self.m_spin, QtWidgets.QLabel("Method:"),
+                  self.method_box):
             bar.addWidget(w)
         self.covariates = CovariateTools(self)   # "Colour by" box and the Covariates page
         self.covariates.colour_changed.connect(self._recolour)
         bar.addWidget(self.covariates.colour_box)
         bar.addStretch(1)
-        bar.addWidget(self.info)
         lay.addLayout(bar)
+        bar2 = QtWidgets.QHBoxLayout()           # a second row keeps the tab narrow enough for a laptop
+        for w in (self.save_button, self.dist_button, self.place_button, self.stability_button,
+                  self.scanner_frame):
+            bar2.addWidget(w)
+        bar2.addStretch(1)
+        bar2.addWidget(self.info)
+        lay.addLayout(bar2)
         self.auto_k.toggled.connect(self._on_k_mode)
+        self.rule_box.currentIndexChanged.connect(lambda _i: self.rerun() if self.auto_k.isChecked() else None)
+        self.stability_button.clicked.connect(self.run_stability)
+        self.scanner_frame.toggled.connect(lambda _on: self._draw_3d() if self.result is not None else None)
         self.k_spin.valueChanged.connect(lambda _v: self.rerun())
         self.m_spin.valueChanged.connect(lambda _v: self.rerun())
         self.method_box.currentIndexChanged.connect(self._on_method)
@@ -118,7 +146,7 @@ class CohortPanel(Panel):
             self.figs[name] = fig
             self.plot_tabs.addTab(canvas, name)
         self.table = QtWidgets.QTableWidget(0, 3)
-        self.table.setHorizontalHeaderLabels(["Score", "K-means: mean [95% interval]",
+        self.table.setHorizontalHeaderLabels(["Score", "K-means: median (95% of runs); mean",
                                               "Agglomerative"])
         self.table.horizontalHeader().setSectionResizeMode(QtWidgets.QHeaderView.ResizeToContents)
         self.table.verticalHeader().hide()
@@ -200,19 +228,23 @@ class CohortPanel(Panel):
         if int(stored.get("m", 2)) != self.m_spin.value():
             return False
         if self.auto_k.isChecked():
-            return stored.get("k_method") != "user"
+            return stored.get("k_method") == self.rule_box.currentData()
         return stored.get("k_method") == "user" and int(stored["k"]) == self.k_spin.value()
 
     def _block_controls(self, block: bool):
         """Silence (or restore) the clustering controls while they are set from code."""
-        for w in (self.auto_k, self.k_spin, self.m_spin, self.method_box):
+        for w in (self.auto_k, self.rule_box, self.k_spin, self.m_spin, self.method_box):
             w.blockSignals(block)
 
     def _set_controls_from(self, result):
         self._block_controls(True)
         self.m_spin.setValue(int(result.get("m", 2)))
         self.auto_k.setChecked(result.get("k_method") != "user")
+        j = self.rule_box.findData(result.get("k_method"))
+        if j >= 0:
+            self.rule_box.setCurrentIndex(j)
         self.k_spin.setEnabled(not self.auto_k.isChecked())
+        self.rule_box.setEnabled(self.auto_k.isChecked())
         self.k_spin.setMaximum(max(2, len(self.ids) - 1))
         self.k_spin.setValue(int(result["k"]))
         method = result.get("method", self.method)
@@ -222,6 +254,7 @@ class CohortPanel(Panel):
 
     def _on_k_mode(self, auto):
         self.k_spin.setEnabled(not auto)
+        self.rule_box.setEnabled(auto)
         if not auto and self.result is not None and self.k_spin.value() == int(self.result["k"]):
             return  # same K, now fixed by the user: nothing to recompute until it changes
         self.rerun()
@@ -242,9 +275,9 @@ class CohortPanel(Panel):
             return
         from laa_core import analysis
 
-        k = "auto" if self.auto_k.isChecked() else int(self.k_spin.value())
+        k = self.rule_box.currentData() if self.auto_k.isChecked() else int(self.k_spin.value())
         with self.busy_and_report("Clustering") as outcome:
-            if k != "auto" and k > len(self.ids) - 1:
+            if not isinstance(k, str) and k > len(self.ids) - 1:
                 raise ValueError(f"K = {k} is too large for {len(self.ids)} patients.")
             self.k_spin.setMaximum(max(2, len(self.ids) - 1))
             result = analysis.analyse(self.D, self.ids, k=k, m=int(self.m_spin.value()))
@@ -262,6 +295,36 @@ class CohortPanel(Panel):
         self._draw_all()
         self.window_.save_session()
 
+    def run_stability(self):
+        """Bootstrap and leave-one-out stability of the clustering on screen, as a background job;
+        the result goes into the clustering (Quality tab, reports)."""
+        if self.result is None or self.D is None:
+            return None
+        result, D = dict(self.result), self.D.copy()
+
+        def work(progress, cancel):
+            from laa_core.analysis.stability import stability
+
+            progress(0.0, "resampling the cohort")
+            return stability(D, result, n_boot=100, seed=int(result.get("seed", 0)))
+
+        from app.workers import ThreadJob
+
+        job = ThreadJob("Cluster stability", work, kind="stability")
+        job.finished.connect(lambda stab, ref=self.result: self._on_stability(ref, stab))
+        self.window_.jobs.submit(job)
+        return job
+
+    def _on_stability(self, ref, stab):
+        if self.result is not ref or not stab:
+            return                              # the clustering changed meanwhile: stale
+        self.result["stability"] = stab
+        self._stale.add("Quality")
+        self._draw_current_plot()
+        worst = min(stab["cluster"].values()) if stab.get("cluster") else None
+        self.status("Stability computed" + (f": lowest cluster Jaccard {worst:.2f}" if worst is not None else "")
+                    + " (Quality tab).")
+
     def save_model(self):
         if self.result is None or self.project is None:
             return
@@ -270,6 +333,7 @@ class CohortPanel(Panel):
         except Exception as exc:
             self.window_.show_error("Save clustering", exc)
             return
+        self.result["run_id"] = run_id          # what is on screen is now the saved model (reports say so)
         self.status(f"Clustering saved as cohort model (run {run_id}, K = {self.result['k']}).")
 
     # ---- drawing --------------------------------------------------------------------------
@@ -354,7 +418,7 @@ class CohortPanel(Panel):
             if pid not in pos:
                 continue
             pd = m.to_pyvista()
-            pd.points = pd.points - pd.points.mean(axis=0) + np.asarray(pos[pid])
+            pd.points = self._oriented(m) + np.asarray(pos[pid])
             self.actors[pid] = v.add_mesh(pd, key=pid, color=colours[pid], specular=0.3)
         self.covariates.draw_legend(v)
         for pid, pl in self.placed.items():
@@ -364,7 +428,7 @@ class CohortPanel(Panel):
             x = list(pl["position"]) + [0.0]
             centre = np.array([x[0] * scale, x[1] * scale, 0.0])
             pd = m.to_pyvista()
-            pd.points = pd.points - pd.points.mean(axis=0) + centre
+            pd.points = self._oriented(m) + centre
             self.actors[pid] = v.add_mesh(pd, key=pid, color=NEW_COLOUR, specular=0.3)
             v.plotter.add_point_labels([centre + [0, -0.6 * sizes.get(pid, 30), 0]],
                                        [f"NEW {pid}"], font_size=12, text_color="black",
@@ -381,6 +445,21 @@ class CohortPanel(Panel):
             v.plotter.reset_camera()
         self._highlight()
         v.render()
+
+    #: the canonical frame's (x, y, z) onto the map's (x, up the screen, out of it): z (ostium ->
+    #: centroid, the long axis) points up the map, so the ostium is at the bottom of each shape
+    _MAP_FROM_FRAME = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+    def _oriented(self, mesh) -> np.ndarray:
+        """Vertex positions (n, 3) mm centred at 0: in the scanner frame, or (default) in the
+        mesh's canonical frame (``laa_core.render.canonical_frame``) turned onto the map."""
+        if self.scanner_frame.isChecked():
+            return mesh.verts - mesh.verts.mean(axis=0)
+        from laa_core.render import canonical_frame
+
+        c, R = canonical_frame(mesh)
+        local = (mesh.verts - c) @ R.T
+        return local @ self._MAP_FROM_FRAME.T - (local @ self._MAP_FROM_FRAME.T).mean(axis=0)
 
     def _highlight(self):
         """The selected patient's mesh opaque and lit brighter; the others translucent."""
@@ -444,7 +523,8 @@ class CohortPanel(Panel):
 
     # ---- session --------------------------------------------------------------------------
     def session_state(self) -> dict:
-        st = {"method": self.method, "auto_k": self.auto_k.isChecked(),
+        st = {"method": self.method, "auto_k": self.auto_k.isChecked(), "rule": self.rule_box.currentData(),
+              "scanner_frame": self.scanner_frame.isChecked(),
               "k": int(self.k_spin.value()), "m": int(self.m_spin.value()),
               "plot_tab": self.plot_tabs.currentIndex()}
         if self.result is not None and not self.viewer.closed:
@@ -455,6 +535,12 @@ class CohortPanel(Panel):
         self._block_controls(True)
         self.m_spin.setValue(int(st.get("m", 2)))
         self.auto_k.setChecked(bool(st.get("auto_k", True)))
+        j = self.rule_box.findData(st.get("rule", "knee"))
+        self.rule_box.setCurrentIndex(max(j, 0))
+        self.rule_box.setEnabled(self.auto_k.isChecked())
+        self.scanner_frame.blockSignals(True)
+        self.scanner_frame.setChecked(bool(st.get("scanner_frame", False)))
+        self.scanner_frame.blockSignals(False)
         self.k_spin.setEnabled(not self.auto_k.isChecked())
         self.k_spin.setMaximum(64)
         self.k_spin.setValue(int(st.get("k", 4)))

@@ -589,13 +589,53 @@ class MainWindow(QtWidgets.QMainWindow):
         from laa_core.io.files import export_file
 
         placement = core_api.placement_of(self.project, self.patient_id)
+        shown = self._report_model()
+        if shown is not None and self.patient_id not in shown.get("labels", {}):
+            shown = None                         # a placed patient: against the saved model
+        if shown is None and not self._offer_clustering("Export report"):
+            return False
         with self.busy_and_report("Export report") as outcome:  # the dialog asked before replacing a file
             export_file(Path(path), lambda tmp: build_patient_report(self.project, self.patient_id, tmp,
-                                                                     placement=placement),
+                                                                     placement=placement, result=shown),
                         force=True, protected=protected_paths(self.project_dir))
         if outcome.ok:
             self.status(f"Report written to {path}")
         return outcome.ok
+
+    def _report_model(self) -> dict | None:
+        """The clustering on the Cohort tab when it is not the saved model (reports name it so);
+        None: the reports use the saved cohort model."""
+        panel = self.panels.get("Cohort")
+        shown = getattr(panel, "result", None)
+        if not shown or shown.get("run_id") is not None:
+            return None
+        return shown
+
+    def _offer_clustering(self, title: str) -> bool:
+        """A report needs a saved cohort model: offer to make it (or the distances it needs first).
+        True when there is one (now) to report on."""
+        if self.project.latest_clustering():
+            return True
+        panel = self.panels.get("Cohort")
+        try:
+            key, ids, D = self.project.complete_matrix()
+        except Exception:                       # noqa: BLE001 - no distances yet: offered below
+            ids = []
+        if len(ids) < 3:
+            if self.ask(title, "This report needs the pairwise shape distances of the cohort, which are "
+                               "not all computed yet.\n\nCompute them now (a background job; export the "
+                               "report when it has finished)?"):
+                self.start_distances()
+            return False
+        if not self.ask(title, "This report needs a clustering of the cohort.\n\nCluster the cohort now "
+                               "(K chosen by the knee rule) and save it as the cohort model?"):
+            return False
+        if panel.result is None:
+            panel.refresh()
+        if panel.result is None:
+            return False
+        panel.save_model()
+        return self.project.latest_clustering() is not None
 
     def export_cohort_report_dialog(self):
         if not self._require_project("Export cohort report"):
@@ -615,8 +655,12 @@ class MainWindow(QtWidgets.QMainWindow):
         from laa_core.cohort.store import protected_paths
         from laa_core.io.files import export_file
 
+        shown = self._report_model()
+        if shown is None and not self._offer_clustering("Export cohort report"):
+            return False
         with self.busy_and_report("Export cohort report") as outcome:
-            export_file(Path(path), lambda tmp: build_cohort_report(self.project, tmp, covariates=covariates),
+            export_file(Path(path), lambda tmp: build_cohort_report(self.project, tmp, covariates=covariates,
+                                                                    result=shown),
                         force=True, protected=protected_paths(self.project_dir))
         if outcome.ok:
             self.status(f"Cohort report written to {path}")

@@ -88,7 +88,7 @@ def test_cohort_k_and_method_rerun_analysis(make_window, cohort_dir, artifacts, 
     panel.plot_tabs.setCurrentIndex(4)
     rows = [panel.table.item(r, 0).text() for r in range(panel.table.rowCount())]
     assert any(r.startswith("Silhouette") for r in rows) and any(r.startswith("ARI") for r in rows)
-    assert "[" in panel.table.item(0, 1).text()               # the 95% interval
+    assert " to " in panel.table.item(0, 1).text() and "mean" in panel.table.item(0, 1).text()  # median, 95% of runs, mean
     save_shot(win, artifacts, "gui_cohort_quality")
     # "Save as cohort model" stores this clustering
     qtbot.mouseClick(panel.save_button, QtCore.Qt.LeftButton)
@@ -168,6 +168,7 @@ def test_mds_dimension_box_reclusters_and_the_demo_finds_four(make_window, cohor
     wait_for(qtbot, lambda: panel.result is not None, 30, "the clustering")
     if not panel.auto_k.isChecked():
         qtbot.mouseClick(panel.auto_k, QtCore.Qt.LeftButton, pos=QtCore.QPoint(5, 5))
+    panel.rule_box.setCurrentIndex(panel.rule_box.findData("knee"))     # the default rule
     for m in (2, 3):
         if panel.m_spin.value() != m:
             panel.m_spin.lineEdit().selectAll()
