@@ -1,0 +1,46 @@
+"""The production ``laa`` preset (what every real cohort uses) once, on a small pair of tubes.
+
+The other matcher tests use the fast ``test`` preset; this one checks that the preset the users
+run gives a distance that behaves like one: ~0 for a shape and itself, the same after a rigid
+motion of one shape (the preset aligns first), growing with the deformation, and consistent
+with its own path (distance² = path energy; the path starts on the source)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from laa_core.elastic import get_preset, match, preset_key
+from laa_core.elastic.shapes import tube
+from laa_core.io.mesh import TriMesh
+
+
+def _rotation(deg_z=35.0, deg_x=20.0):
+    a, b = np.radians(deg_z), np.radians(deg_x)
+    Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    Rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+    return Rz @ Rx
+
+
+def test_laa_preset_on_a_small_pair():
+    v, f = tube(12, 10)                                    # 121 vertices: a few seconds per match
+    a = TriMesh(v, f)
+    b = TriMesh(v * np.array([1.0, 1.0, 1.25]), f)         # 25 % longer
+    c = TriMesh(v * np.array([1.0, 1.0, 1.6]), f)          # 60 % longer
+    moved = TriMesh(b.verts @ _rotation().T + np.array([12.0, -7.0, 30.0]), f)
+    preset = get_preset("laa")
+    assert len(preset.stages) >= 2                          # the multi-resolution schedule runs
+    r_ab = match(a, b, preset="laa")
+    assert r_ab.params["preset_key"] == preset_key("laa") and r_ab.iterations > 0
+    assert len(r_ab.params["stages"]) == len(preset.stages)      # every stage ran
+    assert r_ab.distance > 0 and r_ab.energy == pytest.approx(r_ab.distance ** 2, rel=1e-5)
+    path = np.asarray(r_ab.path)
+    assert path.shape[1:] == (a.n_verts, 3) and np.all(np.isfinite(path))
+    # the path starts on the source (up to the preset's rigid alignment of the source frame)
+    start = path[0] - path[0].mean(0)
+    assert np.ptp(start, axis=0).max() == pytest.approx(np.ptp(a.verts, axis=0).max(), rel=0.05)
+    # a shape and itself: far below any real pair (5 % of the 25 % stretch)
+    assert match(a, a, preset="laa").distance < 0.05 * r_ab.distance
+    # rigid motion of one shape: the same distance within 10 % (alignment + relaxed matching)
+    assert match(a, moved, preset="laa").distance == pytest.approx(r_ab.distance, rel=0.10)
+    # more deformation, more distance
+    assert match(a, c, preset="laa").distance > 1.3 * r_ab.distance
