@@ -471,14 +471,15 @@ class MainWindow(QtWidgets.QMainWindow):
         """``patient_id`` if given (created when new), else a new patient with an automatic ID.
 
         File and folder names often carry a patient's name, so they never become the ID
-        (which reports print); the file name is kept as the patient's ``name``.
+        (which reports print); a file's name is kept as the patient's ``name``. A DICOM folder
+        gives no name: hospital exports name it after the patient (name, birth date).
         """
+        label = None if Path(path).is_dir() else self._file_label(path)
         if patient_id is not None:
             if str(patient_id) in self.patient_ids():
                 return str(patient_id)
-            return str(self.project.add_patient(patient_id=str(patient_id),
-                                                name=self._file_label(path)))
-        return str(self.project.add_patient(name=self._file_label(path)))
+            return str(self.project.add_patient(patient_id=str(patient_id), name=label))
+        return str(self.project.add_patient(name=label))
 
     def import_ct(self, path, patient_id=None) -> str | None:
         """Import a CT (file or DICOM folder) as a patient's scan; returns the patient ID."""
