@@ -48,8 +48,14 @@ def run(args) -> int:
         if note:
             print(f"note: {Path(path).name}: {note}", file=sys.stderr)
         meshes.append(mesh)
+    def progress(fraction, message):  # long matches say where they are (stderr; stdout stays the result)
+        if sys.stderr.isatty():
+            print(f"\r{100 * fraction:5.1f}% {message[:60]:<60}", end="", file=sys.stderr, flush=True)
+
     res = match(*meshes, preset=preset, device=args.device, dtype=args.dtype, align=not args.no_align,
-                seed=args.seed)
+                seed=args.seed, progress=progress)
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
     if out is not None:
         atomic_write(out, lambda tmp: np.savez_compressed(tmp, path=res.path, faces=res.faces,
                                                           distance=res.distance))

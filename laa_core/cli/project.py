@@ -71,6 +71,7 @@ def _check(path: Path, repair: bool):
     """
     from laa_core.cohort.store import ProjectError, validate_mesh
     from laa_core.io.mesh import MeshError, load_mesh
+    from laa_core.io import mesh_check
     from laa_core.io.mesh_check import check_mesh, fit_face_budget
     from laa_core.surface.plausibility import ImportCheckError, check_laa, enforce
 
@@ -79,6 +80,9 @@ def _check(path: Path, repair: bool):
         fixed, report = check_mesh(mesh, repair=repair)
         if not repair and report.problems:
             raise MeshError(f"{'; '.join(report.problems)} (run without --no-repair to repair)")
+        if fixed.n_faces > mesh_check.LAA_FACE_BUDGET:
+            print(f"{path.name}: {fixed.n_faces} faces, above the elastic engine's budget of "
+                  f"{mesh_check.LAA_FACE_BUDGET}: decimating (this can take a minute)", file=sys.stderr)
         mesh, notes = fit_face_budget(fixed)
         notes = list(report.repairs) + ([notes] if notes else [])
         validate_mesh(mesh, path.name)
