@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: module (under laa_core/) -> the tests that exercise it (a fast selection, pytest arguments)
 SELECTIONS = {
-    "io/deid.py": ["tests/core/test_scan_io.py", "tests/core/test_deid_end_to_end.py"],
+    "io/deid.py": ["tests/core/test_scan_io.py", "tests/core/test_deid.py"],  # the end-to-end test: 1 min each
     "cohort/store.py": ["tests/core/cohort/test_store.py", "tests/core/cohort/test_store_writes.py",
                         "tests/core/cohort/test_store_properties.py"],
     "analysis/clustering.py": ["tests/core/analysis/test_analysis.py"],
