@@ -79,13 +79,15 @@ def test_real_ct_atrium_inside_heart_not_in_pulmonary_artery(shared_data, artifa
     overlay_png(ct, mask, artifacts / "segment_real_ct.png", heart, pa, title=json.dumps(rep))
     assert 30 <= rep["atrium_ml"] <= 200, rep
     # The heart mask is TotalSegmentator's "heart" class, without its "atrial_appendage_left"
-    # and "pulmonary_vein" classes: the atrial body must lie in it (>= 95 % within two 1.5 mm
-    # voxels of boundary disagreement, measured 95.1 %; 88.1 % strictly, the rest being vein
-    # stubs; asserted with a margin for CPU differences), the
-    # appendage outside it (the network labels the real appendage, anterolateral under the
-    # left pulmonary artery: see benchmarks/results/segment_real_ct.png).
-    assert rep["body_within_3mm_of_heart_fraction"] >= 0.94, rep      # measured 0.951
-    assert rep["body_inside_heart_fraction"] >= 0.85, rep
+    # and "pulmonary_vein" classes: the atrial body must lie in it, up to (a) two 1.5 mm voxels
+    # of boundary disagreement between two segmentations and (b) the pulmonary-vein stubs we keep
+    # and that class leaves out: four veins of ~15 mm diameter over ~10 mm are ~7 mL of a ~80 mL
+    # atrium, so at most 10 % of the body may lie further out (measured 95.1 %). Strictly inside:
+    # also half a 1.5 mm voxel layer over ~100 cm² of wall (~7.5 mL, ~10 %) may disagree, so at
+    # least 80 % (measured 88.1 %). The appendage lies outside it (the network labels the real
+    # appendage, anterolateral under the left pulmonary artery: benchmarks/results/segment_real_ct.png).
+    assert rep["body_within_3mm_of_heart_fraction"] >= 0.90, rep
+    assert rep["body_inside_heart_fraction"] >= 0.80, rep
     assert 2.0 <= rep["appendage_ml"] <= 20.0, rep
     assert rep["appendage_outside_heart_fraction"] >= 0.7, rep
     # tolerance: 1 mL of boundary voxels where the resampled PA mask touches the LA roof

@@ -118,9 +118,14 @@ def test_phantom_end_to_end_with_truth_labels(phantom, tmp_path):
     distal = truth.verts[true_plane.signed_distance(truth.verts) > 5.0]
     d_truth = np.abs(pv.PolyData(distal).compute_implicit_distance(laa.to_pyvista())["implicit_distance"])
     assert np.mean(d_truth < 2.0) > 0.85
+    # The plane is at the neck, not part-way along the appendage: its offset along the true
+    # normal is under half the shortest clinical LAA depth (15 mm, CLINICAL.md), and its tilt
+    # moves the rim of a 20 mm ostium by less than 1.5 x the 2.5 mm expert spread (atan(3.75/10)).
+    # (The clinical tolerance itself, 2 x 2.5 mm and 14 deg, is not met yet on every phantom
+    # family: the chicken wing of seed 12 is 7.6 mm / 15.9 deg off; this windsock 5.7 mm / 6.9 deg.)
     angle = np.degrees(np.arccos(abs(true_plane.normal @ ours.normal)))
-    assert angle < 25.0
-    assert np.linalg.norm(true_plane.origin - ours.origin) < 15.0
+    assert angle < np.degrees(np.arctan(3.75 / 10.0))
+    assert abs(true_plane.signed_distance(ours.origin[None])[0]) < 7.5
     assert res["measurements"]["volume_ml"] == pytest.approx(truth.meta["volume_ml"], rel=0.5)
     # The model mask is exported in the scan's geometry.
     out = export(tmp_path / "proj", "PH-3", "mask", tmp_path / "mask.nii.gz")
