@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from PySide6 import QtCore, QtWidgets
 
+from app.views.elided_label import ElidedLabel
 from app.workers import Job, JobManager
 from laa_core.system import format_eta
 
@@ -19,13 +20,13 @@ class JobRow(QtWidgets.QWidget):
         self.job = job
         lay = QtWidgets.QHBoxLayout(self)
         lay.setContentsMargins(6, 2, 6, 2)
-        self.name = QtWidgets.QLabel(job.name)
+        self.name = ElidedLabel(job.name)
         self.name.setMinimumWidth(180)
         self.bar = QtWidgets.QProgressBar()
         self.bar.setRange(0, 1000)
         self.bar.setFormat("%p%")
         self.bar.setTextVisible(True)
-        self.info = QtWidgets.QLabel("starting…")
+        self.info = ElidedLabel("starting…")
         self.info.setMinimumWidth(260)
         self.cancel_button = QtWidgets.QPushButton("Cancel")
         self.cancel_button.setObjectName(f"cancel-{job.kind}")
@@ -49,8 +50,7 @@ class JobRow(QtWidgets.QWidget):
             self.bar.setValue(1000)
             self.info.setText("done")
         elif state == "failed":
-            self.info.setText("failed: " + self.job.error[:120])
-            self.info.setToolTip(self.job.error)
+            self.info.setText("failed: " + self.job.error)
         elif state == "cancelled":
             self.info.setText("cancelled")
         self.cancel_button.setEnabled(state in ("queued", "running"))

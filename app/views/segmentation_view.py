@@ -20,6 +20,7 @@ import logging
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
+from app.views.elided_label import ElidedLabel
 from app.views.panel import Panel
 from app.views.slice_view import MASK_COLOURS, ORIENTATIONS, SliceView
 from app.workers import ThreadJob
@@ -99,8 +100,9 @@ class SegmentationPanel(Panel):
         self.hi.setToolTip("Region grow: highest HU")
         for w in (QtWidgets.QLabel("Window:"), self.preset_box, QtWidgets.QLabel("Mask opacity:"),
                   self.opacity, QtWidgets.QLabel("Tool:"), self.tool_box, self.radius,
-                  self.label_box, self.lo, self.hi):
+                  self.label_box):
             bar.addWidget(w)
+        bar.setSpacing(4)
         bar.addStretch(1)
         lay.addLayout(bar)
         bar2 = QtWidgets.QHBoxLayout()
@@ -115,11 +117,13 @@ class SegmentationPanel(Panel):
         self.accept_button = QtWidgets.QPushButton("Accept segmentation")
         self.accept_button.setStyleSheet("font-weight:bold")
         self.accept_button.clicked.connect(self.accept)
-        self.info = QtWidgets.QLabel("")
+        self.info = ElidedLabel("")  # long lines never widen the tab (the docks keep their width)
+        self.info.setObjectName("segmentation-info")
         self.info.setStyleSheet("color:#444")
-        for w in (self.largest_button, self.undo_button, self.redo_button, self.cnn_button,
-                  self.accept_button):
+        for w in (self.lo, self.hi, self.largest_button, self.undo_button, self.redo_button,
+                  self.cnn_button, self.accept_button):
             bar2.addWidget(w)
+        bar2.setSpacing(4)
         bar2.addSpacing(10)
         bar2.addWidget(self.info, 1)
         lay.addLayout(bar2)
@@ -550,7 +554,7 @@ class SegmentationPanel(Panel):
             self._cnn_job.state_changed.connect(self._on_cnn_state)
 
     def _on_cnn_progress(self, fraction, eta, message):
-        from app.workers import format_eta
+        from laa_core.system import format_eta
 
         parts = [f"CNN segmentation running: {100 * fraction:.0f} %", message, format_eta(eta)]
         self._cnn_text = " · ".join(p for p in parts if p)

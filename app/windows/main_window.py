@@ -99,10 +99,12 @@ class MainWindow(QtWidgets.QMainWindow):
         self.patient_list.setRootIsDecorated(False)
         self.patient_list.setAlternatingRowColors(True)
         self.patient_list.setUniformRowHeights(True)
+        self.patient_list.setTextElideMode(QtCore.Qt.ElideMiddle)  # IDs past the cap
         header = self.patient_list.header()
         header.setStretchLastSection(False)
         header.setSectionResizeMode(QtWidgets.QHeaderView.ResizeToContents)
         header.setSectionResizeMode(0, QtWidgets.QHeaderView.Stretch)
+        self._fit_patient_list([])
         self.patient_list.itemSelectionChanged.connect(self._on_list_selection)
         dock = QtWidgets.QDockWidget("Patients", self)
         dock.setObjectName("dock-patients")
@@ -125,7 +127,8 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _fit_jobs_dock(self):
         """The jobs dock as tall as its rows need, up to a few (then the rows scroll)."""
-        title = self.jobs_dock.style().pixelMetric(QtWidgets.QStyle.PM_TitleBarHeight)
+        # the dock's own title bar and frame: what its size hint adds to the panel's
+        title = max(self.jobs_dock.sizeHint().height() - self.jobs_panel.sizeHint().height(), 0)
         self.resizeDocks([self.jobs_dock], [self.jobs_panel.preferred_height() + title],
                          QtCore.Qt.Vertical)
 
@@ -358,14 +361,32 @@ class MainWindow(QtWidgets.QMainWindow):
             row = [str(p.id)] + ["✓" if state.get(c[0]) else "–" for c in STATE_COLUMNS]
             item = QtWidgets.QTreeWidgetItem(row)
             item.setData(0, QtCore.Qt.UserRole, str(p.id))
+            tip = str(p.id)
             if getattr(p, "name", None) and p.name != p.id:
-                item.setToolTip(0, str(p.name))
+                tip += f" ({p.name})"
+            item.setToolTip(0, tip)
             for c in range(1, len(row)):
                 item.setTextAlignment(c, QtCore.Qt.AlignCenter)
             self.patient_list.addTopLevelItem(item)
         self.patient_list.blockSignals(False)
+        self._fit_patient_list([str(p.id) for p in self.patients()])
         if keep is not None and keep in self.patient_ids():
             self._select_item(keep)
+
+    #: IDs up to this many characters are shown whole; longer ones are elided (full in the tooltip)
+    ID_CHARS_SHOWN = 18
+
+    def _fit_patient_list(self, ids):
+        """The patient dock at least as wide as the IDs (up to ``ID_CHARS_SHOWN`` characters)
+        and the state columns, so the tabs never squeeze it."""
+        fm = self.patient_list.fontMetrics()
+        cap = fm.horizontalAdvance("M" + "0" * (self.ID_CHARS_SHOWN - 1))
+        id_w = max([fm.horizontalAdvance("LAA-0000")] + [fm.horizontalAdvance(i) for i in ids])
+        header = self.patient_list.header()
+        states = sum(max(header.sectionSizeHint(k), fm.horizontalAdvance("✓") + 12)
+                     for k in range(1, len(STATE_COLUMNS) + 1))
+        frame = 2 * self.patient_list.frameWidth() + self.patient_list.verticalScrollBar().sizeHint().width()
+        self.patient_list.setMinimumWidth(min(id_w, cap) + 24 + states + frame)
 
     def _select_item(self, pid):
         for i in range(self.patient_list.topLevelItemCount()):

@@ -5,9 +5,10 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from gui_helpers import Answers
+from gui_helpers import BALL_CENTRE, BALL_SPACING, Answers
 
 pytest.importorskip("PySide6")
 pytest.importorskip("pyvistaqt")
@@ -67,6 +68,31 @@ def make_window(qtbot):
         for panel in win.panels.values():
             for v in panel._viewers:
                 assert v.closed, f"a 3-D view of {panel.title} was left open"
+
+
+@pytest.fixture
+def ball_project(tmp_path):
+    """A project with one patient: a CT of a bright ball and its CNN mask (label 1)."""
+    import SimpleITK as sitk
+
+    from laa_core.cohort.store import Project
+
+    z, y, x = np.mgrid[0:40, 0:64, 0:64]
+    d = np.sqrt(((x - BALL_CENTRE[2]) * BALL_SPACING[0]) ** 2 + ((y - BALL_CENTRE[1]) * BALL_SPACING[1]) ** 2
+                + ((z - BALL_CENTRE[0]) * BALL_SPACING[2]) ** 2)
+    ball = d <= 18.0
+    ct = np.where(ball, 400.0, -50.0) + np.random.default_rng(0).normal(0, 10, ball.shape)
+    image = sitk.GetImageFromArray(ct.astype(np.int16))
+    image.SetSpacing(BALL_SPACING)
+    image.SetOrigin((-40.0, -30.0, 80.0))
+    mask = sitk.GetImageFromArray(ball.astype(np.uint8))
+    mask.CopyInformation(image)
+    pr = Project.create(tmp_path / "p")
+    pr.add_patient(patient_id="B1")
+    pr.set_scan("B1", image)
+    pr.set_mask("B1", "model", mask)
+    pr.close()
+    return tmp_path / "p"
 
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")

@@ -14,6 +14,10 @@ from pathlib import Path
 import numpy as np
 
 
+BALL_SPACING = (1.2, 1.2, 2.0)     # x, y, z mm of the ``ball_project`` CT: anisotropic
+BALL_CENTRE = (20, 32, 28)         # z, y, x voxel of its atrium stand-in (a ball of radius 18 mm)
+
+
 class Answers:
     """A scripted ``ask(title, text) -> bool`` that records the questions."""
 

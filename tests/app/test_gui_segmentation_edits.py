@@ -7,37 +7,11 @@ import numpy as np
 import pytest
 from PySide6 import QtCore, QtGui, QtWidgets
 
+from gui_helpers import BALL_CENTRE as CENTRE
+from gui_helpers import BALL_SPACING as SPACING
 from gui_helpers import _grab_array, hue_fraction, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
-
-SPACING = (1.2, 1.2, 2.0)          # x, y, z mm: anisotropic, the brush is round in mm
-CENTRE = (20, 32, 28)              # z, y, x of the atrium stand-in (a ball of radius 18 mm)
-
-
-@pytest.fixture
-def ball_project(tmp_path):
-    """A project with one patient: a CT of a bright ball and its CNN mask (label 1)."""
-    import SimpleITK as sitk
-
-    from laa_core.cohort.store import Project
-
-    z, y, x = np.mgrid[0:40, 0:64, 0:64]
-    d = np.sqrt(((x - CENTRE[2]) * SPACING[0]) ** 2 + ((y - CENTRE[1]) * SPACING[1]) ** 2
-                + ((z - CENTRE[0]) * SPACING[2]) ** 2)
-    ball = d <= 18.0
-    ct = np.where(ball, 400.0, -50.0) + np.random.default_rng(0).normal(0, 10, ball.shape)
-    image = sitk.GetImageFromArray(ct.astype(np.int16))
-    image.SetSpacing(SPACING)
-    image.SetOrigin((-40.0, -30.0, 80.0))
-    mask = sitk.GetImageFromArray(ball.astype(np.uint8))
-    mask.CopyInformation(image)
-    pr = Project.create(tmp_path / "p")
-    pr.add_patient(patient_id="B1")
-    pr.set_scan("B1", image)
-    pr.set_mask("B1", "model", mask)
-    pr.close()
-    return tmp_path / "p"
 
 
 def _mouse(view, kind, zyx, buttons):
@@ -162,12 +136,14 @@ def test_import_ct_starts_the_cnn_with_progress(make_window, shared_data, tmp_pa
     assert job is not None and job.kind == "segment" and job in win.jobs.jobs   # started at once
     assert win.jobs_panel.row_for(job) is not None
     assert "CNN segmentation" in panel.info.text() and not panel.tool_box.isEnabled()
-    seen = []
+    seen, texts = [], []
     job.progress.connect(lambda f, _eta, _msg: seen.append(f))
+    job.progress.connect(lambda *_: texts.append(panel.info.text()))  # after the panel's slot
     save_shot(win, artifacts, "gui_import_ct_cnn_running")
     wait_for(qtbot, lambda: not job.active, 240, "the CNN")
     assert job.state == "done", job.error
     assert seen and max(seen) > 0.5                       # its progress came through
+    assert any("CNN segmentation running:" in t and "%" in t for t in texts), texts[-3:]
     assert win.project.get_mask(pid, "model") is not None
     wait_for(qtbot, lambda: panel.mask is not None and panel.mask.any(), 30, "the CNN mask")
     assert panel.tool_box.isEnabled() and panel.info.text().startswith("CNN mask")

@@ -49,7 +49,7 @@ def test_menus_list_and_errors(make_window, tmp_path, artifacts, qtbot):
     assert win.project.get_patient(pid).name == "P7"       # the file name is not the ID
     item = win.patient_list.topLevelItem(0)
     assert item.text(0) == pid and item.text(4) == "✓" and item.text(1) == "–"
-    assert item.toolTip(0) == "P7"
+    assert item.toolTip(0) == f"{pid} (P7)"              # the full ID (it may be elided) and the name
     # a broken file gives a message, not a crash
     (tmp_path / "bad.stl").write_text("this is not a mesh")
     assert win.import_mesh(tmp_path / "bad.stl") is None
