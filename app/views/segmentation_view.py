@@ -281,8 +281,11 @@ class SegmentationPanel(Panel):
                 self.update_preview()
                 return
             self._clear_3d()
-            v.show_message("No atrium surface yet: Accept segmentation meshes it." if self.image
-                           is not None else v.message.text())
+            if self._cnn_job is not None:
+                v.show_message("The CNN is segmenting the scan: its mask shows here when it is done.")
+            else:
+                v.show_message("No mask yet: run the CNN or paint the atrium; Accept segmentation "
+                               "meshes it." if self.image is not None else v.message.text())
             return
         self._preview_gen += 1  # a preview still computing is not shown over the surface
         self.preview_timer.stop()
@@ -537,6 +540,9 @@ class SegmentationPanel(Panel):
             self._enable_edit(False)
             self.cnn_button.setEnabled(False)
             self._update_info()
+            if self.image is not None and not self.edited and not (self.mask is not None
+                                                                     and self.mask.any()):
+                self._show_surface()
 
     def _watch_cnn(self, job):
         """Follow the CNN job of the shown patient in the info line (None: no job)."""
