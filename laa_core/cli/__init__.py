@@ -11,10 +11,10 @@ import sqlite3
 import sys
 
 from laa_core import __version__
-from laa_core.cli import analysis, covariates, distance, project, scan, segment, system
+from laa_core.cli import analysis, covariates, distance, project, robustness, scan, segment, system
 
 #: Modules that contribute sub-commands, each with ``register(subparsers)``.
-COMMAND_MODULES = (distance, project, analysis, scan, segment, system, covariates)
+COMMAND_MODULES = (distance, project, analysis, scan, segment, system, covariates, robustness)
 
 
 class CLIError(Exception):

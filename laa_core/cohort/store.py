@@ -157,7 +157,7 @@ SCHEMA_VERSION = len(MIGRATIONS)
 # user_version above, so a feature's tables evolve without renumbering the main schema. An
 # older LAA Studio ignores tables it does not know.
 # --------------------------------------------------------------------------------------------
-FEATURE_SCHEMAS = ("laa_core.cohort.covariates",)
+FEATURE_SCHEMAS = ("laa_core.cohort.covariates", "laa_core.analysis.reader_robustness")
 
 
 def _now() -> str:
