@@ -102,7 +102,9 @@ def _without_appendage(mesh, ref):
 
     laa = clip_laa(mesh, Plane(ref["origin"], ref["normal"]), remesh=False)
     near = cKDTree(laa.verts).query(mesh.verts[mesh.faces].mean(axis=1))[0] < 0.5
-    body = largest_component(compact(TriMesh(mesh.verts, mesh.faces[~near])))
+    from laa_core.io.mesh_check import check_mesh
+
+    body, _ = check_mesh(largest_component(compact(TriMesh(mesh.verts, mesh.faces[~near]))), repair=True)
     n_before = len(boundary_loops(mesh))
     loops = boundary_loops(body)
     # Cap only the new opening (the one nearest the reader's origin); keep the veins' cuts open.

@@ -1,27 +1,35 @@
-"""Ostium tab: place the clipping plane on the atrium and accept the clipped LAA.
+"""Ostium tab: place the clipping plane on the atrium, check it on the CT, accept the LAA.
 
-The atrium (translucent) with the proposed plane as an interactive plane
-widget (drag to move, drag the arrow to tilt); six numeric fields for origin
-(mm) and normal; a live preview of the clipped LAA in orange with the ostium
-contour and its measurements, recomputed (debounced, off the GUI thread) as
-the plane moves. "Reset to proposal" goes back to ``propose_plane``; "Accept
-LAA" stores the plane (source "user"), the re-meshed LAA and its measurements.
-Works on an imported atrium mesh (no CT needed).
+The atrium (translucent) with the plane: it moves only by its handles (the
+sphere at the origin moves it, the arrow tilts it); a drag anywhere else turns
+the camera. Six numeric fields for origin (mm) and normal (an origin far
+outside the atrium is refused). Under the 3-D view, the CT resliced in the
+plane (oblique MPR) and in two slices along the LAA's axis, with the atrium's
+contour and the plane's trace, follow the plane live. Undo/redo (Ctrl+Z,
+Ctrl+Shift+Z) step through the plane's edits; the state line says whether the
+plane is the automatic proposal (with its confidence and reason), edited, or
+stored. "Propose from the LAA tip" proposes again from one click on the tip.
+A live preview of the clipped LAA (orange, off the GUI thread) with its
+measurements; "Accept LAA" stores the plane (source "user"), the re-meshed
+LAA and its measurements. Works on an imported atrium mesh (no CT needed).
 """
 from __future__ import annotations
 
 import logging
 
 import numpy as np
-from PySide6 import QtCore, QtWidgets
+from PySide6 import QtCore, QtGui, QtWidgets
 
 from app.views.panel import Panel
+from app.views.slice_view import ObliqueSliceView
 from app.workers import ThreadJob
 from laa_core.measurements import MEASUREMENTS, format_measurements
 
 LOG = logging.getLogger("laa_studio.ostium")
 DEBOUNCE_MS = 250
 WIDGET_HALF_SIZE_MM = 35.0
+#: A typed origin farther than this (mm) outside the atrium's bounding box is refused.
+MAX_OUTSIDE_MM = 30.0
 LAA_COLOUR = "#f28e2b"
 
 
@@ -54,6 +62,12 @@ class OstiumPanel(Panel):
         self.laa = None         # the previewed LAA (TriMesh)
         self.measurements = None
         self.widget = None
+        self.scan = None
+        self.history = []       # [(origin, normal, state text)], the plane's edits
+        self.hpos = -1
+        self.state = ""
+        self.picking = False
+        self._plane_actor = None
         self._gen = 0
         self._preview_jobs = []
         self._laa_actor = None
@@ -67,7 +81,18 @@ class OstiumPanel(Panel):
     def _build(self):
         lay = QtWidgets.QHBoxLayout(self)
         self.viewer = self.make_viewer(self)
-        lay.addWidget(self.viewer, 1)
+        self.viewer.picked.connect(self._on_picked)
+        left = QtWidgets.QVBoxLayout()
+        left.addWidget(self.viewer, 3)
+        row = QtWidgets.QHBoxLayout()
+        self.slice_views = []
+        for k in range(3):
+            v = ObliqueSliceView(self)
+            v.setObjectName(f"oblique-{k}")
+            row.addWidget(v, 1)
+            self.slice_views.append(v)
+        left.addLayout(row, 2)
+        lay.addLayout(left, 1)
         side = QtWidgets.QVBoxLayout()
         box = QtWidgets.QGroupBox("Ostium plane")
         form = QtWidgets.QGridLayout(box)
@@ -93,6 +118,30 @@ class OstiumPanel(Panel):
             self.origin_fields.append(o)
             self.normal_fields.append(n)
         side.addWidget(box)
+        hist = QtWidgets.QHBoxLayout()
+        self.undo_button = QtWidgets.QPushButton("Undo")
+        self.undo_button.setToolTip("Undo the last plane edit (Ctrl+Z)")
+        self.undo_button.clicked.connect(self.undo)
+        self.redo_button = QtWidgets.QPushButton("Redo")
+        self.redo_button.setToolTip("Redo (Ctrl+Shift+Z)")
+        self.redo_button.clicked.connect(self.redo)
+        hist.addWidget(self.undo_button)
+        hist.addWidget(self.redo_button)
+        side.addLayout(hist)
+        for keys, slot in (("Ctrl+Z", self.undo), ("Ctrl+Shift+Z", self.redo)):
+            sc = QtGui.QShortcut(QtGui.QKeySequence(keys), self)
+            sc.setContext(QtCore.Qt.WidgetWithChildrenShortcut)
+            sc.activated.connect(slot)
+        self.state_label = QtWidgets.QLabel("")
+        self.state_label.setObjectName("plane-state")
+        self.state_label.setWordWrap(True)
+        self.state_label.setStyleSheet("font-weight:bold")
+        side.addWidget(self.state_label)
+        self.pick_button = QtWidgets.QPushButton("Propose from the LAA tip…")
+        self.pick_button.setCheckable(True)
+        self.pick_button.setToolTip("Then click once on the tip of the appendage in the 3-D view")
+        self.pick_button.toggled.connect(self._on_pick_mode)
+        side.addWidget(self.pick_button)
         self.source_label = QtWidgets.QLabel("")
         self.source_label.setWordWrap(True)
         side.addWidget(self.source_label)
@@ -124,8 +173,14 @@ class OstiumPanel(Panel):
         self._enable(False)
 
     def _enable(self, on: bool):
-        for w in self.origin_fields + self.normal_fields + [self.reset_button, self.accept_button]:
+        for w in self.origin_fields + self.normal_fields + [self.reset_button, self.accept_button,
+                                                            self.pick_button]:
             w.setEnabled(on)
+        self._update_history_buttons()
+
+    def _update_history_buttons(self):
+        self.undo_button.setEnabled(self.hpos > 0)
+        self.redo_button.setEnabled(0 <= self.hpos < len(self.history) - 1)
 
     # ---- loading --------------------------------------------------------------------------
     _load_gen = 0
@@ -138,7 +193,11 @@ class OstiumPanel(Panel):
         self.widget = None
         self.plotter_widgets_clear()
         self.atrium, self.laa, self.plane, self.proposal = None, None, None, None
-        self._laa_actor = self._contour_actor = None
+        self._laa_actor = self._contour_actor = self._plane_actor = None
+        self.history, self.hpos, self.scan = [], -1, None
+        self._set_state("")
+        for sv in self.slice_views:
+            sv.set_slice(None)
         self._enable(False)
         self._show_measurements(None)
         if self.project is None:
@@ -153,15 +212,25 @@ class OstiumPanel(Panel):
                            "(Segmentation tab) or use File > Import atrium mesh….")
             return
         self.atrium = atrium
+        try:
+            self.scan = self.project.get_scan(self.patient_id)
+        except (OSError, ValueError) as exc:  # a damaged scan file: the 3-D view still works
+            LOG.warning("scan of %s not readable: %s", self.patient_id, exc)
+            self.scan = None
         v.show_message("")
-        v.add_mesh(atrium, color="#c9ccd1", opacity=0.35, smooth_shading=True)
-        v.plotter.add_text(f"Patient {self.patient_id}: drag the plane; the orange part is the LAA",
+        v.add_mesh(atrium, key="atrium", color="#c9ccd1", opacity=0.35, smooth_shading=True)
+        v.plotter.add_text(f"Patient {self.patient_id}: move the plane by its handles (sphere, arrow); "
+                           "the orange part is the LAA",
                            font_size=9, color="#222222")
         v.plotter.reset_camera()
         stored = self.project.get_plane(self.patient_id)
         if stored:
             self.source_label.setText(f"Stored plane ({stored.get('source', '?')}).")
-            self.set_plane(stored["origin"], stored["normal"])
+            m = self.project.get_measurements(self.patient_id) or {}
+            how = f"stored ({'automatic' if stored.get('source') == 'auto' else 'edited'})"
+            if stored.get("source") == "auto" and m.get("plane_confidence") is not None:
+                how += f", confidence {m['plane_confidence']:.2f}: {m.get('plane_reason', '')}"
+            self.set_plane(stored["origin"], stored["normal"], how=how)
         else:
             self.source_label.setText("Proposing a plane…")
             self.propose()
@@ -172,30 +241,39 @@ class OstiumPanel(Panel):
         except Exception:
             pass
 
-    def propose(self, then_apply: bool = True):
-        """Run ``propose_plane`` on the atrium in the background."""
+    def propose(self, then_apply: bool = True, apex=None):
+        """Run ``propose_plane`` on the atrium in the background (from ``apex`` (3,) mm, a
+        click on the LAA tip, when given)."""
         atrium, pid, gen = self.atrium, self.patient_id, self._load_gen
 
         def work(progress, cancel):
             from laa_core.surface import propose_plane
 
             progress(0.1, "finding the appendage")
-            plane = propose_plane(atrium)
-            return np.asarray(plane.origin, float), np.asarray(plane.normal, float)
+            plane = propose_plane(atrium, apex=apex)
+            meta = plane.meta or {}
+            return (np.asarray(plane.origin, float), np.asarray(plane.normal, float),
+                    meta.get("confidence"), meta.get("reason", ""))
 
         def done(res):
             if gen != self._load_gen or pid != self.patient_id:
                 return
-            self.proposal = res
-            self.source_label.setText("Automatic proposal (propose_plane).")
+            o, n, conf, reason = res
+            self.proposal = (o, n)
+            where = "from your click on the LAA tip" if apex is not None else "automatic"
+            self.source_label.setText(f"Proposal {where} (confidence {conf:.2f}): {reason}."
+                                      + ("" if conf >= 0.6 else " Unsure: check it on the CT slices, or use "
+                                         "'Propose from the LAA tip'."))
             if then_apply:
-                self.set_plane(*res)
+                self.set_plane(o, n, how=f"automatic ({where}, confidence {conf:.2f})")
 
         def failed(msg):
             if gen == self._load_gen and self.atrium is not None:
-                self.source_label.setText("No automatic proposal: " + msg)
-                c = self.atrium.verts.mean(axis=0)
-                self.set_plane(c, (1.0, 0.0, 0.0))
+                self.source_label.setText("No automatic proposal: " + msg + ". Click 'Propose from the LAA "
+                                          "tip…' and then the appendage's tip, or place the plane by hand.")
+                if self.plane is None:
+                    c = self.atrium.verts.mean(axis=0)
+                    self.set_plane(c, (1.0, 0.0, 0.0), how="placeholder (no proposal): move it onto the neck")
 
         job = ThreadJob(f"Ostium proposal {pid}", work, kind="propose")
         job.finished.connect(done)
@@ -204,22 +282,66 @@ class OstiumPanel(Panel):
         return job
 
     # ---- the plane ------------------------------------------------------------------------
-    def set_plane(self, origin, normal, preview: bool = True):
-        """Put the plane (widget and fields) at ``origin`` (3,) mm with ``normal`` (3,)."""
+    def set_plane(self, origin, normal, preview: bool = True, how: str = "edited (not accepted yet)",
+                  record: bool = True):
+        """Put the plane (widget, fields, slices) at ``origin`` (3,) mm with ``normal`` (3,);
+        ``how`` is its state line ("automatic …", "edited …", "stored …"); ``record`` adds
+        it to the undo history."""
         origin = np.asarray(origin, dtype=float).reshape(3)
         normal = np.asarray(normal, dtype=float).reshape(3)
         normal = normal / max(float(np.linalg.norm(normal)), 1e-12)
         self.plane = (origin, normal)
+        if record:
+            del self.history[self.hpos + 1:]
+            self.history.append((origin.copy(), normal.copy(), how))
+            self.hpos = len(self.history) - 1
+        self._set_state(how)
         self._fields_from_plane()
         if self.widget is None:
             self._make_widget(origin, normal)
         else:
-            self.widget.SetOrigin(*origin)
-            self.widget.SetNormal(*normal)
+            self._place_widget(origin, normal)
+        self._draw_plane(origin, normal)
         self._enable(True)
         self.viewer.render()
         if preview:
             self.debounce.start()
+
+    def _set_state(self, how: str):
+        self.state = how
+        self.state_label.setText(f"Plane: {how}" if how else "")
+
+    def undo(self):
+        """Back to the previous plane of the history (no-op at its start)."""
+        if self.hpos > 0:
+            self.hpos -= 1
+            o, n, how = self.history[self.hpos]
+            self.set_plane(o, n, how=how, record=False)
+
+    def redo(self):
+        if 0 <= self.hpos < len(self.history) - 1:
+            self.hpos += 1
+            o, n, how = self.history[self.hpos]
+            self.set_plane(o, n, how=how, record=False)
+
+    def _place_widget(self, origin, normal):
+        """Move the widget, its handles' box centred on the origin (so any typed origin is drawn)."""
+        h = WIDGET_HALF_SIZE_MM
+        self.widget.PlaceWidget([origin[0] - h, origin[0] + h, origin[1] - h, origin[1] + h,
+                                 origin[2] - h, origin[2] + h])
+        self.widget.SetOrigin(*origin)
+        self.widget.SetNormal(*normal)
+
+    def _draw_plane(self, origin, normal):
+        """The plane as a translucent disc that cannot be grabbed (only the handles move it)."""
+        import pyvista as pv
+
+        p = self.viewer.plotter
+        if self._plane_actor is not None:
+            p.remove_actor(self._plane_actor, render=False)
+        disc = pv.Disc(center=origin, inner=0, outer=WIDGET_HALF_SIZE_MM, normal=normal, c_res=64)
+        self._plane_actor = p.add_mesh(disc, color="#5a99f2", opacity=0.35, pickable=False)
+        self._plane_actor.SetPickable(False)
 
     def _make_widget(self, origin, normal):
         import vtk
@@ -235,12 +357,13 @@ class OstiumPanel(Panel):
                 outline_translation=False, normal_rotation=True)
         finally:
             self._making_widget = False
-        w.SetDrawPlane(True)
-        w.GetPlaneProperty().SetOpacity(0.35)
-        w.GetPlaneProperty().SetColor(0.35, 0.6, 0.95)
+        # Only the handles (origin sphere, normal arrow) move the plane: its face is not drawn
+        # by the widget (a drag on it would push the plane) but by a disc that cannot be picked.
+        w.SetDrawPlane(False)
+        w.ScaleEnabledOff()
+        w.OutlineTranslationOff()
         w.GetOutlineProperty().SetOpacity(0.15)
-        # keep the plane drawn after an interaction (pyvista hides it)
-        w.AddObserver(vtk.vtkCommand.EndInteractionEvent, lambda *_: w.SetDrawPlane(True), -1.0)
+        w.AddObserver(vtk.vtkCommand.EndInteractionEvent, lambda *_: w.SetDrawPlane(False), -1.0)
         self.widget = w
 
     _making_widget = False
@@ -263,12 +386,15 @@ class OstiumPanel(Panel):
         if np.linalg.norm(n) < 1e-6:
             self.preview_status.setText("The normal cannot be zero.")
             return
-        self.plane = (o, n / np.linalg.norm(n))
-        if self.widget is not None:
-            self.widget.SetOrigin(*o)
-            self.widget.SetNormal(*self.plane[1])
-            self.viewer.render()
-        self.debounce.start()
+        if self.atrium is not None:
+            lo, hi = self.atrium.verts.min(axis=0), self.atrium.verts.max(axis=0)
+            out = float(np.max(np.maximum(lo - o, o - hi)))
+            if out > MAX_OUTSIDE_MM:
+                self.preview_status.setText(f"That origin is {out:.0f} mm outside the atrium: refused "
+                                            "(type a point on the LAA neck).")
+                self._fields_from_plane()  # back to the current plane
+                return
+        self.set_plane(o, n)
 
     # ---- preview --------------------------------------------------------------------------
     def update_preview(self):
@@ -278,6 +404,7 @@ class OstiumPanel(Panel):
         self._gen += 1
         gen, atrium = self._gen, self.atrium
         origin, normal = self.plane
+        self.update_slices()
         self.preview_status.setText("clipping…")
 
         def work(progress, cancel):
@@ -293,6 +420,35 @@ class OstiumPanel(Panel):
         self._preview_jobs = [j for j in self._preview_jobs if j.active] + [job]
         job.start()
         return job
+
+    def update_slices(self):
+        """Reslice the CT (if any) and the atrium at the current plane into the three views."""
+        if self.atrium is None or self.plane is None:
+            return
+        from laa_core.surface.reslice import ostium_slices
+
+        slices = ostium_slices(self.scan, self.atrium, *self.plane)
+        for view, sl in zip(self.slice_views, slices):
+            view.set_slice(sl)
+
+    # ---- one click on the LAA tip -----------------------------------------------------------
+    def _on_pick_mode(self, on: bool):
+        self.picking = bool(on)
+        if on:
+            self.preview_status.setText("Click once on the tip of the appendage in the 3-D view.")
+
+    def _on_picked(self, key):
+        if not self.picking or key != "atrium" or self.viewer.last_pick_position is None:
+            return
+        point = self.viewer.pick_point(*self.viewer.last_pick_position)
+        if point is not None:
+            self.propose_from_tip(point)
+
+    def propose_from_tip(self, point):
+        """Propose the plane again from a point (3,) mm on the LAA tip (a click)."""
+        self.pick_button.setChecked(False)
+        self.source_label.setText("Proposing from the LAA tip…")
+        return self.propose(apex=np.asarray(point, float))
 
     def _on_preview(self, gen, res):
         if gen != self._gen:
@@ -332,8 +488,7 @@ class OstiumPanel(Panel):
     # ---- actions --------------------------------------------------------------------------
     def reset_to_proposal(self):
         if self.proposal is not None:
-            self.source_label.setText("Automatic proposal (propose_plane).")
-            self.set_plane(*self.proposal)
+            self.set_plane(*self.proposal, how="automatic (back to the proposal)")
             return None
         self.source_label.setText("Proposing a plane…")
         return self.propose()
@@ -356,6 +511,7 @@ class OstiumPanel(Panel):
         def done(m):
             self.status(f"LAA of {pid} accepted (volume {m.get('volume_ml', float('nan')):.2f} mL).")
             self.source_label.setText("Stored plane (user).")
+            self._set_state("stored (edited and accepted)")
             self.window_.patient_changed.emit(pid, "laa")
 
         job = ThreadJob(f"Accept LAA {pid}", work, kind="accept-laa")

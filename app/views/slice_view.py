@@ -207,3 +207,69 @@ class SliceView(QtWidgets.QWidget):
     def wheelEvent(self, event):  # noqa: N802
         step = 1 if event.angleDelta().y() > 0 else -1
         self.scrolled.emit(step)
+
+
+class ObliqueSliceView(QtWidgets.QWidget):
+    """One oblique CT slice (from :func:`laa_core.surface.reslice.ostium_slices`) with the
+    atrium's contour (yellow) and the ostium plane's trace (cyan), drawn square, 1 mm =
+    the same number of pixels in both directions. Cardiac window (W 600 / L 200)."""
+
+    CONTOUR = QtGui.QColor(255, 215, 0)
+    TRACE = QtGui.QColor(40, 210, 255)
+
+    def __init__(self, parent=None, width_hu: float = 600.0, level_hu: float = 200.0):
+        super().__init__(parent)
+        self.width_hu, self.level_hu = width_hu, level_hu
+        self.slice = None
+        self._image = None
+        self.setMinimumSize(160, 160)
+
+    def set_slice(self, sl: dict | None):
+        """Show ``sl`` (one dict of ``ostium_slices``) or nothing (None)."""
+        self.slice = sl
+        self._image = None
+        if sl is not None and sl.get("image") is not None:
+            img = np.ascontiguousarray(window_to_uint8(sl["image"], self.width_hu, self.level_hu))
+            h, w = img.shape
+            self._image = QtGui.QImage(img.data, w, h, w, QtGui.QImage.Format_Grayscale8).copy()
+        self.update()
+
+    def _square(self) -> QtCore.QRectF:
+        s = min(self.width(), self.height() - 16)
+        return QtCore.QRectF((self.width() - s) / 2.0, 16.0, s, s)
+
+    def to_widget(self, uv) -> QtCore.QPointF:
+        """Widget position of slice coordinates (u, v) mm (from the slice centre, v up)."""
+        r, h = self._square(), self.slice["half_mm"]
+        return QtCore.QPointF(r.left() + (uv[0] + h) / (2 * h) * r.width(),
+                              r.top() + (h - uv[1]) / (2 * h) * r.height())
+
+    def paintEvent(self, _event):  # noqa: N802
+        p = QtGui.QPainter(self)
+        p.fillRect(self.rect(), QtGui.QColor("#101214"))
+        p.setPen(QtGui.QColor("#dddddd"))
+        name = self.slice["name"] if self.slice else ""
+        p.drawText(QtCore.QRectF(4, 0, self.width() - 8, 16), QtCore.Qt.AlignLeft, name)
+        if self.slice is None:
+            return
+        r = self._square()
+        if self._image is not None:
+            p.drawImage(r, self._image)
+        else:
+            p.drawText(r, QtCore.Qt.AlignCenter, "no CT for this patient")
+        p.setClipRect(r)
+        p.setRenderHint(QtGui.QPainter.Antialiasing)
+        pen = QtGui.QPen(self.CONTOUR)
+        pen.setWidthF(1.5)
+        p.setPen(pen)
+        for c in self.slice["contours"]:
+            pts = [self.to_widget(q) for q in c]
+            p.drawPolyline(QtGui.QPolygonF(pts))
+        pen = QtGui.QPen(self.TRACE)
+        pen.setWidthF(2.0)
+        p.setPen(pen)
+        for a, b in self.slice["trace"]:
+            p.drawLine(self.to_widget(a), self.to_widget(b))
+        if self.slice["name"] == "in the plane":
+            c = self.to_widget((0.0, 0.0))
+            p.drawEllipse(c, 3.0, 3.0)

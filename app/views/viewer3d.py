@@ -115,6 +115,7 @@ class Viewer3D(QtWidgets.QWidget):
             return
         key = self.pick_at(*pos)
         if key is not None:
+            self.last_pick_position = tuple(pos)
             self.picked.emit(key)
 
     def pick_at(self, x: int, y: int):
@@ -128,6 +129,18 @@ class Viewer3D(QtWidgets.QWidget):
         if actor is None:
             return None
         return self._actors.get(actor.GetAddressAsString("vtkActor"))
+
+    last_pick_position = None  # display position (x, y) of the last pick that found a keyed mesh
+
+    def pick_point(self, x: int, y: int):
+        """The world point (3,) mm on the surface under display position (x, y), or None."""
+        import vtk
+
+        picker = vtk.vtkCellPicker()
+        picker.SetTolerance(0.002)
+        if not picker.Pick(x, y, 0, self.plotter.renderer):
+            return None
+        return np.asarray(picker.GetPickPosition(), dtype=float)
 
     def display_position(self, point) -> tuple[int, int]:
         """VTK display coordinates (pixels, origin bottom-left) of a world point (mm)."""

@@ -815,6 +815,10 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
     return plane
 
 
+#: A branch whose section diameter varies less than this (std / mean over 30-90 % of its
+#: length) and that joins the body without a fold is vein-like (automatic detection only).
+VEIN_CV = 0.12
+
 #: Confidence of a neck found by each rule of :func:`find_neck` (before other checks).
 RULE_CONFIDENCE = {"label": 0.85, "notch": 0.9, "sharp": 0.85, "opening": 0.7, "funnel": 0.6, "knee": 0.5,
                    "fallback": 0.2, "none": 0.1}
@@ -843,17 +847,30 @@ def _confidence(prof: dict, neck: dict, cands, tip: int) -> tuple[float, str]:
         others = len(cands) - 1
         if len(scores) > 1 and scores[1] > 0:
             ratio = scores[1] / scores[0]
-            if ratio > 0.5:
-                # An atrium without an appendage (or one the segmentation left out) has only
-                # veins, none standing out: such a proposal is refused, not cut.
+            if ratio > 0.75:
                 conf *= 0.55
                 why.append(f"another protrusion looks almost as much like an appendage "
                            f"(score {scores[1]:.1f} vs {scores[0]:.1f})")
+            elif ratio > 0.5:
+                conf *= 0.8
+                why.append(f"it stands out from {others} other protrusions only moderately "
+                           f"(score {scores[0]:.1f} vs {scores[1]:.1f})")
             else:
                 why.append(f"it stands out from {others} other protrusions "
                            f"(score {scores[0]:.1f} vs {scores[1]:.1f})")
         else:
             why.append("no other protrusion looks like an appendage")
+        # A tube of near-constant calibre that joins the body without a fold is what a vein
+        # looks like: an atrium whose appendage is missing offers only those.
+        s_, a_ = prof["s"], prof["area"]
+        mid = (s_ >= 0.3 * s_neck) & (s_ <= 0.9 * s_neck) & np.isfinite(a_)
+        if rule in ("sharp", "opening") and mid.sum() >= 5:
+            dm = 2.0 * np.sqrt(a_[mid] / np.pi)
+            cv = float(np.std(dm) / max(np.mean(dm), 1e-9))
+            if cv < VEIN_CV:
+                conf *= 0.55
+                why.append(f"it is a tube of near-constant calibre (variation {100 * cv:.0f} %) joining the "
+                           "body without a fold, as a pulmonary vein does")
     if not (10.0 <= d_neck <= 35.0):
         conf *= 0.6
         why.append(f"its section there is {d_neck:.0f} mm across (appendage ostia: 10-35 mm)")

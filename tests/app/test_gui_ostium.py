@@ -1,0 +1,115 @@
+"""The Ostium tab on the CT: oblique slices that follow the plane, plane undo/redo, the state
+line, handles-only plane moves, typed values, and a new proposal from one click on the tip."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PySide6 import QtCore
+
+from gui_helpers import hue_fraction, save_shot, wait_for
+
+pytestmark = pytest.mark.gui
+
+
+@pytest.fixture(scope="module")
+def phantom_project_parts():
+    from laa_core.segmentation.phantoms import make_phantom
+    from laa_core.surface import mask_to_mesh, propose_plane
+
+    image, label, truth = make_phantom(3, spacing=1.5, source="synthetic", with_mesh=True)
+    atrium = mask_to_mesh(label)
+    plane = propose_plane(atrium)
+    return image, atrium, plane
+
+
+def _grab(widget) -> np.ndarray:
+    img = widget.grab().toImage().convertToFormat(widget.grab().toImage().Format.Format_RGB888)
+    w, h = img.width(), img.height()
+    return np.frombuffer(img.constBits(), np.uint8, count=img.bytesPerLine() * h).reshape(h, -1)[:, :3 * w] \
+        .reshape(h, w, 3).copy()
+
+
+def test_ostium_tab_slices_undo_state_and_click(make_window, phantom_project_parts, tmp_path, artifacts, qtbot):
+    import vtk
+
+    from laa_core.cohort.store import Project
+
+    image, atrium, plane = phantom_project_parts
+    pr = Project.create(tmp_path / "p")
+    pid = pr.add_patient(patient_id="PH3")
+    pr.set_scan(pid, image)
+    pr.set_mesh(pid, "atrium", atrium)
+    pr.set_plane(pid, plane.origin, plane.normal, source="auto")
+    pr.set_measurements(pid, {"plane_confidence": plane.meta["confidence"], "plane_reason": plane.meta["reason"]})
+    pr.close()
+    win = make_window(project=tmp_path / "p")
+    win.select_patient(pid)
+    win.show_tab("Ostium")
+    panel = win.panels["Ostium"]
+    wait_for(qtbot, lambda: panel.measurements is not None, 30, "the LAA preview")
+    o0, n0 = plane.origin, plane.normal
+    assert panel.state_label.text().startswith("Plane: stored (automatic), confidence")
+    # The three oblique slices show the CT at the plane, the atrium's contour and the trace.
+    views = panel.slice_views
+    assert [v.slice["name"] for v in views] == ["in the plane", "along the axis (1)", "along the axis (2)"]
+    for v in views:
+        assert v.slice["image"] is not None and v.slice["contours"]
+        assert np.allclose(v.slice["centre"], o0)
+        # bright blood pool inside the atrium's contour at the plane's centre
+        c = v.slice["image"].shape[0] // 2
+        assert v.slice["image"][c, c] > 150.0
+    QtCore.QCoreApplication.processEvents()
+    shots = [_grab(v) for v in views]
+    for k, img in enumerate(shots):
+        assert hue_fraction(img, "#ffd700") > 0.002, f"slice {k}: no atrium contour drawn"
+    for img in shots[1:]:
+        assert hue_fraction(img, "#28d2ff") > 0.002, "no plane trace drawn on the slices along the axis"
+    save_shot(win, artifacts, "gui_ostium_ct_slices")
+    # Only the handles move the plane: the widget draws no grabbable face; our disc can't be picked.
+    w = panel.widget
+    assert not w.GetDrawPlane() and not panel._plane_actor.GetPickable()
+    # Drag the origin handle 4 mm along the normal: edited, the slices follow.
+    w.SetOrigin(*(o0 + 4.0 * n0))
+    w.InvokeEvent(vtk.vtkCommand.EndInteractionEvent)
+    assert panel.state_label.text().startswith("Plane: edited")
+    wait_for(qtbot, lambda: np.allclose(views[0].slice["centre"], o0 + 4.0 * n0, atol=1e-6), 10, "slices")
+    # Undo: back to the stored plane and its state; redo: the edit again.
+    qtbot.mouseClick(panel.undo_button, QtCore.Qt.LeftButton)
+    assert np.allclose(panel.plane[0], o0) and np.allclose(w.GetOrigin(), o0, atol=1e-6)
+    assert panel.state_label.text().startswith("Plane: stored (automatic)")
+    assert not panel.undo_button.isEnabled() and panel.redo_button.isEnabled()
+    qtbot.mouseClick(panel.redo_button, QtCore.Qt.LeftButton)
+    assert np.allclose(panel.plane[0], o0 + 4.0 * n0)
+    assert panel.state_label.text().startswith("Plane: edited")
+    # A typed origin outside the widget's first box is drawn there; one far outside the atrium is refused.
+    target = o0 + np.array([0.0, 0.0, 38.0])
+    for f, x in zip(panel.origin_fields, target):
+        f.setValue(float(x))
+    assert np.allclose(w.GetOrigin(), target, atol=0.06)
+    before = panel.plane[0].copy()
+    panel.origin_fields[0].setValue(float(before[0] + 500.0))
+    assert np.allclose(panel.plane[0], before) and "refused" in panel.preview_status.text()
+    assert panel.origin_fields[0].value() == pytest.approx(before[0], abs=0.06)
+    # One click on the LAA tip proposes again from there.
+    tip = np.asarray(plane.meta["apex"])
+    panel.propose_from_tip(tip)
+    wait_for(qtbot, lambda: panel.state_label.text().startswith("Plane: automatic (from your click"), 60,
+             "the proposal from the tip")
+    assert np.allclose(panel.plane[0], o0, atol=1.0)
+
+
+def test_ostium_tab_on_the_real_ct(make_window, shared_data, tmp_path, artifacts, qtbot):
+    """The shared CT through the CNN (import_ct): the tab shows the plane on the CT slices."""
+    from laa_core.pipeline import import_ct
+
+    res = import_ct(tmp_path / "p", shared_data / "ct" / "cta_heart_crop.nii.gz", "CT1")
+    win = make_window(project=tmp_path / "p")
+    win.select_patient("CT1")
+    win.show_tab("Ostium")
+    panel = win.panels["Ostium"]
+    wait_for(qtbot, lambda: panel.measurements is not None, 60, "the LAA preview")
+    assert np.allclose(panel.plane[0], res["plane"]["origin"], atol=0.06)
+    for v in panel.slice_views:
+        assert v.slice["image"] is not None and v.slice["contours"]
+        assert float(np.std(v.slice["image"])) > 50.0  # real CT structure, not a flat fill
+    save_shot(win, artifacts, "gui_ostium_real_ct")
