@@ -38,6 +38,8 @@ class MainWindow(QtWidgets.QMainWindow):
     patient_selected = QtCore.Signal(object)
     #: (patient id, or None for the whole cohort; one of CHANGES): stored data changed.
     patient_changed = QtCore.Signal(object, str)
+    #: (patient id, job): the CNN started on a patient's scan (``start_segmentation``).
+    segmentation_started = QtCore.Signal(str, object)
 
     def __init__(self, parent=None, ask=None):
         super().__init__(parent)
@@ -51,6 +53,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.jobs = JobManager(self)
         self.jobs.job_ended.connect(self._on_job_ended)
         self._interrupted = set()  # jobs stopped by closing the project: still pending
+        self._segmenting: dict = {}  # patient id -> its CNN job (while it runs)
         # weights trained in this session, used by 'Run CNN' (None: the installed ones)
         self.segmenter_weights: str | None = None
         self.last_error: str | None = None
@@ -96,10 +99,12 @@ class MainWindow(QtWidgets.QMainWindow):
         self.patient_list.setRootIsDecorated(False)
         self.patient_list.setAlternatingRowColors(True)
         self.patient_list.setUniformRowHeights(True)
+        self.patient_list.setTextElideMode(QtCore.Qt.ElideMiddle)  # IDs past the cap
         header = self.patient_list.header()
         header.setStretchLastSection(False)
         header.setSectionResizeMode(QtWidgets.QHeaderView.ResizeToContents)
         header.setSectionResizeMode(0, QtWidgets.QHeaderView.Stretch)
+        self._fit_patient_list([])
         self.patient_list.itemSelectionChanged.connect(self._on_list_selection)
         dock = QtWidgets.QDockWidget("Patients", self)
         dock.setObjectName("dock-patients")
@@ -116,8 +121,16 @@ class MainWindow(QtWidgets.QMainWindow):
                          | QtWidgets.QDockWidget.DockWidgetClosable)
         dock.setWidget(self.jobs_panel)
         self.addDockWidget(QtCore.Qt.BottomDockWidgetArea, dock)
-        self.resizeDocks([dock], [80], QtCore.Qt.Vertical)
         self.jobs_dock = dock
+        self.jobs_panel.rows_changed.connect(lambda _n: self._fit_jobs_dock())
+        self._fit_jobs_dock()
+
+    def _fit_jobs_dock(self):
+        """The jobs dock as tall as its rows need, up to a few (then the rows scroll)."""
+        # the dock's own title bar and frame: what its size hint adds to the panel's
+        title = max(self.jobs_dock.sizeHint().height() - self.jobs_panel.sizeHint().height(), 0)
+        self.resizeDocks([self.jobs_dock], [self.jobs_panel.preferred_height() + title],
+                         QtCore.Qt.Vertical)
 
     def _build_menus(self):
         m = self.menuBar().addMenu("&File")
@@ -348,14 +361,32 @@ class MainWindow(QtWidgets.QMainWindow):
             row = [str(p.id)] + ["✓" if state.get(c[0]) else "–" for c in STATE_COLUMNS]
             item = QtWidgets.QTreeWidgetItem(row)
             item.setData(0, QtCore.Qt.UserRole, str(p.id))
+            tip = str(p.id)
             if getattr(p, "name", None) and p.name != p.id:
-                item.setToolTip(0, str(p.name))
+                tip += f" ({p.name})"
+            item.setToolTip(0, tip)
             for c in range(1, len(row)):
                 item.setTextAlignment(c, QtCore.Qt.AlignCenter)
             self.patient_list.addTopLevelItem(item)
         self.patient_list.blockSignals(False)
+        self._fit_patient_list([str(p.id) for p in self.patients()])
         if keep is not None and keep in self.patient_ids():
             self._select_item(keep)
+
+    #: IDs up to this many characters are shown whole; longer ones are elided (full in the tooltip)
+    ID_CHARS_SHOWN = 18
+
+    def _fit_patient_list(self, ids):
+        """The patient dock at least as wide as the IDs (up to ``ID_CHARS_SHOWN`` characters)
+        and the state columns, so the tabs never squeeze it."""
+        fm = self.patient_list.fontMetrics()
+        cap = fm.horizontalAdvance("M" + "0" * (self.ID_CHARS_SHOWN - 1))
+        id_w = max([fm.horizontalAdvance("LAA-0000")] + [fm.horizontalAdvance(i) for i in ids])
+        header = self.patient_list.header()
+        states = sum(max(header.sectionSizeHint(k), fm.horizontalAdvance("✓") + 12)
+                     for k in range(1, len(STATE_COLUMNS) + 1))
+        frame = 2 * self.patient_list.frameWidth() + self.patient_list.verticalScrollBar().sizeHint().width()
+        self.patient_list.setMinimumWidth(min(id_w, cap) + 24 + states + frame)
 
     def _select_item(self, pid):
         for i in range(self.patient_list.topLevelItemCount()):
@@ -461,14 +492,15 @@ class MainWindow(QtWidgets.QMainWindow):
         """``patient_id`` if given (created when new), else a new patient with an automatic ID.
 
         File and folder names often carry a patient's name, so they never become the ID
-        (which reports print); the file name is kept as the patient's ``name``.
+        (which reports print); a file's name is kept as the patient's ``name``. A DICOM folder
+        gives no name: hospital exports name it after the patient (name, birth date).
         """
+        label = None if Path(path).is_dir() else self._file_label(path)
         if patient_id is not None:
             if str(patient_id) in self.patient_ids():
                 return str(patient_id)
-            return str(self.project.add_patient(patient_id=str(patient_id),
-                                                name=self._file_label(path)))
-        return str(self.project.add_patient(name=self._file_label(path)))
+            return str(self.project.add_patient(patient_id=str(patient_id), name=label))
+        return str(self.project.add_patient(name=label))
 
     def import_ct(self, path, patient_id=None) -> str | None:
         """Import a CT (file or DICOM folder) as a patient's scan; returns the patient ID."""
@@ -485,7 +517,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self.patient_changed.emit(pid, "scan")
         self.select_patient(pid)
         self.show_tab("Segmentation")
-        self.status(f"Imported the CT as patient {pid}")  # (file names may hold a patient's name: not logged)
+        self.start_segmentation(pid)  # the CNN starts at once; the user reviews its mask
+        # (file names may hold a patient's name: not logged)
+        self.status(f"Imported the CT as patient {pid}; the CNN segments it in the background "
+                    "(Jobs dock).")
         return pid
 
     def import_mesh(self, path, kind: str | None = None, patient_id=None) -> str | None:
@@ -643,6 +678,46 @@ class MainWindow(QtWidgets.QMainWindow):
         self.jobs.submit(job)
         self.jobs_dock.show()
         return job
+
+    def start_segmentation(self, pid: str):
+        """Segment patient ``pid``'s scan with the CNN in a worker process (mask kind 'model').
+
+        One job per patient at a time (a second call returns the running one). When it ends
+        the window emits ``patient_changed(pid, "mask")``; panels follow its progress through
+        ``segmentation_started``.
+        """
+        from app.workers import ProcessJob
+
+        if not self._require_project("Run CNN"):
+            return None
+        pid = str(pid)
+        running = self.segmentation_job(pid)
+        if running is not None:
+            return running
+        job = ProcessJob(f"Segment {pid}", "app.job_targets:segment_patient",
+                         args=(str(self.project_dir), pid),
+                         kwargs={"weights": self.segmenter_weights}, kind="segment")
+
+        def done(summary):
+            self.status(f"CNN segmentation of {pid} done "
+                        f"({summary.get('atrium_ml', 0):.1f} mL atrium).")
+            self.patient_changed.emit(pid, "mask")
+
+        def ended(state):
+            if state in ("done", "failed", "cancelled") and self._segmenting.get(pid) is job:
+                del self._segmenting[pid]
+
+        job.state_changed.connect(ended)
+        job.finished.connect(done)
+        self._segmenting[pid] = job
+        self.jobs.submit(job)
+        self.segmentation_started.emit(pid, job)
+        return job
+
+    def segmentation_job(self, pid) -> "ProcessJob | None":
+        """The CNN job running on patient ``pid``'s scan, or None."""
+        job = self._segmenting.get(str(pid)) if pid is not None else None
+        return job if job is not None and job.active else None
 
     def train_dialog(self):
         minutes, ok = QtWidgets.QInputDialog.getInt(
