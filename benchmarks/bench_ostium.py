@@ -20,8 +20,9 @@ angle (deg) against the reference,
 the cut's volume, ostium diameters, depth, the confidence and what the import would do
 (``ok``: cut within 6 mm / 30 deg; ``refused``; ``WRONG``: a cut kept that misses the
 reference; for the no-appendage atria ``ok`` means refused). Prints a Markdown table and
-writes it to ``ostium_bench.md``; renders each cut to ``ostium/<case>.png`` (grey atrium,
-orange LAA, blue proposed plane, green reader's plane). CPU seconds (time.process_time) on
+writes it to ``ostium_bench.md``; renders each cut to ``ostium/<case>_<mode>.png`` (grey
+atrium, orange LAA, blue proposed plane, green reader's plane; the repository keeps those of
+the shared atria and the CT, the variants' are remade by a run). CPU seconds (time.process_time) on
 the shared, loaded machine.
 """
 from __future__ import annotations
