@@ -23,8 +23,10 @@ def labels_for(result: dict, method: str) -> dict:
 
 
 def draw_scatter(fig, result: dict, method: str, selected=None, placed: dict | None = None,
-                 colours: dict | None = None, legend=()):
+                 colours: dict | None = None, legend=(), references: dict | None = None):
     """MDS map: one dot per patient in its cluster colour, labelled; new patients as stars.
+    ``references``: the :func:`laa_core.analysis.references.nearest` dict, its shapes drawn as
+    grey crosses labelled "<family> (ref.)".
 
     ``colours`` ``{id: colour}`` and ``legend`` ``[(text, colour)]``: colour by something else
     (a clinical covariate) instead of the cluster.
@@ -57,6 +59,14 @@ def draw_scatter(fig, result: dict, method: str, selected=None, placed: dict | N
         ax.annotate(f"{pid} (new → {pl.get('cluster')}, p={pl.get('confidence', 0):.2f})",
                     (x[0], x[1]), xytext=(6, -10), textcoords="offset points", fontsize=8,
                     fontweight="bold")
+    if references and references.get("positions"):
+        fams = references.get("families", {})
+        R = np.array([(list(p) + [0.0])[:2] for p in references["positions"].values()])
+        ax.scatter(R[:, 0], R[:, 1], marker="x", s=40, color="#666666", zorder=4,
+                   label="reference morphologies (not a diagnosis)")
+        for r, p in zip(references["positions"], R):
+            ax.annotate(fams.get(r, r).replace("_", " ") + " (ref.)", p, xytext=(4, -9),
+                        textcoords="offset points", fontsize=6, color="#555555", style="italic")
     ax.set_xlabel("MDS 1")
     ax.set_ylabel("MDS 2")
     dims = int(result.get("m", X.shape[1]))

@@ -105,6 +105,11 @@ class CohortPanel(Panel):
         self.stability_button = QtWidgets.QPushButton("Stability")
         self.stability_button.setToolTip("Bootstrap and leave-one-out: how often each cluster and each "
                                          "patient is found again (Quality tab)")
+        self.refs_button = QtWidgets.QPushButton("Reference morphologies")
+        self.refs_button.setToolTip("Place synthetic examples of the four conventional morphologies on the "
+                                    "map (elastic distances to every patient, a background job) and say "
+                                    "which each cluster lies nearest: a reference, not a diagnosis")
+        self.references = None
         self.scanner_frame = QtWidgets.QCheckBox("Scanner frame")
         self.scanner_frame.setToolTip("Draw the meshes as scanned; unchecked: each in its own frame, "
                                       "ostium down and long axis up, so shapes compare by eye")
@@ -118,7 +123,7 @@ class CohortPanel(Panel):
         lay.addLayout(bar)
         bar2 = QtWidgets.QHBoxLayout()           # a second row keeps the tab narrow enough for a laptop
         for w in (self.save_button, self.dist_button, self.place_button, self.stability_button,
-                  self.scanner_frame):
+                  self.refs_button, self.scanner_frame):
             bar2.addWidget(w)
         bar2.addStretch(1)
         bar2.addWidget(self.info)
@@ -126,6 +131,7 @@ class CohortPanel(Panel):
         self.auto_k.toggled.connect(self._on_k_mode)
         self.rule_box.currentIndexChanged.connect(lambda _i: self.rerun() if self.auto_k.isChecked() else None)
         self.stability_button.clicked.connect(self.run_stability)
+        self.refs_button.clicked.connect(self.show_references)
         self.scanner_frame.toggled.connect(lambda _on: self._draw_3d() if self.result is not None else None)
         self.k_spin.valueChanged.connect(lambda _v: self.rerun())
         self.m_spin.valueChanged.connect(lambda _v: self.rerun())
@@ -162,6 +168,7 @@ class CohortPanel(Panel):
     # ---- data -----------------------------------------------------------------------------
     def set_project(self, project):
         self.result, self.D, self.ids, self.meshes, self.placed = None, None, [], {}, {}
+        self.references = None
         self._dirty_params = False
         self._restored_camera = None
         super().set_project(project)
@@ -315,6 +322,64 @@ class CohortPanel(Panel):
         self.window_.jobs.submit(job)
         return job
 
+    def show_references(self):
+        """Draw the reference morphologies on the map: from the project when computed for these
+        patients, else computed as a background job (elastic distances, the project's preset)."""
+        if self.result is None or self.project is None:
+            return None
+        from laa_core.analysis.references import stored_references
+
+        rec = stored_references(self.project, self.result)
+        if rec is not None:
+            self._on_references(self.result, rec)
+            return None
+        result = dict(self.result)
+        project_dir = str(self.window_.project_dir)
+        from laa_core.analysis.references import reference_meshes
+
+        with self.busy_and_report("Reference morphologies") as outcome:
+            refs = reference_meshes()           # VTK + pymeshlab: on this thread, not the job's
+        if not outcome.ok:
+            return None
+
+        def work(progress, cancel):
+            from laa_core.analysis.references import compute_references
+            from laa_core.cohort import jobs
+            from laa_core.cohort.store import Project
+
+            with Project.open(project_dir) as pr:
+                return compute_references(pr, match_fn=jobs.default_match_fn(), progress=progress,
+                                          cancel=cancel, result=result, refs=refs)
+
+        from app.workers import ThreadJob
+
+        job = ThreadJob("Reference morphologies", work, kind="references")
+        job.finished.connect(lambda rec, ref=self.result: self._on_references(ref, rec))
+        self.window_.jobs.submit(job)
+        return job
+
+    def _on_references(self, ref, rec):
+        from laa_core.analysis.references import family_label, nearest
+
+        if self.result is not ref or not rec:
+            return
+        self.references = rec                   # the record: nearest() is redone for each clustering
+        self._stale.add("MDS map")
+        self._draw_current_plot()
+        near = nearest(self.result, rec)
+        self.status("Nearest conventional morphology (a reference, not a diagnosis): " + "; ".join(
+            f"cluster {c} {family_label(v['family'])}" for c, v in near["clusters"].items()))
+
+    def _reference_map(self) -> dict | None:
+        """The reference shapes placed in the clustering on screen (None: not computed for it)."""
+        if not self.references or self.result is None:
+            return None
+        if any(set(self.result["ids"]) - set(row) for row in self.references["distances"].values()):
+            return None
+        from laa_core.analysis.references import nearest
+
+        return nearest(self.result, self.references)
+
     def _on_stability(self, ref, stab):
         if self.result is not ref or not stab:
             return                              # the clustering changed meanwhile: stale
@@ -401,7 +466,8 @@ class CohortPanel(Panel):
         if self.result is not None:
             plots.draw_scatter(self.figs["MDS map"], self.result, self.method,
                                selected=self.patient_id, placed=self.placed,
-                               colours=self.covariates.map_colours, legend=self.covariates.legend)
+                               colours=self.covariates.map_colours, legend=self.covariates.legend,
+                               references=self._reference_map())
 
     def _draw_3d(self):
         v = self.viewer

@@ -66,13 +66,16 @@ def reference_distances(meshes: dict, refs, match_fn, preset: str, progress=None
 
 
 def compute_references(project, match_fn=None, n_per_family: int = REF_PER_FAMILY, progress=None,
-                       cancel=None, **kw) -> dict:
-    """Compute and store the reference distances for the project's latest clustering.
+                       cancel=None, result: dict | None = None, refs=None, **kw) -> dict:
+    """Compute and store the reference distances for the patients of ``result`` (default the
+    project's latest clustering); they are kept per distance key, so any clustering of the
+    same distances uses them. ``refs``: the reference shapes (default :func:`reference_meshes`;
+    a GUI builds them on its main thread, since the generator uses VTK).
 
     Returns the stored record ``{"families": {ref_id: family}, "distances": {...},
     "n_per_family", "seed"}``. ``match_fn`` defaults to the elastic engine.
     """
-    result = project.latest_clustering()
+    result = result or project.latest_clustering()
     if not result:
         raise MissingStepError(f"the project at {getattr(project, 'root', '')} has no clustering; cluster "
                                "the cohort before placing the reference morphologies")
@@ -86,9 +89,10 @@ def compute_references(project, match_fn=None, n_per_family: int = REF_PER_FAMIL
         if m is None:
             raise MissingStepError(f"patient {pid} of the clustering has no LAA mesh any more; re-cluster first")
         meshes[pid] = m
-    refs = reference_meshes(n_per_family)
+    refs = refs if refs is not None else reference_meshes(n_per_family)
     dist = reference_distances(meshes, refs, match_fn, preset, progress=progress, cancel=cancel, **kw)
-    record = {"families": {r: f for r, f, _ in refs}, "distances": dist, "n_per_family": int(n_per_family),
+    record = {"families": {r: f for r, f, _ in refs}, "distances": dist,
+              "n_per_family": len(refs) // max(len({f for _, f, _ in refs}), 1),
               "seed": REF_SEED, "preset": preset}
     project.set_setting(setting_key(key), record)
     return record

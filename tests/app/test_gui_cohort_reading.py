@@ -98,3 +98,26 @@ def test_a_report_that_needs_a_step_offers_to_run_it(make_window, tmp_path, qtbo
     assert not win.export_cohort_report(tmp_path / "x.pdf", covariates=False)
     assert any("pairwise shape distances" in q[1] for q in answers.asked), answers.asked
     assert win.error_box is None or not win.error_box.isVisible()     # an offer, not an error
+
+
+def test_reference_morphologies_on_the_map(make_window, cohort_dir, qtbot, monkeypatch, artifacts):
+    """The button runs the reference distances as a job (stand-in matcher here) and draws the
+    reference shapes on the 2-D map, labelled by family."""
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", "laa_core.cohort.standin:fake_match")
+    win = make_window(project=cohort_dir)
+    win.show_tab("Cohort")
+    panel = win.panels["Cohort"]
+    wait_for(qtbot, lambda: panel.result is not None, 30, "the clustering")
+    panel.plot_tabs.setCurrentIndex(0)
+    job = panel.show_references()
+    assert job is not None
+    wait_for(qtbot, lambda: panel.references is not None, 240, "the reference distances")
+    qtbot.wait(200)
+    ax = panel.figs["MDS map"].axes[0]
+    texts = [t.get_text() for t in ax.texts]
+    for fam in ("chicken wing", "windsock", "cactus", "cauliflower"):
+        assert f"{fam} (ref.)" in texts
+    assert any("reference morphologies" in t.get_text() for t in ax.get_legend().get_texts())
+    save_shot(win, artifacts, "gui_cohort_references")
+    # stored: a second request draws them without a job
+    assert panel.show_references() is None
