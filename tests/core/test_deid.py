@@ -131,3 +131,36 @@ def test_safe_description_drops_identifying_words_and_odd_characters():
     assert deid.safe_description("J CTA", ["J^Doe"]) == "J CTA"        # one-letter words are no identity
     assert len(deid.safe_description("A" * 100)) == 64
     assert deid.safe_description("Calcium score 3/4", ident) == "Calcium score 3/4"
+
+
+def test_catch_alls_remove_unlisted_names_dates_times_and_replace_unlisted_uids():
+    """Elements no list names (a vendor's or a newer standard's) are still handled by their VR:
+    every PN, DA, DT and TM removed, every instance UID replaced."""
+    handled = {t for t, _k, _a in deid.HANDLED_TAGS}
+    extra = {0x00181042: ("TM", "093000"),                 # ContrastBolusStartTime
+             0x00181078: ("DT", "20230911093000"),         # RadiopharmaceuticalStartDateTime
+             0x00181012: ("DA", "20230911"),               # DateOfSecondaryCapture
+             0x00401010: ("PN", "Recipient^Rosalind"),     # NamesOfIntendedRecipientsOfResults
+             0x00209161: ("UI", "1.2.826.0.1.99"),         # ConcatenationUID
+             }
+    assert not handled & set(extra)                        # really not in the explicit list
+    ds = Dataset()
+    for tag, (vr, value) in extra.items():
+        ds.add_new(tag, vr, value)
+    ds.add_new(0x00080016, "UI", pydicom.uid.CTImageStorage)
+    out = deid.deidentify_dataset(ds, salt="s")
+    for tag, (vr, value) in extra.items():
+        if vr == "UI":
+            assert out[tag].value == deid.replacement_uid(value, "s")
+        else:
+            assert tag not in out, f"{vr} element {tag:08X} kept"
+    assert out.SOPClassUID == pydicom.uid.CTImageStorage
+    assert "Rosalind" not in str(out) and set(deid.identifying_values(ds)) >= {"Recipient^Rosalind", "093000"}
+
+
+def test_a_dataset_without_patient_fields_gets_the_empty_pseudonym():
+    ds = Dataset()
+    ds.Modality = "CT"
+    out = deid.deidentify_dataset(ds, salt="s")
+    assert out.PatientID == deid.pseudonym("|", "s") and out.PatientIdentityRemoved == "YES"
+    assert out.DeidentificationMethod == "LAA Studio basic profile (PS3.15 E.1)"
