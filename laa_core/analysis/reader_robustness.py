@@ -313,3 +313,29 @@ def summary_sentence(res: dict) -> str:
             f"LAAs of {s['n_patients']} patients stayed in their cluster ({s['patients_changed']} patients changed "
             f"at least once); readers agree on the subjective morphology class with κ "
             f"{READER_KAPPA[0]:.2f}–{READER_KAPPA[1]:.2f}.")
+
+
+def report_lines(project, result: dict) -> list[str]:
+    """Sentences for the cohort report about the stored study of this clustering run ([] when none).
+
+    Only a study made on ``result``'s own saved run counts (a clustering on screen has none).
+    """
+    run_id = result.get("run_id")
+    if run_id is None:
+        return []
+    res = latest(project, clustering_run=run_id)
+    if not res:
+        return []
+    lines = [summary_sentence(res)]
+    changed = [pid for pid, p in res["patients"].items() if p["n_changed"]]
+    if changed:
+        lines.append("Patients whose cluster depends on the plane: " + ", ".join(
+            f"{pid} ({res['patients'][pid]['n_changed']} of {res['patients'][pid]['n_perturbations']})"
+            for pid in changed) + ".")
+    s = res["summary"]
+    if s["mean_abs_volume_change_pct"] is not None:
+        lines.append(f"The LAA volume changed by {s['mean_abs_volume_change_pct']:.1f}% on average (absolute) "
+                     "under these perturbations.")
+    lines.append("The kept fraction is not a κ: it measures how much the plane (one reader's choice) moves "
+                 "the objective classification, where κ measures agreement between readers' subjective ones.")
+    return lines

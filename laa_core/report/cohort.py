@@ -342,6 +342,13 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
                         "resamples; leave-one-out: each patient left out once).", st["body"]),
               table(stab_rows, col_widths=[30 * mm, 20 * mm, 45 * mm, 35 * mm, 40 * mm])])]
 
+    from laa_core.analysis.reader_robustness import report_lines  # only when a study was stored
+
+    robust = report_lines(project, result)
+    if robust:
+        story += [Paragraph("Robustness to the reader's ostium plane", st["h2"])] + [
+            Paragraph(esc(line), st["body"]) for line in robust]
+
     if covariates:
         from .covariates import covariate_section
 

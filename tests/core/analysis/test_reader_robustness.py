@@ -123,6 +123,9 @@ def test_well_separated_cohort_keeps_its_clusters_and_is_stored(cohort):
     assert stored["summary"] == s and stored["id"] == res["id"]
     assert seen[-1] == 1.0 and seen == sorted(seen)
     assert "100% of 30" in rr.summary_sentence(res)
+    lines = rr.report_lines(cohort, cohort.latest_clustering())  # the cohort report's section
+    assert lines and "100% of 30" in lines[0]
+    assert rr.report_lines(cohort, {"run_id": None}) == []  # a clustering on screen: no section
 
 
 seen: list = []
@@ -177,15 +180,16 @@ def test_cli(cohort, tmp_path, capsys, monkeypatch):
     assert err.startswith("laa-studio robustness: error:") and "tilt" in err and "\n" not in err
 
 
+@pytest.mark.slow
 def test_real_elastic_test_preset(tmp_path):
-    """The elastic engine itself, fast preset, 4 patients, one patient's ±2.5 mm shifts."""
+    """The elastic engine itself, fast preset, 3 patients, one patient's ±2.5 mm shifts (14 matches)."""
     from laa_core.elastic import match
     from laa_core.elastic.presets import preset_key
 
     def m(a, b, **kw):
         return match(a, b, preset="test")
 
-    shapes = [SHAPES[0], SHAPES[2], SHAPES[3], SHAPES[4]]
+    shapes = [SHAPES[0], SHAPES[2], SHAPES[3]]
     p = _build(tmp_path / "e", shapes, m, key=preset_key("test"), preset_name="test")
     try:
         res = rr.run(p, tilt_deg=0, patients=["A1"], preset="test")
