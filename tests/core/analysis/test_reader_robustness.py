@@ -131,6 +131,20 @@ def test_well_separated_cohort_keeps_its_clusters_and_is_stored(cohort):
 seen: list = []
 
 
+def test_a_shape_between_families_changes_cluster_under_a_large_shift(tmp_path):
+    """M (r 7.6, l 23) lies between the families: cut 12 mm deeper, it is placed with the other family."""
+    p = _build(tmp_path / "m", SHAPES + [("M", 7.6, 23.0)], chamfer)
+    try:
+        res = rr.run(p, shift_mm=12.0, tilt_deg=0, patients=["M", "B1"], match_fn=chamfer, store=False)
+        m, b = res["patients"]["M"], res["patients"]["B1"]
+        assert m["baseline_agrees"] and m["n_changed"] == 1 and b["n_changed"] == 0
+        rows = {r["name"]: r for r in m["perturbed"]}
+        assert rows["shift +12 mm"]["changed"] and rows["shift +12 mm"]["cluster"] == b["cluster"]
+        assert res["summary"]["keep_fraction"] == 0.75 and res["summary"]["patients_changed"] == 1
+    finally:
+        p.close()
+
+
 def test_cancel(cohort):
     from laa_core.errors import Cancelled
 
