@@ -20,8 +20,9 @@ angle (deg) against the reference,
 the cut's volume, ostium diameters, depth, the confidence and what the import would do
 (``ok``: cut within 6 mm / 30 deg; ``refused``; ``WRONG``: a cut kept that misses the
 reference; for the no-appendage atria ``ok`` means refused). Prints a Markdown table and
-writes it to ``ostium_bench.md``; renders each cut to ``ostium/<case>.png`` (grey atrium,
-orange LAA, blue proposed plane, green reader's plane). CPU seconds (time.process_time) on
+writes it to ``ostium_bench.md``; renders each cut to ``ostium/<case>_<mode>.png`` (grey
+atrium, orange LAA, blue proposed plane, green reader's plane; the repository keeps those of
+the shared atria and the CT, the variants' are remade by a run). CPU seconds (time.process_time) on
 the shared, loaded machine.
 """
 from __future__ import annotations
@@ -102,7 +103,9 @@ def _without_appendage(mesh, ref):
 
     laa = clip_laa(mesh, Plane(ref["origin"], ref["normal"]), remesh=False)
     near = cKDTree(laa.verts).query(mesh.verts[mesh.faces].mean(axis=1))[0] < 0.5
-    body = largest_component(compact(TriMesh(mesh.verts, mesh.faces[~near])))
+    from laa_core.io.mesh_check import check_mesh
+
+    body, _ = check_mesh(largest_component(compact(TriMesh(mesh.verts, mesh.faces[~near]))), repair=True)
     n_before = len(boundary_loops(mesh))
     loops = boundary_loops(body)
     # Cap only the new opening (the one nearest the reader's origin); keep the veins' cuts open.
