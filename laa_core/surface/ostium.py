@@ -799,7 +799,7 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
         neck = find_ostium(prof)
         meta["apex_source"] = "given"
     if appendage_points is not None and len(appendage_points):
-        neck = label_neck(prof, neck, np.asarray(appendage_points, dtype=np.float64))
+        neck = label_neck(atrium, prof, neck, np.asarray(appendage_points, dtype=np.float64))
     plane = plane_at_neck(atrium, prof, neck, max_tilt_deg)
     meta.update({
         "apex": atrium.verts[tip].tolist(),
@@ -885,7 +885,7 @@ def _confidence(prof: dict, neck: dict, cands, tip: int) -> tuple[float, str]:
 LABEL_GAP_MM = 2.5
 
 
-def label_neck(profile: dict, neck: dict, points: np.ndarray) -> dict:
+def label_neck(mesh: TriMesh, profile: dict, neck: dict, points: np.ndarray) -> dict:
     """The neck moved to the narrowest section of the last 6 mm before the centreline leaves
     the appendage label, if that is farther
     from the tip than the shape's neck (a fold inside a lobulated appendage is not its
@@ -902,12 +902,16 @@ def label_neck(profile: dict, neck: dict, points: np.ndarray) -> dict:
     i = max(k - 1, 0)
     if i <= neck["index"]:
         return neck
-    # The narrowest section over the label's last 6 mm: the neck proper, not a section that
-    # already slides along the body wall.
-    a = np.where(np.isfinite(profile["area"]), profile["area"], np.inf)
+    # The narrowest section (normal to the long axis, as the plane will be) over the label's
+    # last 6 mm: the neck proper, not a section that already slides along the body wall.
     lo = max(neck["index"] + 1, i - int(round(6.0 / STEP_MM)))
-    if np.isfinite(a[lo:i + 1]).any():
-        i = lo + int(np.argmin(a[lo:i + 1]))
+    sections = LocalSections(mesh)
+    areas = []
+    for k in range(lo, i + 1):
+        sec = sections.section(profile["center"][k], neck_axis(profile, k))
+        areas.append(np.inf if sec is None else sec[0])
+    if np.isfinite(areas).any():
+        i = lo + int(np.argmin(areas))
     jump = min(i + 1, len(profile["s"]) - 1)
     return {"index": int(i), "jump": int(jump), "found": True, "rule": "label"}
 
