@@ -21,8 +21,8 @@ demo: setup
 test: setup
 	$(PY) -m pytest -q -p no:cacheprovider
 
-bench: setup
-	$(PY) benchmarks/run_all.py
+bench: setup  # make bench BENCH="analysis segment" (default: every benchmark; some take long)
+	$(PY) benchmarks/run_all.py $(BENCH)
 
 package: setup
 	bash packaging/build.sh

@@ -29,12 +29,13 @@ import sys
 import tempfile
 from pathlib import Path
 
+from laa_core import env
+
 APP_NAME = "laa-studio"
 LOG_FILE = "laa-studio.log"
 MAX_RECENT = 10
 
-_KINDS = {"config": "LAA_STUDIO_CONFIG_DIR", "data": "LAA_STUDIO_DATA_DIR",
-          "log": "LAA_STUDIO_LOG_DIR", "cache": "LAA_STUDIO_CACHE_DIR"}
+_KINDS = {"config": env.CONFIG_DIR, "data": env.DATA_DIR, "log": env.LOG_DIR, "cache": env.CACHE_DIR}
 
 
 class UserFolderError(ValueError):
@@ -45,10 +46,10 @@ def user_dir(kind: str, create: bool = True) -> Path:
     """The user folder of ``kind`` (``config``, ``data``, ``log`` or ``cache``), created if missing."""
     if kind not in _KINDS:
         raise ValueError(f"unknown user folder kind {kind!r}; use one of {', '.join(_KINDS)}")
-    env = os.environ.get(_KINDS[kind])
-    home = os.environ.get("LAA_STUDIO_HOME")
-    if env:
-        path = Path(env)
+    own = env.get(_KINDS[kind])
+    home = env.get(env.HOME)
+    if own:
+        path = Path(own)
     elif home:
         path = Path(home) / kind
     else:

@@ -1,4 +1,4 @@
-"""``analyse``: the published cohort pipeline over one elastic distance matrix (METHOD.md §6)."""
+"""``analyse``: the published cohort pipeline over one elastic distance matrix (docs/METHOD.md §6)."""
 from __future__ import annotations
 
 import numpy as np

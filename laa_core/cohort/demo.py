@@ -28,18 +28,17 @@ import time
 from pathlib import Path
 
 from laa_core.cohort.covariates import DEMO_FILE, load_synthetic_demo
+from laa_core import env
 from laa_core.cohort.store import DB_NAME, Project, ProjectError
 from laa_core.elastic.presets import get_preset
 
-#: Environment variable that points at another shipped demo folder (packaging, tests).
-DEMO_DIR_ENV = "LAA_STUDIO_DEMO_DIR"
 
 
 def shipped_demo_dir() -> Path:
     """The shipped demo project folder (``resources/demo`` of the installation)."""
-    env = os.environ.get(DEMO_DIR_ENV)
-    if env:
-        return Path(env)
+    other = env.get(env.DEMO_DIR)
+    if other:
+        return Path(other)
     here = Path(__file__).resolve()
     for base in (here.parents[2], Path(getattr(sys, "_MEIPASS", here.parents[2]))):
         cand = base / "resources" / "demo"
@@ -220,7 +219,7 @@ def write_readme(out, summary: dict) -> Path:
         "  preset's parameters are frozen in the project's `preset` setting).",
         f"  {sum(r['status'] == 'ok' for r in rows)} ok, {sum(r['status'] == 'failed' for r in rows)} failed; "
         f"{(sum(secs) / len(secs) if secs else 0):.0f} s per pair on average (one worker on a 2-core machine).",
-        "- The symmetric matrix is the mean of the two directions (METHOD.md §4).",
+        "- The symmetric matrix is the mean of the two directions (docs/METHOD.md §4).",
         "- Geodesic paths (float32) are stored for one direction of each pair (source added before the",
         "  target) to keep the folder small; `Project.load_path` returns None for the other direction.",
         f"- Clustering ({len(runs)} runs stored): " + "; ".join(

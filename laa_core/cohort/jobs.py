@@ -15,7 +15,7 @@
 - A result computed on a mesh that was replaced while it ran is discarded (mesh hashes).
 
 Both directions are computed and stored; the matrix used downstream is their mean
-(METHOD.md §4, :meth:`Project.distance_matrix`).
+(docs/METHOD.md §4, :meth:`Project.distance_matrix`).
 """
 from __future__ import annotations
 
@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from laa_core import env
 from laa_core.cohort.store import Project, ProjectError, RunLock
 from laa_core.elastic.presets import get_preset, preset_key
 from laa_core.errors import Cancelled
@@ -40,14 +41,12 @@ from laa_core.system import format_eta
 
 log = logging.getLogger(__name__)
 
-#: Environment variable naming a stand-in matcher ``module:function`` (tests and benchmarks only).
-MATCH_FN_ENV = "LAA_STUDIO_MATCH_FN"
 
 
 # ------------------------------------------------------------------------------ keys and matchers
 def default_match_fn():
     """The matcher used when none is given: ``$LAA_STUDIO_MATCH_FN`` if set, else the elastic engine."""
-    spec = os.environ.get(MATCH_FN_ENV)
+    spec = env.get(env.MATCH_FN)
     if spec:
         return _load_callable(spec)
     from laa_core.elastic import match
@@ -60,7 +59,7 @@ def _load_callable(spec: str):
     try:
         return getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError) as exc:
-        raise ProjectError(f"{MATCH_FN_ENV}={spec!r} does not name a function 'module:function' ({exc})") from None
+        raise ProjectError(f"{env.MATCH_FN}={spec!r} does not name a function 'module:function' ({exc})") from None
 
 
 # ------------------------------------------------------------------------------ the worker side

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from laa_core import env
 from laa_core.elastic.errors import MatchCancelled
 
 
@@ -40,7 +41,7 @@ def fake_match(source, target, preset="test", device="cpu", cancel=None, delay=N
     t0 = time.perf_counter()
     if crash_for_n_verts is not None and source.n_verts == crash_for_n_verts:
         os._exit(137)
-    delay = float(os.environ.get("LAA_STUDIO_STANDIN_DELAY", "0") if delay is None else delay)
+    delay = float(env.get(env.STANDIN_DELAY, "0") if delay is None else delay)
     end = time.monotonic() + delay
     while time.monotonic() < end:
         if cancel is not None and cancel():

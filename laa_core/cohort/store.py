@@ -17,7 +17,7 @@ writers (worker results) thanks to WAL, and ``busy_timeout`` absorbs the brief w
 Pair results are keyed by ``(source, target, key)`` where ``key`` is
 :func:`laa_core.elastic.preset_key` of the parameters: results of different parameters are
 never mixed (:meth:`Project.distance_matrix` filters by key). Both directions are stored
-separately; the symmetric matrix is the mean of the two (METHOD.md §4). Replacing a patient's
+separately; the symmetric matrix is the mean of the two (docs/METHOD.md §4). Replacing a patient's
 LAA mesh deletes every pair result that involves that patient (all keys), with its path files.
 """
 from __future__ import annotations
@@ -1020,7 +1020,7 @@ class Project:
 
         ``key`` None: the project's current key (:meth:`current_key`). ``D_directed[i, j]`` is
         d(ids[i] -> ids[j]) in the H2 distance unit; NaN where missing or failed; 0 on the diagonal.
-        ``D_sym = (D_directed + D_directed.T) / 2`` (METHOD.md §4): NaN where either direction is
+        ``D_sym = (D_directed + D_directed.T) / 2`` (docs/METHOD.md §4): NaN where either direction is
         missing or failed.
         """
         if key is None:

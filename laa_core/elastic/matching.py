@@ -1,4 +1,4 @@
-"""Relaxed elastic matching of two surfaces and the H2 shape distance (METHOD.md §4).
+"""Relaxed elastic matching of two surfaces and the H2 shape distance (docs/METHOD.md §4).
 
 ``match(source, target)`` finds a discrete path q_0 = source, q_1 .. q_T on the
 source's connectivity minimising
@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import time
 
 import numpy as np
 import torch
+
+from laa_core import env
 
 from .align import diameter, rigid_align
 from .errors import ElasticInputError, MatchCancelled, UnitsMismatchError
@@ -35,7 +36,7 @@ _CHUNK = 10  # L-BFGS iterations between convergence / progress checks
 #: torch CPU threads used by one match (the many small kernels of one match scale badly
 #: with threads: 6 s with 1 thread vs 27 s with 2 on the shared 2-core machine, 3k pair;
 #: run pairs in parallel processes instead). Override with $LAA_ELASTIC_THREADS.
-CPU_THREADS = int(os.environ.get("LAA_ELASTIC_THREADS", "1"))
+CPU_THREADS = int(env.get(env.ELASTIC_THREADS, "1"))
 
 
 # ----------------------------------------------------------------------------- input checks

@@ -6,7 +6,7 @@ Normalisation (see docs/ELASTIC.md): for a surface q and a velocity field h,
               + a0 sum_faces area_f (|h_0|^2 + |h_1|^2 + |h_2|^2) / 3
               + a2 sum_vertices |(L h)_i|^2 / A_i
 
-which is METHOD.md §2 term by term, with |X|_g^2 = tr(X g^-1 X^T), the split of
+which is docs/METHOD.md §2 term by term, with |X|_g^2 = tr(X g^-1 X^T), the split of
 dh (3x2 per face) into normal, stretch (trace), shear (g-symmetric traceless) and
 rotation (g-antisymmetric) parts, and per face (P = dq^T dh, A = g^-1 (P + P^T),
 s = P_12 - P_21, w = n^T dh with the *unit* normal n):
@@ -89,7 +89,7 @@ def h2_terms(q: torch.Tensor, h: torch.Tensor, faces: torch.Tensor, interior: to
 
 def h2_metric(q: torch.Tensor, h: torch.Tensor, faces: torch.Tensor, coeffs,
               interior: torch.Tensor | None = None) -> torch.Tensor:
-    """G_q(h, h), the H2 metric of METHOD.md §2, shape (...,).
+    """G_q(h, h), the H2 metric of docs/METHOD.md §2, shape (...,).
 
     q: (..., n, 3) mm; h: (..., n, 3); faces (f, 3) int64; coeffs: :class:`H2Coefficients`
     (or a dict / 6-sequence a0, a1, b1, c1, d1, a2). Batched over leading dimensions.
@@ -113,7 +113,7 @@ def path_velocities(path: torch.Tensor):
 
 
 def path_energy(path: torch.Tensor, faces: torch.Tensor, coeffs, interior: torch.Tensor | None = None) -> torch.Tensor:
-    """E = (1/T) sum_i G_{m_i}(v_i, v_i) for a discrete path (METHOD.md §3), a scalar.
+    """E = (1/T) sum_i G_{m_i}(v_i, v_i) for a discrete path (docs/METHOD.md §3), a scalar.
 
     path: (T+1, n, 3) mm, on the connectivity ``faces`` (f, 3). All T steps are
     evaluated in one batched computation.

@@ -21,7 +21,7 @@ from dataclasses import MISSING, asdict, dataclass, fields
 
 @dataclass(frozen=True)
 class H2Coefficients:
-    """The six coefficients of the H2 metric (METHOD.md §2).
+    """The six coefficients of the H2 metric (docs/METHOD.md §2).
 
     a0: L2 term; a1: shear; b1: stretch (area change); c1: bending (normal part of dh);
     d1: in-plane rotation; a2: Laplacian (second-order) term.

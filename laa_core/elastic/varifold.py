@@ -1,4 +1,4 @@
-"""Varifold fidelity between triangulated surfaces (METHOD.md §5), computed in blocks.
+"""Varifold fidelity between triangulated surfaces (docs/METHOD.md §5), computed in blocks.
 
 A mesh is represented by its face centres c_i (mm), areas a_i (mm^2) and unit
 normals n_i. With a Gaussian position kernel of width sigma (mm),
@@ -239,7 +239,7 @@ def varifold_inner(qx, fx_faces, qy, fy_faces, sigma, kind="unoriented", sigma_n
 
 def varifold_distance(qx, fx_faces, qy, fy_faces, sigma, kind="unoriented", sigma_n=0.5,
                       target_self: torch.Tensor | None = None) -> torch.Tensor:
-    """Gamma(S, T) = <S,S> - 2<S,T> + <T,T> (METHOD.md §5), a scalar in mm^4.
+    """Gamma(S, T) = <S,S> - 2<S,T> + <T,T> (docs/METHOD.md §5), a scalar in mm^4.
 
     qx (n, 3), fx_faces (f, 3): the source surface; qy, fy_faces: the target. sigma: kernel
     width, mm. ``target_self``: a precomputed <T,T> (constant during matching).

@@ -21,10 +21,11 @@ patient again without storing who it is.
 from __future__ import annotations
 
 import hashlib
-import os
 import re
 import secrets
 from pathlib import Path
+
+from laa_core import env
 
 #: (tag, keyword, action): X remove, U replace UID, Z empty. After PS3.15 Table E.1-1.
 HANDLED_TAGS: tuple[tuple[int, str, str], ...] = (
@@ -148,8 +149,8 @@ def _salt(salt: str | None) -> str:
     """The de-identification salt: argument, env ``LAA_DEID_SALT``, or a per-user random file."""
     if salt:
         return salt
-    if os.environ.get("LAA_DEID_SALT"):
-        return os.environ["LAA_DEID_SALT"]
+    if env.get(env.DEID_SALT):
+        return env.get(env.DEID_SALT)
     try:
         from laa_core.system import user_dir
 

@@ -11,7 +11,6 @@ a 512 x 512 x 300 scan needs little memory.
 from __future__ import annotations
 
 import functools
-import os
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ import SimpleITK as sitk
 import torch
 from scipy import ndimage
 
+from laa_core import env
 from laa_core.errors import Cancelled
 from laa_core.segmentation.network import PATCH, WORK_SPACING_MM, UNet3D, normalise_hu
 
@@ -39,7 +39,7 @@ class SegmentationCancelled(Cancelled):
 
 def weights_path() -> Path:
     """The weights file used by default (env ``LAA_SEGMENTER_WEIGHTS`` overrides)."""
-    return Path(os.environ.get("LAA_SEGMENTER_WEIGHTS", DEFAULT_WEIGHTS))
+    return Path(env.get(env.SEGMENTER_WEIGHTS, DEFAULT_WEIGHTS))
 
 
 @functools.lru_cache(maxsize=4)

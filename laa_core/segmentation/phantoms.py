@@ -30,7 +30,6 @@ training is reproducible on a fresh clone.
 from __future__ import annotations
 
 import functools
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,7 +37,7 @@ import numpy as np
 import SimpleITK as sitk
 from scipy import ndimage
 
-from laa_core import synthetic
+from laa_core import env, synthetic
 from laa_core.io.mesh import TriMesh
 
 #: Label values of the segmentation.
@@ -54,7 +53,7 @@ class PhantomError(ValueError):
 
 def default_atria_dir() -> Path | None:
     """The shared ``la_meshes`` folder if present (env ``LAA_SHARED_DATA`` or ``../shared/data``)."""
-    base = Path(os.environ.get("LAA_SHARED_DATA", _ROOT.parent / "shared" / "data"))
+    base = Path(env.get(env.SHARED_DATA, _ROOT.parent / "shared" / "data"))
     d = base / "la_meshes"
     return d if d.is_dir() else None
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from gui_helpers import Answers
+from tests.app.gui_helpers import Answers
 
 pytest.importorskip("PySide6")
 pytest.importorskip("pyvistaqt")

@@ -3,15 +3,11 @@ open and export refuses with one readable message, the window stays up, the stor
 from __future__ import annotations
 
 import shutil
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
-from bad_inputs_kit import bad_input_files, file_checksum, store_checksum  # noqa: E402
-
-from laa_core.cohort.store import DB_NAME  # noqa: E402
+from laa_core.cohort.store import DB_NAME
+from tests.core.bad_inputs_kit import bad_input_files, file_checksum, store_checksum
 
 
 def _message(win) -> str:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore
 
-from gui_helpers import actor_points, assert_view_renders, hue_fraction, pixels_at, save_shot, wait_for
+from tests.app.gui_helpers import actor_points, assert_view_renders, hue_fraction, pixels_at, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 

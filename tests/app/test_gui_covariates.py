@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from gui_helpers import assert_view_renders, hue_fraction, save_shot, wait_for
+from tests.app.gui_helpers import assert_view_renders, hue_fraction, save_shot, wait_for
 from laa_core.cohort import covariates as cov
 
 pytestmark = pytest.mark.gui
@@ -72,7 +72,7 @@ def test_covariates_page_and_colour_by(make_window, cohort_dir, artifacts, qtbot
     save_shot(win, artifacts, "gui_covariates_panel")
     # colour the map by prior stroke/TIA: red = yes, blue = no, grey = not recorded
     tools.colour_box.select("prior_stroke_tia")
-    from gui_helpers import rgb
+    from tests.app.gui_helpers import rgb
 
     expect = {pid: cov_colour for pid, cov_colour in (
         (p, "#d62728" if labels[p] == first else "#6baed6") for p in ids[1:])}
@@ -123,7 +123,7 @@ def test_covariates_page_and_colour_by(make_window, cohort_dir, artifacts, qtbot
 def test_cohort_report_asks_before_adding_covariates(make_window, cohort_dir, tmp_path):
     import subprocess
 
-    from gui_helpers import Answers
+    from tests.app.gui_helpers import Answers
 
     ask = Answers(False)
     win = make_window(project=cohort_dir, ask=ask)

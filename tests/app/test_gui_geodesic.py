@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore
 
-from gui_helpers import actor_by_colour, assert_view_renders, save_shot, wait_for
+from tests.app.gui_helpers import actor_by_colour, assert_view_renders, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from gui_helpers import assert_view_renders, hue_fraction
+from tests.app.gui_helpers import assert_view_renders, hue_fraction
 
 pytestmark = pytest.mark.gui
 

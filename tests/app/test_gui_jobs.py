@@ -6,7 +6,7 @@ import os
 import pytest
 from PySide6 import QtCore
 
-from gui_helpers import Answers, save_shot, wait_for
+from tests.app.gui_helpers import Answers, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from gui_helpers import Answers, save_shot, wait_for
+from tests.app.gui_helpers import Answers, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 
@@ -140,7 +140,7 @@ def test_session_restored_and_projects_reopened(make_window, cohort_dir, tmp_pat
         assert win2.open_project(cohort_dir)
         win2.show_tab("Cohort")
         wait_for(qtbot, lambda: win2.panels["Cohort"].result is not None, 30, "the cohort")
-    from gui_helpers import assert_view_renders
+    from tests.app.gui_helpers import assert_view_renders
 
     assert_view_renders(win2.panels["Cohort"].viewer, "cohort after reopening")
     win2.close_project()

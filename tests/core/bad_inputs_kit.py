@@ -7,17 +7,14 @@ from __future__ import annotations
 
 import hashlib
 import sqlite3
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent / "cohort"))
-from cohort_testkit import cohort_meshes, cup  # noqa: E402
-
-from laa_core.cli import main  # noqa: E402
-from laa_core.cohort.store import ARRAYS, DB_NAME, Project  # noqa: E402
-from laa_core.io.mesh import save_mesh  # noqa: E402
+from laa_core.cli import main
+from laa_core.cohort.store import ARRAYS, DB_NAME, Project
+from laa_core.io.mesh import save_mesh
+from tests.core.cohort.cohort_testkit import cohort_meshes, cup
 
 
 # ----------------------------------------------------------------------------- damaged files

@@ -9,9 +9,9 @@ import sqlite3
 
 import numpy as np
 import pytest
-from bad_inputs_kit import (cohort_project, corrupt_binary_vtk, error_lines, file_checksum, good_ply, run,
+from tests.core.bad_inputs_kit import (cohort_project, corrupt_binary_vtk, error_lines, file_checksum, good_ply, run,
                             store_checksum, truncated_binary_ply, truncated_nii_gz)
-from cohort_testkit import cup
+from tests.core.cohort.cohort_testkit import cup
 
 from laa_core.cohort import store as store_mod
 from laa_core.cohort.store import DB_NAME, Project, ProjectError, RunLock
@@ -102,7 +102,7 @@ def test_truncated_nii_gz_is_refused(tmp_path, capsys):
 
 
 def test_dicom_series_with_an_unreadable_edge_slice_is_refused(tmp_path, capsys):
-    from bad_inputs_kit import dicom_with_truncated_first_slice
+    from tests.core.bad_inputs_kit import dicom_with_truncated_first_slice
 
     folder = dicom_with_truncated_first_slice(tmp_path)
     with pytest.raises(ScanError, match="1 DICOM file.* cannot be read .first: slice_0000.dcm"):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from bad_inputs_kit import (bad_input_files, cohort_project, error_lines, file_checksum, good_ply, run,
+from tests.core.bad_inputs_kit import (bad_input_files, cohort_project, error_lines, file_checksum, good_ply, run,
                             store_checksum)
 
 from laa_core.cli import main

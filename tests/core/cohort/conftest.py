@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import pytest
-from cohort_testkit import cohort_meshes
+from tests.core.cohort.cohort_testkit import cohort_meshes
 
 from laa_core.cohort.store import Project
 

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from cohort_testkit import cohort_meshes, cup
+from tests.core.cohort.cohort_testkit import cohort_meshes, cup
 
 from laa_core.cli import main
 from laa_core.elastic.presets import preset_key

@@ -5,7 +5,7 @@ import importlib
 
 import numpy as np
 import pytest
-from cohort_testkit import cup
+from tests.core.cohort.cohort_testkit import cup
 
 from laa_core.cohort import demo
 from laa_core.elastic.presets import preset_key

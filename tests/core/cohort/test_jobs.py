@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 import pytest
-from cohort_testkit import cohort_meshes, cup, stubborn_match
+from tests.core.cohort.cohort_testkit import cohort_meshes, cup, stubborn_match
 
 from laa_core.cohort.jobs import format_progress, run_distances
 from laa_core.cohort.standin import fake_distance, fake_match

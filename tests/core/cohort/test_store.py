@@ -7,7 +7,7 @@ import threading
 import numpy as np
 import pytest
 import SimpleITK as sitk
-from cohort_testkit import cohort_meshes, cup
+from tests.core.cohort.cohort_testkit import cohort_meshes, cup
 
 from laa_core.cohort import store as store_mod
 from laa_core.cohort.standin import fake_match

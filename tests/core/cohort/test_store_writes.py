@@ -7,7 +7,7 @@ import threading
 import numpy as np
 import pytest
 import SimpleITK as sitk
-from cohort_testkit import cohort_meshes
+from tests.core.cohort.cohort_testkit import cohort_meshes
 
 from laa_core.cohort import store as store_mod
 from laa_core.cohort.store import Project

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from report_fixtures import build_project
+from tests.core.report.report_fixtures import build_project
 
 
 @pytest.fixture(scope="session")

@@ -10,7 +10,7 @@ from laa_core.cohort import jobs
 from laa_core.cohort.store import Project
 from laa_core.io.mesh import save_mesh
 
-from report_fixtures import build_project, cheap_laa, fake_match
+from tests.core.report.report_fixtures import build_project, cheap_laa, fake_match
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ from laa_core.cohort import covariates as cov
 from laa_core.report import build_cohort_report
 from laa_core.report.covariates import fmt_p
 
-from report_fixtures import build_project
+from tests.core.report.report_fixtures import build_project
 
 
 def pdftext(path, layout=True) -> str:

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 from laa_core import render
 from laa_core.io.mesh import TriMesh
 
-from report_fixtures import cheap_laa
+from tests.core.report.report_fixtures import cheap_laa
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from laa_core.report import ReportError, build_cohort_report, build_patient_repo
 from laa_core.report.cohort import SECTION_TITLES
 from laa_core.report.common import f3
 
-from report_fixtures import build_project
+from tests.core.report.report_fixtures import build_project
 
 
 def pdftext(path) -> str:

@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,9 +11,6 @@ from laa_core.segmentation.inference import (SegmentationCancelled, Segmentation
                                              weights_path)
 from laa_core.segmentation.phantoms import make_phantom
 from laa_core.segmentation.training import VALIDATION_SEED0, dice
-
-ROOT = Path(__file__).resolve().parents[3]
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
 pytestmark = pytest.mark.skipif(not weights_path().is_file(), reason="no shipped weights")
 
@@ -66,7 +61,7 @@ def test_bad_input_progress_and_cancel(phantom):
 
 
 def test_real_ct_atrium_inside_heart_not_in_pulmonary_artery(shared_data, artifacts):
-    from bench_segment_real_ct import overlay_png, real_ct_report
+    from benchmarks.bench_segment_real_ct import overlay_png, real_ct_report
 
     from laa_core.io.scan import load_scan
 

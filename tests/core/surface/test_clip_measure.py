@@ -7,7 +7,7 @@ from laa_core.surface import ClipError, Plane, clip_laa, measure_laa
 from laa_core.surface.measure import feret_diameters
 from laa_core.surface.topology import edge_counts
 
-from surface_shapes import capsule, revolve, torus
+from tests.core.surface.surface_shapes import capsule, revolve, torus
 
 R, L = 8.0, 60.0
 

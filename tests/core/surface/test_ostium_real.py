@@ -97,7 +97,7 @@ def test_asc2018_automatic(shared_data):
 
 def test_finger_on_a_ball_neck_is_found():
     """A cylinder (r 8 mm) on a ball (r 25 mm): the plane sits at the junction, along the axis."""
-    from surface_shapes import ball_with_finger
+    from tests.core.surface.surface_shapes import ball_with_finger
 
     from laa_core.surface import mask_to_mesh
 

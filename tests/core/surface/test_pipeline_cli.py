@@ -12,7 +12,7 @@ from laa_core.io.mesh_check import boundary_loops
 @pytest.fixture(scope="module")
 def project(tmp_path_factory):
     """A project with one patient imported from a synthetic atrium (a finger on a ball)."""
-    from surface_shapes import ball_with_finger
+    from tests.core.surface.surface_shapes import ball_with_finger
 
     from laa_core.io.mesh import save_mesh
     from laa_core.surface import mask_to_mesh
