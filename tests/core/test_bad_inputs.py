@@ -6,13 +6,11 @@ import json
 import logging
 import os
 import sqlite3
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from tests.core.bad_inputs_kit import (cohort_project, corrupt_binary_vtk, error_lines, file_checksum, good_ply, run,
-                            store_checksum, truncated_binary_ply, truncated_nii_gz)
+                                       store_checksum, truncated_binary_ply, truncated_nii_gz)
 from tests.core.cohort.cohort_testkit import cup
 
 from laa_core.cohort import store as store_mod
@@ -461,8 +459,7 @@ def test_export_file_refuses_any_enclosing_projects_files_and_writes_atomically(
 
 
 def test_import_atrium_replace_says_what_is_recomputed_and_does_it(tmp_path, capsys, monkeypatch):
-    sys.path.insert(0, str(Path(__file__).parent / "surface"))
-    from surface_shapes import ball_with_finger
+    from tests.core.surface.surface_shapes import ball_with_finger
 
     from laa_core.surface import mask_to_mesh
 

@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 from tests.core.bad_inputs_kit import (bad_input_files, cohort_project, error_lines, file_checksum, good_ply, run,
-                            store_checksum)
+                                       store_checksum)
 
 from laa_core.cli import main
 from laa_core.cohort.store import DB_NAME

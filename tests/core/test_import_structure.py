@@ -1,4 +1,5 @@
-"""The import structure of our own code: no cycles, no ImportError fallbacks around our modules."""
+"""The import structure of our own code: no cycles, no ImportError fallbacks around our modules,
+and tests that import their helpers as package modules (no ``sys.path`` edits)."""
 from __future__ import annotations
 
 import ast
@@ -106,7 +107,18 @@ def test_no_import_error_fallback_around_our_modules():
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if not isinstance(node, ast.Try):
                 continue
-            catches = any(h.type is not None and any(e in ast.unparse(h.type) for e in ("ImportError", "ModuleNotFoundError")) for h in node.handlers)
+            caught = " ".join(ast.unparse(h.type) for h in node.handlers if h.type is not None)
+            catches = "ImportError" in caught or "ModuleNotFoundError" in caught
             if catches and any(_imports_ours(n) for stmt in node.body for n in ast.walk(stmt)):
                 bad.append(f"{path.relative_to(ROOT)}:{node.lineno}")
     assert bad == []
+
+
+def test_tests_do_not_edit_sys_path():
+    edits = []
+    for folder in ("tests",):
+        for path in (ROOT / folder).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.Call) and ast.unparse(node.func).startswith("sys.path."):
+                    edits.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert edits == []
