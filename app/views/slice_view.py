@@ -44,11 +44,20 @@ def axis_of(orientation: str) -> int:
     return {"axial": 0, "coronal": 1, "sagittal": 2}[orientation]
 
 
+BRUSH_CURSOR_COLOUR = (80, 255, 120)  # the brush outline (green: seen on grey and on the mask)
+
+
 class SliceView(QtWidgets.QWidget):
-    """Shows one orientation. Signals: ``clicked(zyx)`` (voxel index) and ``scrolled(step)``."""
+    """Shows one orientation. Signals: ``clicked(zyx)`` (voxel index, on press), ``dragged(zyx)``
+    (moved with the left button down), ``released()`` (left button up) and ``scrolled(step)``.
+
+    ``brush_radius_mm`` set (not None): a circle of that radius (mm) follows the mouse,
+    centred on the voxel under it (the brush's footprint in this slice).
+    """
 
     clicked = QtCore.Signal(tuple)
     dragged = QtCore.Signal(tuple)
+    released = QtCore.Signal()
     scrolled = QtCore.Signal(int)
 
     def __init__(self, orientation: str, parent=None):
@@ -64,7 +73,9 @@ class SliceView(QtWidgets.QWidget):
         self.opacity = 0.4
         self._image = None
         self._rect = QtCore.QRectF()
-        self.setMouseTracking(False)
+        self.brush_radius_mm: float | None = None
+        self.hover_zyx = None  # the voxel under the mouse (None: the mouse is not over the image)
+        self.setMouseTracking(True)
         self.setFocusPolicy(QtCore.Qt.ClickFocus)
 
     # ---- data ------------------------------------------------------------------------------
@@ -75,6 +86,11 @@ class SliceView(QtWidgets.QWidget):
     def set_cursor(self, zyx):
         self.cursor_zyx = tuple(int(v) for v in zyx)
         self.update_image()
+
+    def set_brush(self, radius_mm: float | None):
+        """Show (radius in mm) or hide (None) the brush cursor."""
+        self.brush_radius_mm = None if radius_mm is None else float(radius_mm)
+        self.update()
 
     def slice_index(self) -> int:
         return self.cursor_zyx[axis_of(self.orientation)]
@@ -190,6 +206,30 @@ class SliceView(QtWidgets.QWidget):
         p.drawText(QtCore.QRectF(6, H - 17, W, 16), QtCore.Qt.AlignLeft,
                    f"{self.orientation} {self.slice_index() + 1}/{n}  "
                    f"W{self.width_hu:.0f} L{self.level_hu:.0f}")
+        self._paint_brush(p, r)
+
+    def brush_outline(self) -> QtCore.QRectF | None:
+        """The brush cursor's circle (widget coordinates), None when it is not drawn."""
+        if self.brush_radius_mm is None or self.hover_zyx is None or self._image is None:
+            return None
+        r = self._layout_rect()
+        c = self.widget_pos_of_voxel(self.hover_zyx)
+        px_per_mm = r.width() / (self._image.width() * self.pixel_size()[0])
+        rad = max(self.brush_radius_mm * px_per_mm, 2.0)
+        return QtCore.QRectF(c.x() - rad, c.y() - rad, 2 * rad, 2 * rad)
+
+    def _paint_brush(self, p, r):
+        ring = self.brush_outline()
+        if ring is None:
+            return
+        p.setClipRect(r)
+        p.setRenderHint(QtGui.QPainter.Antialiasing, True)
+        pen = QtGui.QPen(QtGui.QColor(*BRUSH_CURSOR_COLOUR))
+        pen.setWidthF(1.5)
+        p.setPen(pen)
+        p.setBrush(QtCore.Qt.NoBrush)
+        p.drawEllipse(ring)
+        p.setClipping(False)
 
     def mousePressEvent(self, event):  # noqa: N802
         self.setFocus()
@@ -199,11 +239,92 @@ class SliceView(QtWidgets.QWidget):
                 self.clicked.emit(v)
 
     def mouseMoveEvent(self, event):  # noqa: N802
-        if event.buttons() & QtCore.Qt.LeftButton and self.vol is not None:
-            v = self.voxel_at(event.position())
-            if v is not None:
-                self.dragged.emit(v)
+        if self.vol is None:
+            return
+        v = self.voxel_at(event.position())
+        if v != self.hover_zyx:
+            self.hover_zyx = v
+            if self.brush_radius_mm is not None:
+                self.update()
+        if event.buttons() & QtCore.Qt.LeftButton and v is not None:
+            self.dragged.emit(v)
+
+    def mouseReleaseEvent(self, event):  # noqa: N802
+        if event.button() == QtCore.Qt.LeftButton:
+            self.released.emit()
+
+    def leaveEvent(self, event):  # noqa: N802
+        self.hover_zyx = None
+        if self.brush_radius_mm is not None:
+            self.update()
+        super().leaveEvent(event)
 
     def wheelEvent(self, event):  # noqa: N802
         step = 1 if event.angleDelta().y() > 0 else -1
         self.scrolled.emit(step)
+
+
+class ObliqueSliceView(QtWidgets.QWidget):
+    """One oblique CT slice (from :func:`laa_core.surface.reslice.ostium_slices`) with the
+    atrium's contour (yellow) and the ostium plane's trace (cyan), drawn square, 1 mm =
+    the same number of pixels in both directions. Cardiac window (W 600 / L 200)."""
+
+    CONTOUR = QtGui.QColor(255, 215, 0)
+    TRACE = QtGui.QColor(40, 210, 255)
+
+    def __init__(self, parent=None, width_hu: float = 600.0, level_hu: float = 200.0):
+        super().__init__(parent)
+        self.width_hu, self.level_hu = width_hu, level_hu
+        self.slice = None
+        self._image = None
+        self.setMinimumSize(160, 160)
+
+    def set_slice(self, sl: dict | None):
+        """Show ``sl`` (one dict of ``ostium_slices``) or nothing (None)."""
+        self.slice = sl
+        self._image = None
+        if sl is not None and sl.get("image") is not None:
+            img = np.ascontiguousarray(window_to_uint8(sl["image"], self.width_hu, self.level_hu))
+            h, w = img.shape
+            self._image = QtGui.QImage(img.data, w, h, w, QtGui.QImage.Format_Grayscale8).copy()
+        self.update()
+
+    def _square(self) -> QtCore.QRectF:
+        s = min(self.width(), self.height() - 16)
+        return QtCore.QRectF((self.width() - s) / 2.0, 16.0, s, s)
+
+    def to_widget(self, uv) -> QtCore.QPointF:
+        """Widget position of slice coordinates (u, v) mm (from the slice centre, v up)."""
+        r, h = self._square(), self.slice["half_mm"]
+        return QtCore.QPointF(r.left() + (uv[0] + h) / (2 * h) * r.width(),
+                              r.top() + (h - uv[1]) / (2 * h) * r.height())
+
+    def paintEvent(self, _event):  # noqa: N802
+        p = QtGui.QPainter(self)
+        p.fillRect(self.rect(), QtGui.QColor("#101214"))
+        p.setPen(QtGui.QColor("#dddddd"))
+        name = self.slice["name"] if self.slice else ""
+        p.drawText(QtCore.QRectF(4, 0, self.width() - 8, 16), QtCore.Qt.AlignLeft, name)
+        if self.slice is None:
+            return
+        r = self._square()
+        if self._image is not None:
+            p.drawImage(r, self._image)
+        else:
+            p.drawText(r, QtCore.Qt.AlignCenter, "no CT for this patient")
+        p.setClipRect(r)
+        p.setRenderHint(QtGui.QPainter.Antialiasing)
+        pen = QtGui.QPen(self.CONTOUR)
+        pen.setWidthF(1.5)
+        p.setPen(pen)
+        for c in self.slice["contours"]:
+            pts = [self.to_widget(q) for q in c]
+            p.drawPolyline(QtGui.QPolygonF(pts))
+        pen = QtGui.QPen(self.TRACE)
+        pen.setWidthF(2.0)
+        p.setPen(pen)
+        for a, b in self.slice["trace"]:
+            p.drawLine(self.to_widget(a), self.to_widget(b))
+        if self.slice["name"] == "in the plane":
+            c = self.to_widget((0.0, 0.0))
+            p.drawEllipse(c, 3.0, 3.0)

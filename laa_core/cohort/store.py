@@ -157,7 +157,7 @@ SCHEMA_VERSION = len(MIGRATIONS)
 # user_version above, so a feature's tables evolve without renumbering the main schema. An
 # older LAA Studio ignores tables it does not know.
 # --------------------------------------------------------------------------------------------
-FEATURE_SCHEMAS = ("laa_core.cohort.covariates",)
+FEATURE_SCHEMAS = ("laa_core.cohort.covariates", "laa_core.analysis.reader_robustness")
 
 
 def _now() -> str:
@@ -259,6 +259,20 @@ def _process_start(pid: int) -> str | None:
 
 
 def _alive(pid: int) -> bool:
+    """Is process ``pid`` running? (Never signals it: on Windows ``os.kill(pid, 0)`` would end it.)"""
+    if os.name == "nt":
+        import ctypes
+
+        kernel32 = ctypes.windll.kernel32
+        handle = kernel32.OpenProcess(0x1000, False, int(pid))  # PROCESS_QUERY_LIMITED_INFORMATION
+        if not handle:
+            return False
+        code = ctypes.c_ulong()
+        try:
+            ok = kernel32.GetExitCodeProcess(handle, ctypes.byref(code))
+        finally:
+            kernel32.CloseHandle(handle)
+        return bool(ok) and code.value == 259  # STILL_ACTIVE
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
