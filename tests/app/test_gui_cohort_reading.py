@@ -8,7 +8,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from gui_helpers import Answers, save_shot, wait_for
+from tests.app.gui_helpers import Answers, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 
