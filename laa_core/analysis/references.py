@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from laa_core.errors import Cancelled
+
 from .errors import AnalysisError, MissingStepError
 from .mds import place_point
 
@@ -52,7 +54,7 @@ def reference_distances(meshes: dict, refs, match_fn, preset: str, progress=None
         row = {}
         for pid, mesh in meshes.items():
             if cancel is not None and cancel():
-                raise InterruptedError("reference distances cancelled")
+                raise Cancelled("reference distances cancelled")
             if progress is not None:
                 progress(done / total, f"{ref_id} vs {pid}")
             a = match_fn(ref, mesh, preset=preset, **kw)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gui_helpers import BALL_CENTRE, BALL_SPACING, Answers
+from tests.app.gui_helpers import BALL_CENTRE, BALL_SPACING, Answers
 
 pytest.importorskip("PySide6")
 pytest.importorskip("pyvistaqt")

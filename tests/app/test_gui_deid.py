@@ -4,13 +4,10 @@ settings or the log (Help > Show log, the log records, the log file)."""
 from __future__ import annotations
 
 import logging
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
-from test_deid_end_to_end import FOLDER, PHI, found_in, identifying_values, leaks  # noqa: E402
+from tests.core.test_deid_end_to_end import FOLDER, PHI, found_in, identifying_values, leaks
 
 pytestmark = pytest.mark.gui
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from gui_helpers import BALL_CENTRE as CENTRE
-from gui_helpers import BALL_SPACING as SPACING
-from gui_helpers import _grab_array, hue_fraction, save_shot, wait_for
+from tests.app.gui_helpers import BALL_CENTRE as CENTRE
+from tests.app.gui_helpers import BALL_SPACING as SPACING
+from tests.app.gui_helpers import _grab_array, hue_fraction, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 

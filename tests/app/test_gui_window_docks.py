@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gui_helpers import save_shot, wait_for
+from tests.app.gui_helpers import save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 

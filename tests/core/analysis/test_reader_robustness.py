@@ -7,16 +7,11 @@ engine; one uses the real elastic engine with its fast ``test`` preset.
 """
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "surface"))
-
-from laa_core.analysis import reader_robustness as rr  # noqa: E402
-from laa_core.analysis.errors import MissingStepError  # noqa: E402
+from laa_core.analysis import reader_robustness as rr
+from laa_core.analysis.errors import MissingStepError
 
 AXIS = np.array([0.6, -0.8, 0.0])
 R_BALL = 25.0
@@ -39,7 +34,7 @@ def chamfer(source, target, preset=None, **kw):
 
 
 def _atrium(r_finger, length):
-    from surface_shapes import ball_with_finger
+    from tests.core.surface.surface_shapes import ball_with_finger
 
     from laa_core.surface import mask_to_mesh
 

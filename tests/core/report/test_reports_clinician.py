@@ -15,7 +15,7 @@ from laa_core.analysis.references import compute_references
 from laa_core.report import build_cohort_report, build_patient_report
 from laa_core.report.common import interval
 
-from report_fixtures import build_project, fake_match
+from tests.core.report.report_fixtures import build_project, fake_match
 
 
 def pdftext(path, first=None, last=None) -> str:

@@ -14,7 +14,7 @@ from laa_core.surface.topology import boundary_loops, compact
 @pytest.fixture(scope="module")
 def finger():
     """(atrium surface, tip (3,), axis (3,)): a finger r 8 mm, 35 mm out of a ball r 25 mm."""
-    from surface_shapes import ball_with_finger
+    from tests.core.surface.surface_shapes import ball_with_finger
 
     from laa_core.surface import mask_to_mesh
 
