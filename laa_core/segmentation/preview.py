@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from laa_core.io.mesh import TriMesh
-from laa_core.surface.meshing import index_to_physical
+from laa_core.surface.meshing import binary_isosurface, index_to_physical
 
 
 def preview_step(shape, max_voxels: int = 1_000_000) -> int:
@@ -32,9 +32,6 @@ def mask_preview(mask: np.ndarray, image, labels=(1, 2), step: int | None = None
     for each label of ``labels`` that has a surface on the coarse grid (a label with no
     voxel there is left out). The triangles are outward-oriented in index space.
     """
-    import pyvista as pv
-    import vtk
-
     mask = np.asarray(mask)
     if mask.ndim != 3:
         raise ValueError(f"mask_preview needs a 3-D (z, y, x) mask, got shape {mask.shape}")
@@ -45,20 +42,10 @@ def mask_preview(mask: np.ndarray, image, labels=(1, 2), step: int | None = None
     coarse = mask[::s, ::s, ::s]
     out = {}
     for label in labels:
-        binary = np.pad((coarse == label).astype(np.float32), 1)
+        binary = coarse == label
         if not binary.any():
             continue
-        grid = pv.ImageData(dimensions=binary.shape[::-1], spacing=(s, s, s),
-                            origin=(-s, -s, -s))
-        grid.point_data["m"] = binary.ravel(order="C")
-        fe = vtk.vtkFlyingEdges3D()
-        fe.SetInputData(grid)
-        fe.SetValue(0, 0.5)
-        fe.ComputeNormalsOff()
-        fe.ComputeGradientsOff()
-        fe.ComputeScalarsOff()
-        fe.Update()
-        surf = pv.wrap(fe.GetOutput())
+        surf = binary_isosurface(binary, step=s)
         if surf.n_cells == 0:
             continue
         mesh = TriMesh.from_pyvista(surf)

@@ -26,6 +26,27 @@ def index_to_physical(image, ijk: np.ndarray) -> np.ndarray:
     return origin + (np.asarray(ijk, dtype=np.float64) * spacing) @ direction.T
 
 
+def binary_isosurface(binary: np.ndarray, step: float = 1.0) -> pv.PolyData:
+    """The 0.5 iso-surface (flying edges) of a binary ``(z, y, x)`` array, in voxel-index
+    coordinates ``(x, y, z)`` of a grid sampled every ``step`` voxels. The array is padded by
+    one sample so that objects touching its border still close."""
+    import pyvista as pv
+    import vtk
+
+    binary = np.pad(np.asarray(binary, dtype=np.float32), 1)
+    img = pv.ImageData(dimensions=binary.shape[::-1], spacing=(step, step, step),
+                       origin=(-step, -step, -step))
+    img.point_data["m"] = binary.ravel(order="C")  # x fastest, matching VTK ordering
+    fe = vtk.vtkFlyingEdges3D()
+    fe.SetInputData(img)
+    fe.SetValue(0, 0.5)
+    fe.ComputeNormalsOff()
+    fe.ComputeGradientsOff()
+    fe.ComputeScalarsOff()
+    fe.Update()
+    return pv.wrap(fe.GetOutput())
+
+
 def mask_to_mesh(mask_image, labels=(1, 2), smoothing_iterations: int = 20, passband: float = 0.05,
                  target_faces: int | None = None) -> TriMesh:
     """The closed surface of the voxels whose label is in ``labels``.
@@ -54,19 +75,7 @@ def mask_to_mesh(mask_image, labels=(1, 2), smoothing_iterations: int = 20, pass
     if n_vox < 8:
         raise SurfaceError(f"the segmentation has only {n_vox} voxels with label {tuple(labels)}: "
                            "too small for a surface")
-    # Pad by one voxel so that objects touching the image border still close.
-    binary = np.pad(binary, 1)
-    img = pv.ImageData(dimensions=binary.shape[::-1], spacing=(1.0, 1.0, 1.0), origin=(-1.0, -1.0, -1.0))
-    img.point_data["m"] = binary.ravel(order="C")  # x fastest, matching VTK ordering
-
-    fe = vtk.vtkFlyingEdges3D()
-    fe.SetInputData(img)
-    fe.SetValue(0, 0.5)
-    fe.ComputeNormalsOff()
-    fe.ComputeGradientsOff()
-    fe.ComputeScalarsOff()
-    fe.Update()
-    surf = pv.wrap(fe.GetOutput())
+    surf = binary_isosurface(binary)
     if surf.n_cells == 0:
         raise SurfaceError("the segmentation gave no surface")
     surf = surf.clean()

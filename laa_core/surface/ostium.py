@@ -324,7 +324,14 @@ def find_ostium(profile: dict) -> dict:
     """The appendage's ostium along ``profile``: :func:`find_neck`, continued past openings
     closer than :data:`MIN_LAA_MM` to the tip (a secondary lobe joining the appendage's body
     of a cactus or cauliflower LAA opens there first)."""
-    neck = find_neck(profile)
+    return _past_lobes(profile, find_neck)
+
+
+def _past_lobes(profile: dict, neck_at) -> dict:
+    """The first neck ``neck_at(profile, start_mm=...)`` finds, continued past lobes: while it
+    lies closer than :data:`MIN_LAA_MM` to the tip and appendage-sized sections follow it, the
+    next neck further from the tip is taken."""
+    neck = neck_at(profile)
     s = profile["s"]
     dia = 2.0 * np.sqrt(np.where(np.isfinite(profile["area"]), profile["area"], np.inf) / np.pi)
     while neck["found"] and s[neck["index"]] < MIN_LAA_MM and neck["jump"] + 1 < len(s):
@@ -336,7 +343,7 @@ def find_ostium(profile: dict) -> dict:
         # A lobe is at least MIN_LOBE_MM wide; a narrower stub is a bump of the wall.
         if not np.max(dia[: neck["index"] + 1][np.isfinite(dia[: neck["index"] + 1])], initial=0) >= MIN_LOBE_MM:
             break
-        nxt = find_neck(profile, start_mm=float(s[neck["jump"]]) + STEP_MM)
+        nxt = neck_at(profile, start_mm=float(s[neck["jump"]]) + STEP_MM)
         if not nxt["found"] or not dia[nxt["index"]] <= MAX_NECK_DEQ_MM:
             break
         neck = nxt
@@ -436,23 +443,7 @@ def _waist_neck(profile: dict, start_mm: float = 0.0) -> dict:
 
 def _waist_ostium(profile: dict) -> dict:
     """:func:`_waist_neck` continued past lobes, as :func:`find_ostium`."""
-    neck = _waist_neck(profile)
-    s = profile["s"]
-    dia = 2.0 * np.sqrt(np.where(np.isfinite(profile["area"]), profile["area"], np.inf) / np.pi)
-    while neck["found"] and s[neck["index"]] < MIN_LAA_MM and neck["jump"] + 1 < len(s):
-        # Beyond a lobe's neck lies the appendage's body (sections of appendage size); beyond
-        # the ostium lies the atrium (body-sized or unbounded sections): then stop.
-        after = dia[neck["jump"]: neck["jump"] + int(round(PERSIST_MM / STEP_MM))]
-        if after.size == 0 or not np.median(after) <= MAX_NECK_DEQ_MM:
-            break
-        # A lobe is at least MIN_LOBE_MM wide; a narrower stub is a bump of the wall.
-        if not np.max(dia[: neck["index"] + 1][np.isfinite(dia[: neck["index"] + 1])], initial=0) >= MIN_LOBE_MM:
-            break
-        nxt = _waist_neck(profile, start_mm=float(s[neck["jump"]]) + STEP_MM)
-        if not nxt["found"] or not dia[nxt["index"]] <= MAX_NECK_DEQ_MM:
-            break
-        neck = nxt
-    return neck
+    return _past_lobes(profile, _waist_neck)
 
 
 def branch_features(profile: dict, neck: dict) -> dict:
