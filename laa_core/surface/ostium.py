@@ -181,6 +181,26 @@ def branch_profile(mesh: TriMesh, tip: int, graph=None, max_len: float = MAX_BRA
             "tip": int(tip), "tip_point": mesh.verts[int(tip)].copy(), "geodesic": g}
 
 
+def _sections(profile: dict, start_mm: float):
+    """The branch's sections for the neck searches: ``(s, dia, big, start, none)`` with the
+    distances from the tip ``s`` (mm), the equivalent diameters ``dia`` (mm), ``big`` (``dia``
+    with missing sections and sections much wider than their distance from the tip, which cut
+    the body rather than a protrusion, set to infinity), the first index searched ``start``,
+    and ``none``: the "no neck" answer when the body is reached before ``start``, else None."""
+    s, a = profile["s"], profile["area"]
+    dia = 2.0 * np.sqrt(a / np.pi)
+    start = int(np.searchsorted(s, max(MIN_DEPTH_MM, start_mm)))
+    too_wide = dia / 2.0 > s + 6.0
+    big = np.where(np.isnan(dia) | too_wide, np.inf, dia)
+    lo0 = int(np.searchsorted(s, start_mm))
+    bad = np.flatnonzero(too_wide[lo0:])
+    first_bad = lo0 + int(bad[0]) if bad.size else len(s)
+    none = None
+    if first_bad < start:
+        none = {"index": max(first_bad - 1, 0), "jump": first_bad, "found": False, "rule": "none"}
+    return s, dia, big, start, none
+
+
 def find_neck(profile: dict, start_mm: float = 0.0) -> dict:
     """Where the branch of ``profile`` opens into the atrial body, and its neck.
 
@@ -209,20 +229,12 @@ def find_neck(profile: dict, start_mm: float = 0.0) -> dict:
     Returns ``{"index": i, "jump": k, "found": bool,
     "rule": "notch"|"sharp"|"funnel"|"knee"|"fallback"|"none"}`` (``k``: the opening).
     """
-    s, a = profile["s"], profile["area"]
-    dia = 2.0 * np.sqrt(a / np.pi)
+    s, dia, big, start, none = _sections(profile, start_mm)
+    if none is not None:
+        return none
     m = len(s)
     w = max(1, int(round(JUMP_WINDOW_MM / STEP_MM)))
     persist = max(2, int(round(PERSIST_MM / STEP_MM)))
-    start = int(np.searchsorted(s, max(MIN_DEPTH_MM, start_mm)))
-    # A section much wider than its distance from the tip cuts the body, not a protrusion.
-    too_wide = dia / 2.0 > s + 6.0
-    big = np.where(np.isnan(dia) | too_wide, np.inf, dia)
-    lo0 = int(np.searchsorted(s, start_mm))
-    bad = np.flatnonzero(too_wide[lo0:])
-    first_bad = lo0 + int(bad[0]) if bad.size else m
-    if first_bad < start:
-        return {"index": max(first_bad - 1, 0), "jump": first_bad, "found": False, "rule": "none"}
     bodyish = ~np.isfinite(big) | (big > MAX_NECK_DEQ_MM)
     sol = profile.get("solidity")
     sol = np.asarray(sol, dtype=np.float64) if sol is not None and len(sol) == m else None
@@ -375,20 +387,12 @@ def _waist_neck(profile: dict, start_mm: float = 0.0) -> dict:
     to the opening.
     Returns ``{"index": i, "jump": k, "found": bool, "rule": "sharp"|"funnel"|"knee"|"fallback"}``.
     """
-    s, a = profile["s"], profile["area"]
-    dia = 2.0 * np.sqrt(a / np.pi)
+    s, dia, big, start, none = _sections(profile, start_mm)
+    if none is not None:
+        return none
     m = len(s)
     w = max(1, int(round(JUMP_WINDOW_MM / STEP_MM)))
     persist = max(2, int(round(PERSIST_MM / STEP_MM)))
-    start = int(np.searchsorted(s, max(MIN_DEPTH_MM, start_mm)))
-    # A section much wider than its distance from the tip cuts the body, not a protrusion.
-    too_wide = dia / 2.0 > s + 6.0
-    big = np.where(np.isnan(dia) | too_wide, np.inf, dia)
-    lo0 = int(np.searchsorted(s, start_mm))
-    bad = np.flatnonzero(too_wide[lo0:])
-    first_bad = lo0 + int(bad[0]) if bad.size else m
-    if first_bad < start:
-        return {"index": max(first_bad - 1, 0), "jump": first_bad, "found": False, "rule": "none"}
 
     def finish(j, rule, thr=None):
         k = j + 1
