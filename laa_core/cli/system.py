@@ -198,10 +198,10 @@ def run_self_check(out=None, echo=print) -> list[Step]:
             st.ok = True
         except _Fail as exc:
             st.detail = str(exc)
-        except ImportError as exc:  # a broken installation: a part of it cannot be imported
-            st.detail = f"not available in this installation ({exc})"
         except Exception as exc:  # noqa: BLE001 - every failure is reported, none stops the check
-            st.detail = f"{type(exc).__name__}: {exc}"
+            # An ImportError here is a broken installation: a library it needs is missing.
+            st.detail = (f"not available in this installation ({exc})" if isinstance(exc, ImportError)
+                         else f"{type(exc).__name__}: {exc}")
             import logging
 
             logging.getLogger("laa_core.selfcheck").error("self-check step %s failed:\n%s", name,
