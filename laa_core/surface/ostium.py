@@ -201,6 +201,44 @@ def _sections(profile: dict, start_mm: float):
     return s, dia, big, start, none
 
 
+def _sharp_opening(big: np.ndarray, start: int, persist: int):
+    """The first section ``j >= start`` after which the diameters ``big`` (mm) exceed
+    ``big[j] + max(JUMP_MM, JUMP_FRACTION big[j])`` within two steps and stay above it for
+    ``persist`` more: ``(j, threshold)``, or None."""
+    m = len(big)
+    for j in range(start, m - 2):
+        d0 = big[j]
+        if not np.isfinite(d0):
+            continue
+        thr = d0 + max(JUMP_MM, JUMP_FRACTION * d0)
+        after = big[j + 2: j + 2 + persist]
+        if max(big[j + 1], big[j + 2]) > thr and after.size and after.min() > thr:
+            return j, thr
+    return None
+
+
+def _funnel_opening(s: np.ndarray, big: np.ndarray, start_mm: float, w: int):
+    """The first section ``j`` (at least :data:`MIN_FUNNEL_MM` from the tip, on a tube or a
+    neck: at most 2 mm growth over the previous ``w`` steps) from which every section 8-14 mm
+    further is wider than ``big[j] + max(6, 0.4 big[j])``: ``(j, threshold)``, or None."""
+    m = len(big)
+    lo_f, hi_f = int(round(8 / STEP_MM)), int(round(14 / STEP_MM))
+    for j in range(int(np.searchsorted(s, max(MIN_FUNNEL_MM, start_mm))), m - lo_f - 2):
+        d0 = big[j]
+        if not np.isfinite(d0):
+            continue
+        # Only from a tube or a neck (little growth over the last few mm): along a cone-shaped
+        # appendage that widens steadily from its tip, the funnel test would fire anywhere.
+        before = big[max(j - w, 0): j + 1]
+        if not np.all(np.isfinite(before)) or d0 - before.min() > 2.0:
+            continue
+        thr = d0 + max(6.0, 0.4 * d0)
+        seg = big[j + lo_f: j + hi_f]
+        if seg.size >= 3 and seg.min() > thr:
+            return j, thr
+    return None
+
+
 def find_neck(profile: dict, start_mm: float = 0.0) -> dict:
     """Where the branch of ``profile`` opens into the atrial body, and its neck.
 
@@ -274,31 +312,16 @@ def find_neck(profile: dict, start_mm: float = 0.0) -> dict:
                     found.append({"index": i - 1, "jump": i, "found": True,
                                   "rule": "opening" if i == i_body and not sol[i] < SOLID_MIN else "notch"})
                 break
-    for j in range(start, m - 2):
-        d0 = big[j]
-        if not np.isfinite(d0):
-            continue
-        thr = d0 + max(JUMP_MM, JUMP_FRACTION * d0)
-        after = big[j + 2: j + 2 + persist]
-        if max(big[j + 1], big[j + 2]) > thr and after.size and after.min() > thr:
-            found.append({"index": j, "jump": j + 1, "found": True, "rule": "sharp"})
-            break
+    sharp = _sharp_opening(big, start, persist)
+    if sharp is not None:
+        found.append({"index": sharp[0], "jump": sharp[0] + 1, "found": True, "rule": "sharp"})
     if found:
         return min(found, key=lambda r: r["jump"])
-    lo_f, hi_f = int(round(8 / STEP_MM)), int(round(14 / STEP_MM))
-    for j in range(int(np.searchsorted(s, max(MIN_FUNNEL_MM, start_mm))), m - lo_f - 2):
-        d0 = big[j]
-        if not np.isfinite(d0):
-            continue
-        # Only from a tube or a neck (little growth over the last few mm): along a cone-shaped
-        # appendage that widens steadily from its tip, the funnel test would fire anywhere.
-        before = big[max(j - w, 0): j + 1]
-        if not np.all(np.isfinite(before)) or d0 - before.min() > 2.0:
-            continue
-        thr = d0 + max(6.0, 0.4 * d0)
-        seg = big[j + lo_f: j + hi_f]
-        if seg.size >= 3 and seg.min() > thr:
-            return {"index": int(j), "jump": int(min(j + lo_f, m - 1)), "found": True, "rule": "funnel"}
+    funnel = _funnel_opening(s, big, start_mm, w)
+    if funnel is not None:
+        j = funnel[0]
+        return {"index": int(j), "jump": int(min(j + int(round(8 / STEP_MM)), m - 1)), "found": True,
+                "rule": "funnel"}
     knee = _knee(s, big, max(MIN_LAA_MM, start_mm))
     if knee is not None:
         return {"index": int(knee), "jump": int(min(knee + 1, m - 1)), "found": True, "rule": "knee"}
@@ -406,30 +429,12 @@ def _waist_neck(profile: dict, start_mm: float = 0.0) -> dict:
         return {"index": int(idx), "jump": int(min(k, m - 1)), "found": rule != "fallback", "rule": rule}
 
     found = []
-    for j in range(start, m - 2):
-        d0 = big[j]
-        if not np.isfinite(d0):
-            continue
-        thr = d0 + max(JUMP_MM, JUMP_FRACTION * d0)
-        after = big[j + 2: j + 2 + persist]
-        if max(big[j + 1], big[j + 2]) > thr and after.size and after.min() > thr:
-            found.append(finish(j, "sharp", thr))
-            break
-    lo_f, hi_f = int(round(8 / STEP_MM)), int(round(14 / STEP_MM))
-    for j in range(int(np.searchsorted(s, max(MIN_FUNNEL_MM, start_mm))), m - lo_f - 2):
-        d0 = big[j]
-        if not np.isfinite(d0):
-            continue
-        # Only from a tube or a neck (little growth over the last few mm): along a cone-shaped
-        # appendage that widens steadily from its tip, the funnel test would fire anywhere.
-        before = big[max(j - w, 0): j + 1]
-        if not np.all(np.isfinite(before)) or d0 - before.min() > 2.0:
-            continue
-        thr = d0 + max(6.0, 0.4 * d0)
-        seg = big[j + lo_f: j + hi_f]
-        if seg.size >= 3 and seg.min() > thr:
-            found.append(finish(j, "funnel", thr))
-            break
+    sharp = _sharp_opening(big, start, persist)
+    if sharp is not None:
+        found.append(finish(sharp[0], "sharp", sharp[1]))
+    funnel = _funnel_opening(s, big, start_mm, w)
+    if funnel is not None:
+        found.append(finish(funnel[0], "funnel", funnel[1]))
     if len(found) == 2 and found[0]["jump"] <= found[1]["jump"] + 2:
         return found[0]  # the funnel rule, looking ahead, saw the same sharp opening
     if found:
