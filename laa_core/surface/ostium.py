@@ -181,6 +181,11 @@ def branch_profile(mesh: TriMesh, tip: int, graph=None, max_len: float = MAX_BRA
             "tip": int(tip), "tip_point": mesh.verts[int(tip)].copy(), "geodesic": g}
 
 
+# The two windows of the neck searches, in profile steps.
+_JUMP_STEPS = max(1, int(round(JUMP_WINDOW_MM / STEP_MM)))
+_PERSIST_STEPS = max(2, int(round(PERSIST_MM / STEP_MM)))
+
+
 def _sections(profile: dict, start_mm: float):
     """The branch's sections for the neck searches: ``(s, dia, big, start, none)`` with the
     distances from the tip ``s`` (mm), the equivalent diameters ``dia`` (mm), ``big`` (``dia``
@@ -271,8 +276,7 @@ def find_neck(profile: dict, start_mm: float = 0.0) -> dict:
     if none is not None:
         return none
     m = len(s)
-    w = max(1, int(round(JUMP_WINDOW_MM / STEP_MM)))
-    persist = max(2, int(round(PERSIST_MM / STEP_MM)))
+    w, persist = _JUMP_STEPS, _PERSIST_STEPS
     bodyish = ~np.isfinite(big) | (big > MAX_NECK_DEQ_MM)
     sol = profile.get("solidity")
     sol = np.asarray(sol, dtype=np.float64) if sol is not None and len(sol) == m else None
@@ -414,8 +418,7 @@ def _waist_neck(profile: dict, start_mm: float = 0.0) -> dict:
     if none is not None:
         return none
     m = len(s)
-    w = max(1, int(round(JUMP_WINDOW_MM / STEP_MM)))
-    persist = max(2, int(round(PERSIST_MM / STEP_MM)))
+    w, persist = _JUMP_STEPS, _PERSIST_STEPS
 
     def finish(j, rule, thr=None):
         k = j + 1
