@@ -39,6 +39,17 @@ def wait_for(qtbot, condition, timeout_s=60.0, what="condition"):
         qtbot.wait(50)
 
 
+def open_ostium_tab(make_window, project, pid, qtbot):
+    """A window on ``project`` with patient ``pid`` selected and its Ostium tab shown, once the
+    LAA preview of the stored plane is measured: ``(window, ostium_panel)``."""
+    win = make_window(project=project)
+    win.select_patient(pid)
+    win.show_tab("Ostium")
+    panel = win.panels["Ostium"]
+    wait_for(qtbot, lambda: panel.measurements is not None, 30, "the LAA preview")
+    return win, panel
+
+
 def image_std(img) -> float:
     return float(np.asarray(img, dtype=float).std())
 

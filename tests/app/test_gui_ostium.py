@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore
 
-from tests.app.gui_helpers import hue_fraction, save_shot, wait_for
+from tests.app.gui_helpers import hue_fraction, open_ostium_tab, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 
@@ -42,11 +42,7 @@ def test_ostium_tab_slices_undo_state_and_click(make_window, phantom_project_par
     pr.set_plane(pid, plane.origin, plane.normal, source="auto")
     pr.set_measurements(pid, {"plane_confidence": plane.meta["confidence"], "plane_reason": plane.meta["reason"]})
     pr.close()
-    win = make_window(project=tmp_path / "p")
-    win.select_patient(pid)
-    win.show_tab("Ostium")
-    panel = win.panels["Ostium"]
-    wait_for(qtbot, lambda: panel.measurements is not None, 30, "the LAA preview")
+    win, panel = open_ostium_tab(make_window, tmp_path / "p", pid, qtbot)
     o0, n0 = plane.origin, plane.normal
     assert panel.state_label.text().startswith("Plane: stored (automatic), confidence")
     # The three oblique slices show the CT at the plane, the atrium's contour and the trace.

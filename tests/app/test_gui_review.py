@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore
 
-from tests.app.gui_helpers import actor_by_colour, assert_view_renders, hue_match, pixels_at, save_shot, wait_for
+from tests.app.gui_helpers import actor_by_colour, assert_view_renders, hue_match, open_ostium_tab, pixels_at, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 
@@ -136,11 +136,7 @@ def test_ostium_plane_widget_preview_accept(make_window, phantom, tmp_path, arti
     pr.set_mesh(pid, "atrium", load_mesh(atrium_path))
     pr.set_plane(pid, origin0, normal0, source="auto")
     pr.close()
-    win = make_window(project=tmp_path / "p")
-    win.select_patient(pid)
-    win.show_tab("Ostium")
-    panel = win.panels["Ostium"]
-    wait_for(qtbot, lambda: panel.measurements is not None, 30, "the LAA preview")
+    win, panel = open_ostium_tab(make_window, tmp_path / "p", pid, qtbot)
     from app.views.ostium_view import LAA_COLOUR
 
     assert_view_renders(panel.viewer, "ostium", {"LAA": (panel._laa_actor, LAA_COLOUR),
