@@ -8,6 +8,11 @@ are reported separately as "no tests"). The surviving mutants are written to
 ``benchmarks/results/mutation_<module>.txt`` for a person to read.
 
     PYTHONPATH=. .venv/bin/python benchmarks/mutation_score.py io/deid.py [--rev HEAD] [--tests-rev REV]
+        [--only add_patient set_mesh ...]
+
+``--only`` mutates only the named functions or methods (the ones that carry the module's
+promises), so that a module of a thousand lines is scored in minutes on a shared core; the
+score then covers those functions alone and says so (``"only"`` in the output).
 
 ``--tests-rev`` takes the tests from another revision (e.g. the commit before the tests were
 strengthened) with the code of ``--rev``: the "before" score of a test change. Install with
@@ -16,6 +21,7 @@ strengthened) with the code of ``--rev``: the "before" score of a test change. I
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import os
 import re
@@ -44,7 +50,21 @@ def export(rev: str, dest: Path) -> None:
     subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
 
 
-def run(module: str, rev: str, tests_rev: str | None, max_children: int) -> dict:
+def mutant_patterns(module: str, only: list[str] | None) -> list[str]:
+    """mutmut name patterns of the mutants of functions/methods ``only`` of ``module`` ([]: all).
+
+    mutmut names a function's mutants ``<module>.x_<name>__mutmut_<k>`` and a method's
+    ``<module>.xǁ<Class>ǁ<name>__mutmut_<k>``.
+    """
+    dotted = "laa_core." + module.removesuffix(".py").replace("/", ".")
+    pats = []
+    for name in only or []:
+        pats += [f"{dotted}.x_{name}__mutmut_*", f"{dotted}.xǁ*ǁ{name}__mutmut_*"]
+    return pats
+
+
+def run(module: str, rev: str, tests_rev: str | None, max_children: int,
+        only: list[str] | None = None, tag: str | None = None) -> dict:
     work = Path(tempfile.mkdtemp(prefix="laa-mutation-"))
     try:
         export(rev, work)
@@ -65,12 +85,14 @@ def run(module: str, rev: str, tests_rev: str | None, max_children: int) -> dict
             "[mutmut]\nsource_paths=laa_core\n"
             f"only_mutate={target}\n"
             f"pytest_add_cli_args_test_selection={lst(tests)}\n"
-            f"pytest_add_cli_args={lst(['-q', '-p', 'no:cacheprovider'])}\n")
+            # no Xvfb: these are core tests, and a killed mutant run must not leave X servers behind
+            f"pytest_add_cli_args={lst(['-q', '-p', 'no:cacheprovider', '-p', 'no:xvfb'])}\n")
         env = {**os.environ, "PYTHONPATH": str(work), "OMP_NUM_THREADS": "1"}
         env.pop("LAA_STUDIO_HOME", None)
         mutmut = [str(Path(sys.executable).with_name("mutmut"))]
-        proc = subprocess.run(["nice", "-n", "19", *mutmut, "run", "--max-children", str(max_children)],
-                              cwd=work, env=env, capture_output=True, text=True)
+        patterns = mutant_patterns(module, only)
+        proc = subprocess.run(["nice", "-n", "19", *mutmut, "run", "--max-children", str(max_children),
+                               *patterns], cwd=work, env=env, capture_output=True, text=True)
         res = subprocess.run([*mutmut, "results", "--all", "true"], cwd=work, env=env,
                              capture_output=True, text=True)
         counts: dict[str, int] = {}
@@ -80,16 +102,18 @@ def run(module: str, rev: str, tests_rev: str | None, max_children: int) -> dict
             if not m:
                 continue
             status = m.group(2).strip()
+            if patterns and not any(fnmatch.fnmatch(m.group(1), p) for p in patterns):
+                continue
             counts[status] = counts.get(status, 0) + 1
             if status == "survived":
                 survivors.append(m.group(1))
         killed = counts.get("killed", 0) + counts.get("timeout", 0)
         survived = counts.get("survived", 0)
-        out = {"module": module, "rev": rev, "tests_rev": tests_rev or rev, "tests": tests,
+        out = {"module": module, "rev": rev, "tests_rev": tests_rev or rev, "tests": tests, "only": only or "all",
                "counts": counts, "score": round(killed / (killed + survived), 3) if killed + survived else None}
         results = ROOT / "benchmarks" / "results"
         results.mkdir(exist_ok=True)
-        name = module.replace("/", "_").removesuffix(".py")
+        name = module.replace("/", "_").removesuffix(".py") + ("" if not only else "_" + (tag or "only"))
         diffs = []
         for s in survivors[:200]:
             d = subprocess.run([*mutmut, "show", s], cwd=work, env=env, capture_output=True, text=True).stdout
@@ -107,10 +131,14 @@ def main(argv=None) -> int:
     ap.add_argument("modules", nargs="+", help=f"modules under laa_core/ ({', '.join(SELECTIONS)})")
     ap.add_argument("--rev", default="HEAD", help="code revision (default HEAD)")
     ap.add_argument("--tests-rev", default=None, help="take tests/ from this revision instead")
+    ap.add_argument("--only", nargs="+", default=None, metavar="FUNC",
+                    help="mutate only these functions/methods of the module (default: all)")
+    ap.add_argument("--tag", default=None, help="suffix of the results file of an --only run")
     ap.add_argument("--max-children", type=int, default=1, help="parallel mutants (default 1: CPU is shared)")
     args = ap.parse_args(argv)
     for m in args.modules:
-        print(json.dumps(run(m, args.rev, args.tests_rev, args.max_children)), flush=True)
+        print(json.dumps(run(m, args.rev, args.tests_rev, args.max_children, args.only, args.tag)),
+              flush=True)
     return 0
 
 
