@@ -1,9 +1,13 @@
 """Functions that ProcessJob runs in a worker process (importable, picklable, Qt-free).
 
 Each opens its own ``Project`` on the folder, does the work with the core,
-stores the result and returns a small summary dict.
+stores the result and returns a small summary dict. ``cancel`` is the job's
+``app.cancel_gate.CancelGate``: a target passes its point of no return (``may_store``)
+just before it writes, so that a cancelled job has stored nothing.
 """
 from __future__ import annotations
+
+from app.cancel_gate import may_store
 
 
 def segment_patient(project_dir: str, pid: str, device: str = "cpu", weights: str | None = None,
@@ -26,7 +30,7 @@ def segment_patient(project_dir: str, pid: str, device: str = "cpu", weights: st
         if progress:
             progress(0.02, "loading the network")
         mask = segment(scan, device=device, weights=weights, progress=progress, cancel=cancel)
-        if cancel is not None and cancel():
+        if not may_store(cancel):
             return {"cancelled": True}
         project.set_mask(pid, "model", mask)
         arr = sitk.GetArrayViewFromImage(mask)
@@ -37,14 +41,19 @@ def segment_patient(project_dir: str, pid: str, device: str = "cpu", weights: st
         project.close()
 
 
-def self_test(steps: int = 5, delay_s: float = 0.1, fail: bool = False, progress=None,
-              cancel=None) -> dict:
-    """A tiny job (sleeps ``steps`` × ``delay_s``) that checks the worker-process plumbing."""
+def self_test(steps: int = 5, delay_s: float = 0.1, fail: bool = False, commit_at: int = -1,
+              progress=None, cancel=None) -> dict:
+    """A tiny job (sleeps ``steps`` × ``delay_s``) that checks the worker-process plumbing.
+
+    ``commit_at``: at that step it passes its point of no return (as a target does before
+    storing): a cancel after it is refused and the job runs to its end.
+    """
     import os
     import time
 
     for k in range(int(steps)):
-        if cancel is not None and cancel():
+        stop = not may_store(cancel) if k == commit_at else (cancel is not None and cancel())
+        if stop:  # after the commit a cancel is refused: cancel() stays False
             return {"cancelled_at": k}
         time.sleep(float(delay_s))
         if progress:

@@ -10,7 +10,10 @@ through Qt signals, which Qt delivers on the GUI thread:
 ``progress(fraction, message="", eta=None)`` and ``cancel() -> bool`` are the
 callbacks ``fn`` receives: the core's own ``progress``/``cancel`` convention.
 A function that stops on ``cancel()`` raises a ``laa_core.errors.Cancelled``
-(any subclass); the job then ends ``cancelled``, not ``failed``.
+(any subclass); the job then ends ``cancelled``, not ``failed``. ``cancel`` is an
+``app.cancel_gate.CancelGate``: work that stores its result calls ``cancel.commit()``
+just before writing; a cancel after that is refused (``Job.cancel()`` returns False) and
+the job ends ``done``. So ``cancelled`` always means that the work stored nothing.
 
 Two drivers, same interface:
 
@@ -37,6 +40,7 @@ import traceback
 
 from PySide6 import QtCore
 
+from app.cancel_gate import CancelGate
 from app.core_api import user_message
 from laa_core.errors import Cancelled
 
@@ -56,7 +60,8 @@ class Job(QtCore.QObject):
 
     STATES = ("queued", "running", "done", "failed", "cancelled")
 
-    def __init__(self, name: str, kind: str = "", resume: dict | None = None, parent=None):
+    def __init__(self, name: str, kind: str = "", resume: dict | None = None, parent=None,
+                 gate: CancelGate | None = None):
         super().__init__(parent)
         self.name = name
         self.kind = kind or name
@@ -68,7 +73,8 @@ class Job(QtCore.QObject):
         self.result = None
         self.error = ""
         self.t_start = None
-        self._cancel = threading.Event()
+        self._gate = gate or CancelGate()
+        self._cancel = self._gate.requested  # set: a cancel was accepted (or the app exits)
 
     # -- callbacks for the work function --------------------------------------------------
     def _report(self, fraction: float, message: str = "", eta: float | None = None):
@@ -82,11 +88,24 @@ class Job(QtCore.QObject):
         return self._cancel.is_set()
 
     # -- GUI side -------------------------------------------------------------------------
-    def cancel(self):
-        """Ask the work to stop; it ends with ``cancelled``."""
-        if self.state in ("queued", "running"):
-            LOG.info("cancel requested: %s", self.name)
-            self._cancel.set()
+    def cancel(self) -> bool:
+        """Ask the work to stop; it ends with ``cancelled``, having stored nothing.
+
+        False when the job is not running or is already storing its result (past
+        ``cancel.commit()``): it then finishes as ``done``.
+        """
+        if self.state not in ("queued", "running"):
+            return False
+        if not self._gate.request():
+            LOG.info("cancel refused (already storing its result): %s", self.name)
+            return False
+        LOG.info("cancel requested: %s", self.name)
+        return True
+
+    @property
+    def committed(self) -> bool:
+        """True once the work passed its point of no return (it is storing its result)."""
+        return self._gate.committed.is_set()
 
     @property
     def active(self) -> bool:
@@ -149,13 +168,13 @@ class ThreadJob(Job):
 
     def _run(self):
         try:
-            result = self.fn(self._report, self.is_cancel_requested)
-            if self._cancel.is_set():
+            result = self.fn(self._report, self._gate)
+            if self._cancel.is_set() and not self.committed:
                 self._relay.ended.emit("cancelled", None)
             else:
                 self._relay.ended.emit("done", result)
         except BaseException as exc:  # noqa: BLE001 - every failure is shown to the user
-            if isinstance(exc, Cancelled) or self._cancel.is_set():
+            if isinstance(exc, Cancelled) or (self._cancel.is_set() and not self.committed):
                 self._relay.ended.emit("cancelled", None)
             else:
                 LOG.error("job %s failed:\n%s", self.name, traceback.format_exc())
@@ -170,21 +189,21 @@ class ThreadJob(Job):
 
 
 # ---- process driver ------------------------------------------------------------------------
-def _child_main(target: str, args: tuple, kwargs: dict, q, cancel_event):
-    """Entry point of a ProcessJob's child: runs target(*args, progress=, cancel=, **kwargs)."""
+def _child_main(target: str, args: tuple, kwargs: dict, q, gate: CancelGate):
+    """Entry point of a ProcessJob's child: runs target(*args, progress=, cancel=gate, **kwargs)."""
     def progress(fraction, message="", eta=None):
         q.put(("progress", float(fraction), -1.0 if eta is None else float(eta), str(message)))
 
-    def cancel():
-        return cancel_event.is_set()
+    def stopped() -> bool:  # cancelled before the work committed: nothing was stored
+        return gate() and not gate.committed.is_set()
 
     try:
         module, func = target.split(":")
         fn = getattr(importlib.import_module(module), func)
-        result = fn(*args, progress=progress, cancel=cancel, **kwargs)
-        q.put(("cancelled",) if cancel_event.is_set() else ("done", result))
+        result = fn(*args, progress=progress, cancel=gate, **kwargs)
+        q.put(("cancelled",) if stopped() else ("done", result))
     except BaseException as exc:  # noqa: BLE001
-        if isinstance(exc, Cancelled) or cancel_event.is_set():
+        if isinstance(exc, Cancelled) or stopped():
             q.put(("cancelled",))
         else:
             msg = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
@@ -201,13 +220,12 @@ class ProcessJob(Job):
     POLL_MS = 100
 
     def __init__(self, name, target: str, args=(), kwargs=None, kind="", resume=None, parent=None):
-        super().__init__(name, kind, resume, parent)
-        self.target, self.args, self.kwargs = target, tuple(args), dict(kwargs or {})
         ctx = mp.get_context("spawn")
+        super().__init__(name, kind, resume, parent, gate=CancelGate.for_processes(ctx))
+        self.target, self.args, self.kwargs = target, tuple(args), dict(kwargs or {})
         self._q = ctx.Queue()
-        self._event = ctx.Event()
         self._proc = ctx.Process(target=_child_main, name=f"job-{name}", daemon=True,
-                                 args=(target, self.args, self.kwargs, self._q, self._event))
+                                 args=(target, self.args, self.kwargs, self._q, self._gate))
         self._timer = QtCore.QTimer(self)
         self._timer.setInterval(self.POLL_MS)
         self._timer.timeout.connect(self._poll)
@@ -220,11 +238,11 @@ class ProcessJob(Job):
         self._proc.start()
         self._timer.start()
 
-    def cancel(self):
-        if self.active:
-            super().cancel()
-            self._event.set()
+    def cancel(self) -> bool:
+        accepted = super().cancel()
+        if accepted:
             self._cancel_at = time.monotonic()
+        return accepted
 
     def _poll(self):
         while True:
@@ -248,8 +266,8 @@ class ProcessJob(Job):
                 return
         if not self._proc.is_alive():
             code = self._proc.exitcode
-            self._end("cancelled" if self._cancel.is_set() else "failed",
-                      None if self._cancel.is_set() else
+            stopped = self._cancel.is_set() and not self.committed
+            self._end("cancelled" if stopped else "failed", None if stopped else
                       f"the worker process of '{self.name}' stopped unexpectedly (exit code {code}).")
         elif self._cancel_at is not None and time.monotonic() - self._cancel_at > CANCEL_GRACE_S:
             LOG.warning("job %s did not stop in %.0f s: terminating its process", self.name,
@@ -272,8 +290,8 @@ class ProcessJob(Job):
         return not self.active
 
     def kill(self):
-        """Stop the process now (application exit)."""
-        self._event.set()
+        """Stop the process now (application exit; a result being stored may be lost, never half
+        written: the store writes atomically)."""
         self._cancel.set()
         if self._proc.is_alive():
             self._proc.join(1.0)

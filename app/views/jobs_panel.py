@@ -30,13 +30,21 @@ class JobRow(QtWidgets.QWidget):
         self.info.setMinimumWidth(260)
         self.cancel_button = QtWidgets.QPushButton("Cancel")
         self.cancel_button.setObjectName(f"cancel-{job.kind}")
-        self.cancel_button.clicked.connect(job.cancel)
-        self.cancel_button.clicked.connect(lambda: self.info.setText("cancelling…"))
+        self.cancel_button.clicked.connect(self.cancel)
         for w in (self.name, self.bar, self.info, self.cancel_button):
             lay.addWidget(w)
         lay.setStretch(1, 1)
         job.progress.connect(self._on_progress)
         job.state_changed.connect(self._on_state)
+
+    def cancel(self):
+        """The Cancel button: the job stops and stores nothing, unless it is already storing."""
+        if self.job.cancel():
+            self.info.setText("cancelling…")
+            self.cancel_button.setEnabled(False)
+        elif self.job.active:
+            self.info.setText("storing the result: too late to cancel")
+            self.cancel_button.setEnabled(False)
 
     @QtCore.Slot(float, float, str)
     def _on_progress(self, fraction, eta, message):

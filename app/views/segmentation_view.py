@@ -574,6 +574,9 @@ class SegmentationPanel(Panel):
                 self._enable_edit(self.editor is not None)
                 self.cnn_button.setEnabled(self.image is not None)
                 self._update_info()
+            if state == "cancelled":
+                self.status("CNN segmentation cancelled: the stored mask is unchanged "
+                            "(Run CNN starts it again).")
 
     def current_mask_image(self):
         """The displayed mask as a uint8 sitk.Image in the stored scan's own geometry."""

@@ -15,6 +15,7 @@ from app.settings import app_settings
 from app.views.jobs_panel import JobsPanel
 from app.workers import JobManager, ThreadJob
 from laa_core.cohort.store import Project
+from laa_core.errors import Cancelled
 from laa_core.system import add_recent_project, recent_projects
 
 LOG = logging.getLogger("laa_studio")
@@ -488,90 +489,139 @@ class MainWindow(QtWidgets.QMainWindow):
                 break
         return re.sub(r"[^A-Za-z0-9_.-]+", "_", stem).strip("_") or "patient"
 
-    def _patient_for(self, path, patient_id=None) -> str:
-        """``patient_id`` if given (created when new), else a new patient with an automatic ID.
+    @classmethod
+    def _store_import(cls, project, path, patient_id=None, scan=None, meshes=None) -> str:
+        """Store what was imported from ``path`` (a worker thread calls it); returns the patient ID.
 
+        ``patient_id`` of an existing patient: its scan / meshes are replaced. Otherwise a new
+        patient (``patient_id`` or an automatic ID) is added with them in one transaction
+        (``Project.add_patient``), so a failed write leaves no half patient.
         File and folder names often carry a patient's name, so they never become the ID
         (which reports print); a file's name is kept as the patient's ``name``. A DICOM folder
         gives no name: hospital exports name it after the patient (name, birth date).
         """
-        label = None if Path(path).is_dir() else self._file_label(path)
-        if patient_id is not None:
-            if str(patient_id) in self.patient_ids():
-                return str(patient_id)
-            return str(self.project.add_patient(patient_id=str(patient_id), name=label))
-        return str(self.project.add_patient(name=label))
+        if patient_id is not None and str(patient_id) in project.patient_ids():
+            pid = str(patient_id)
+            if scan is not None:
+                project.set_scan(pid, scan)
+            for kind, mesh in (meshes or {}).items():
+                project.set_mesh(pid, kind, mesh)
+            return pid
+        label = None if Path(path).is_dir() else cls._file_label(path)
+        return str(project.add_patient(patient_id=None if patient_id is None else str(patient_id),
+                                       name=label, scan=scan, meshes=meshes))
 
-    def import_ct(self, path, patient_id=None) -> str | None:
-        """Import a CT (file or DICOM folder) as a patient's scan; returns the patient ID."""
+    def _submit_import(self, title: str, work, on_done) -> ThreadJob:
+        """Run an import ``work(progress, cancel) -> patient ID`` as a job of the Jobs dock."""
+        project = self.project
+        job = ThreadJob(title, work, kind="import")
+        # the window moves on only if the project the import was stored into is still open
+        job.finished.connect(lambda pid: on_done(pid) if self.project is project else None)
+        self.jobs.submit(job)
+        self.jobs_dock.show()
+        return job
+
+    def import_ct(self, path, patient_id=None) -> ThreadJob | None:
+        """Import a CT (file or DICOM folder) as a patient's scan, in a background job.
+
+        The job (Jobs dock: progress, Cancel) reads the scan, then stores it, as a new patient
+        or as ``patient_id``'s scan; a cancel before the store stores nothing, and a failure is
+        shown as one message. Then the window shows the patient and starts the CNN.
+        Returns the job (its result: the patient ID), or None when no project is open.
+        """
         if not self._require_project("Import CT"):
             return None
-        from laa_core.io.scan import load_scan
+        project, path = self.project, Path(path)
 
-        with self.busy_and_report("Import CT") as outcome:
+        def work(progress, cancel):
+            from laa_core.io.scan import load_scan
+
+            progress(0.05, "reading the scan")
             scan = load_scan(path)
-            pid = self._patient_for(path, patient_id)
-            self.project.set_scan(pid, scan.image)
-        if not outcome.ok:
-            return None
-        self.patient_changed.emit(pid, "scan")
-        self.select_patient(pid)
-        self.show_tab("Segmentation")
-        self.start_segmentation(pid)  # the CNN starts at once; the user reviews its mask
-        # (file names may hold a patient's name: not logged)
-        self.status(f"Imported the CT as patient {pid}; the CNN segments it in the background "
-                    "(Jobs dock).")
-        return pid
+            if not cancel.commit():
+                raise Cancelled("the CT import was cancelled")
+            progress(0.6, "storing the scan")
+            return self._store_import(project, path, patient_id, scan=scan.image)
 
-    def import_mesh(self, path, kind: str | None = None, patient_id=None) -> str | None:
-        """Import an LAA (open) or atrium (closed) mesh; ``kind=None`` guesses from its boundary."""
+        def done(pid):
+            self.patient_changed.emit(pid, "scan")
+            self.select_patient(pid)
+            self.show_tab("Segmentation")
+            self.start_segmentation(pid)  # the CNN starts at once; the user reviews its mask
+            # (file names may hold a patient's name: not logged)
+            self.status(f"Imported the CT as patient {pid}; the CNN segments it in the background "
+                        "(Jobs dock).")
+
+        return self._submit_import("Import CT", work, done)
+
+    def import_mesh(self, path, kind: str | None = None, patient_id=None) -> ThreadJob | None:
+        """Import an LAA (open) or atrium (closed) mesh in a background job; ``kind=None``
+        guesses from its boundary. Checks, repairs and plausibility run before anything is
+        stored; Cancel before the store stores nothing. Returns the job (its result: the
+        patient ID), or None when no project is open."""
         if not self._require_project("Import mesh"):
             return None
-        from laa_core.io.mesh import load_mesh
-        from laa_core.io.mesh_check import check_mesh, fit_face_budget
-        from laa_core.surface.plausibility import check_laa, enforce, prepare_atrium
+        project, path = self.project, Path(path)
+        told = {}  # what the work found, for the status line
 
-        try:
-            mesh, report = check_mesh(load_mesh(path), repair=True)
+        def work(progress, cancel):
+            from laa_core.io.mesh import load_mesh
+            from laa_core.io.mesh_check import check_mesh, fit_face_budget
+            from laa_core.surface.plausibility import check_laa, enforce, prepare_atrium
+
+            def step(fraction, message):
+                if cancel():
+                    raise Cancelled("the mesh import was cancelled")
+                progress(fraction, message)
+
+            step(0.05, "reading the mesh")
+            mesh = load_mesh(path)
+            step(0.2, "checking and repairing the mesh")
+            mesh, report = check_mesh(mesh, repair=True)
             mesh, note = fit_face_budget(mesh)
             if note:
                 report.repairs.append(note)
-            if kind is None:
-                kind = "laa" if report.n_boundary_loops == 1 else "atrium"
-            if kind not in ("laa", "atrium"):
-                raise ValueError(f"unknown mesh kind {kind!r}: use 'laa' or 'atrium'.")
+            what = kind or ("laa" if report.n_boundary_loops == 1 else "atrium")
+            if what not in ("laa", "atrium"):
+                raise ValueError(f"unknown mesh kind {what!r}: use 'laa' or 'atrium'.")
             # Plausibility (units, a closed surface or a whole atrium as an LAA, holes): a
             # refusal raises before anything is stored.
-            if kind == "laa":
-                warnings = enforce(check_laa(mesh), Path(path).name)
+            step(0.4, "checking that it is an " + ("LAA" if what == "laa" else "atrium"))
+            if what == "laa":
+                warnings = enforce(check_laa(mesh), path.name)
             else:
-                mesh, warnings = prepare_atrium(mesh, Path(path).name)
-            pid = self._patient_for(path, patient_id)
-            self.project.set_mesh(pid, kind, mesh)
-        except Exception as exc:
-            self.show_error("Import mesh", exc)
-            return None
-        self.patient_changed.emit(pid, kind)
-        self.select_patient(pid)
-        self.show_tab("Ostium" if kind == "atrium" else "Patient")
-        fixes = f" (repaired: {', '.join(report.repairs)})" if report.repairs else ""
-        warned = f"; warning: {'; '.join(warnings)}" if warnings else ""
-        self.status(f"Imported the {kind} mesh for patient {pid}{fixes}{warned}")
-        return pid
+                mesh, warnings = prepare_atrium(mesh, path.name)
+            if not cancel.commit():
+                raise Cancelled("the mesh import was cancelled")
+            progress(0.8, "storing the mesh")
+            told.update(kind=what, repairs=report.repairs, warnings=warnings)
+            return self._store_import(project, path, patient_id, meshes={what: mesh})
 
-    def import_paths(self, paths) -> list[str]:
-        """Import dropped files/folders: projects open, CTs and meshes become patients."""
+        def done(pid):
+            what = told["kind"]
+            self.patient_changed.emit(pid, what)
+            self.select_patient(pid)
+            self.show_tab("Ostium" if what == "atrium" else "Patient")
+            fixes = f" (repaired: {', '.join(told['repairs'])})" if told["repairs"] else ""
+            warned = f"; warning: {'; '.join(told['warnings'])}" if told["warnings"] else ""
+            self.status(f"Imported the {what} mesh for patient {pid}{fixes}{warned}")
+
+        return self._submit_import("Import mesh", work, done)
+
+    def import_paths(self, paths) -> list:
+        """Import dropped files/folders: projects open (their path is listed), CTs and meshes
+        become patients through import jobs (the jobs are listed)."""
         done = []
         for p in map(Path, paths):
             if p.is_dir() and core_api.is_project_dir(p):
                 self.open_project(p)
                 done.append(str(p))
             elif core_api.is_mesh_path(p):
-                pid = self.import_mesh(p)
-                done += [pid] if pid else []
+                job = self.import_mesh(p)
+                done += [job] if job else []
             elif core_api.is_ct_path(p):
-                pid = self.import_ct(p)
-                done += [pid] if pid else []
+                job = self.import_ct(p)
+                done += [job] if job else []
             else:
                 self.show_error("Import", f"{p.name}: not a CT, mesh or project folder "
                                           f"(meshes: {', '.join(core_api.MESH_SUFFIXES)}; "

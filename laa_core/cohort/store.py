@@ -387,6 +387,14 @@ def damage_message(root: Path, problems: list[str]) -> str:
             f"restore {DB_NAME} from a backup ('laa-studio project backup' copies a project)")
 
 
+def _require_image(image, what: str) -> None:
+    """Raise ProjectError unless ``image`` is a ``SimpleITK.Image``."""
+    import SimpleITK as sitk
+
+    if not isinstance(image, sitk.Image):
+        raise ProjectError(f"{what}: expected a SimpleITK.Image, got {type(image).__name__}")
+
+
 def validate_mesh(mesh: TriMesh, what: str = "mesh") -> TriMesh:
     """Raise ProjectError unless ``mesh`` is a usable triangle mesh (finite, >= 4 faces, valid indices)."""
     if not isinstance(mesh, TriMesh):
@@ -634,6 +642,20 @@ class Project:
     def _new_rel(self, folder: str, pid: str, tag: str, suffix: str) -> str:
         return f"{ARRAYS}/{folder}/{pid}-{tag}-{uuid.uuid4().hex[:10]}{suffix}"
 
+    def _write_mesh_file(self, pid: str, kind: str, mesh: TriMesh) -> str:
+        """Write ``mesh`` to a new array file (atomically); returns its relative path."""
+        rel = self._new_rel("meshes", pid, kind, ".npz")
+        _atomic_write(self.root / rel, lambda p: np.savez(p, verts=mesh.verts, faces=mesh.faces))
+        return rel
+
+    def _write_image_file(self, pid: str, kind: str, image) -> str:
+        """Write a SimpleITK image to a new compressed NIfTI file (atomically); returns its relative path."""
+        import SimpleITK as sitk
+
+        rel = self._new_rel("images", pid, kind, ".nii.gz")
+        _atomic_write(self.root / rel, lambda p: sitk.WriteImage(image, str(p), True))
+        return rel
+
     def _remove_files(self, rels) -> None:
         for rel in rels:
             if rel:
@@ -645,27 +667,57 @@ class Project:
             raise ProjectError(f"no patient {pid!r} in the project {self.root}")
 
     def add_patient(self, patient_id: str | None = None, name: str | None = None,
-                    meta: dict | None = None) -> str:
+                    meta: dict | None = None, scan=None, meshes: dict | None = None) -> str:
         """Add a patient; returns its ID (``LAA-0001``, ``LAA-0002``, ... when none is given).
 
         ``patient_id``: a pseudonymous ID (letters, digits, ``_ . -``, at most 64 characters).
         ``name``: only if the user enters one; it never reaches exports.
+        ``scan`` (a ``SimpleITK.Image`` in HU) and ``meshes`` (``{"laa" | "atrium": TriMesh}``, mm)
+        are stored with the patient in the same transaction: the patient appears with all of
+        them or not at all, so an import that fails or is cancelled leaves no half patient.
         """
         if patient_id is not None:
             patient_id = str(patient_id).strip()
             if not _ID_RE.match(patient_id):
                 raise ProjectError(f"patient ID {patient_id!r} is not allowed: use letters, digits, "
                                    "'_', '.', '-' (at most 64 characters, starting with a letter or digit)")
+        meshes = dict(meshes or {})
+        for kind, mesh in meshes.items():
+            if kind not in MESH_KINDS:
+                raise ProjectError(f"mesh kind {kind!r} unknown; use one of {MESH_KINDS}")
+            validate_mesh(mesh, f"{kind} mesh of the new patient")
+        if scan is not None:
+            _require_image(scan, "scan of the new patient")
         meta_json = _dumps(meta or {})
-        with self._tx() as c:
-            if patient_id is None:
-                nums = [int(m.group(1)) for (pid,) in c.execute("SELECT id FROM patients")
-                        if (m := _AUTO_ID_RE.match(pid))]
-                patient_id = f"LAA-{(max(nums) + 1 if nums else 1):04d}"
-            elif c.execute("SELECT 1 FROM patients WHERE id = ?", (patient_id,)).fetchone():
-                raise ProjectError(f"patient {patient_id!r} already exists in the project; choose another ID")
-            c.execute("INSERT INTO patients (id, name, created, meta) VALUES (?, ?, ?, ?)",
-                      (patient_id, name, _now(), meta_json))
+        self._writable_or_raise()
+        tag = patient_id or "new"  # file names only; the rows below hold the ID
+        rows, written = [], []
+        try:
+            for kind, mesh in meshes.items():
+                rel = self._write_mesh_file(tag, kind, mesh)
+                written.append(rel)
+                rows.append(("INSERT INTO meshes (patient_id, kind, file, n_verts, n_faces, updated, sha) "
+                             "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                             (kind, rel, mesh.n_verts, mesh.n_faces, _now(), mesh_sha(mesh))))
+            if scan is not None:
+                rel = self._write_image_file(tag, "scan", scan)
+                written.append(rel)
+                rows.append(("INSERT INTO images (patient_id, kind, file, updated) VALUES (?, ?, ?, ?)",
+                             ("scan", rel, _now())))
+            with self._tx() as c:
+                if patient_id is None:
+                    nums = [int(m.group(1)) for (pid,) in c.execute("SELECT id FROM patients")
+                            if (m := _AUTO_ID_RE.match(pid))]
+                    patient_id = f"LAA-{(max(nums) + 1 if nums else 1):04d}"
+                elif c.execute("SELECT 1 FROM patients WHERE id = ?", (patient_id,)).fetchone():
+                    raise ProjectError(f"patient {patient_id!r} already exists in the project; choose another ID")
+                c.execute("INSERT INTO patients (id, name, created, meta) VALUES (?, ?, ?, ?)",
+                          (patient_id, name, _now(), meta_json))
+                for sql, args in rows:
+                    c.execute(sql, (patient_id, *args))
+        except BaseException:
+            self._remove_files(written)
+            raise
         return patient_id
 
     def patient_ids(self) -> list[str]:
@@ -753,8 +805,7 @@ class Project:
         old = self._q("SELECT file, sha FROM meshes WHERE patient_id = ? AND kind = ?", (pid, kind))
         if old and old[0]["sha"] == sha:
             return
-        rel = self._new_rel("meshes", pid, kind, ".npz")
-        _atomic_write(self.root / rel, lambda p: np.savez(p, verts=mesh.verts, faces=mesh.faces))
+        rel = self._write_mesh_file(pid, kind, mesh)
         stale = []
         with self._tx() as c:
             c.execute("INSERT OR REPLACE INTO meshes (patient_id, kind, file, n_verts, n_faces, updated, sha) "
@@ -795,15 +846,11 @@ class Project:
 
     # ---------------------------------------------------------------- scans and masks
     def _set_image(self, pid: str, kind: str, image) -> None:
-        import SimpleITK as sitk
-
-        if not isinstance(image, sitk.Image):
-            raise ProjectError(f"{kind} of {pid}: expected a SimpleITK.Image, got {type(image).__name__}")
+        _require_image(image, f"{kind} of {pid}")
         self._writable_or_raise()
         self._require(pid)
         old = self._q("SELECT file FROM images WHERE patient_id = ? AND kind = ?", (pid, kind))
-        rel = self._new_rel("images", pid, kind, ".nii.gz")
-        _atomic_write(self.root / rel, lambda p: sitk.WriteImage(image, str(p), True))
+        rel = self._write_image_file(pid, kind, image)
         with self._tx() as c:
             c.execute("INSERT OR REPLACE INTO images (patient_id, kind, file, updated) VALUES (?, ?, ?, ?)",
                       (pid, kind, rel, _now()))

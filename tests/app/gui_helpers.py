@@ -39,6 +39,15 @@ def wait_for(qtbot, condition, timeout_s=60.0, what="condition"):
         qtbot.wait(50)
 
 
+def job_result(qtbot, job, timeout_s=60.0):
+    """Wait for a background job (an import, ...) to end: its result when it is done, else None
+    (failed or cancelled; a ``None`` job, refused before it started, gives None too)."""
+    if job is None:
+        return None
+    wait_for(qtbot, lambda: not job.active, timeout_s, f"the job {job.name!r}")
+    return job.result if job.state == "done" else None
+
+
 def open_ostium_tab(make_window, project, pid, qtbot):
     """A window on ``project`` with patient ``pid`` selected and its Ostium tab shown, once the
     LAA preview of the stored plane is measured: ``(window, ostium_panel)``."""

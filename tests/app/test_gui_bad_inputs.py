@@ -7,6 +7,7 @@ import shutil
 import pytest
 
 from laa_core.cohort.store import DB_NAME
+from tests.app.gui_helpers import job_result
 from tests.core.bad_inputs_kit import bad_input_files, file_checksum, store_checksum
 
 
@@ -16,7 +17,7 @@ def _message(win) -> str:
     return text
 
 
-def test_bad_files_from_the_import_dialogs(make_window, cohort_dir, tmp_path, artifacts):
+def test_bad_files_from_the_import_dialogs(make_window, cohort_dir, tmp_path, artifacts, qtbot):
     bad = bad_input_files(tmp_path / "bad")
     win = make_window(project=cohort_dir)
     n = len(win.patient_ids())
@@ -24,19 +25,19 @@ def test_bad_files_from_the_import_dialogs(make_window, cohort_dir, tmp_path, ar
     for case, path in bad.items():
         win.last_error = None
         if case in ("truncated nii.gz", "DICOM series, first slice truncated"):
-            assert win.import_ct(path) is None, case
+            assert job_result(qtbot, win.import_ct(path)) is None, case
             assert "truncated" in _message(win)
             continue
         for kind in ("laa", "atrium"):
             win.last_error = None
-            assert win.import_mesh(path, kind) is None, case
+            assert job_result(qtbot, win.import_mesh(path, kind)) is None, case
             text = _message(win)
             assert path.name in text or "NaN" in text or "exist" in text or "folder" in text, (case, text)
     assert len(win.patient_ids()) == n
     assert store_checksum(cohort_dir) == before
     assert win.isVisible()
     win.last_error = None
-    assert win.import_mesh(bad["corrupt binary vtk"], "laa") is None   # the message box a user sees
+    assert job_result(qtbot, win.import_mesh(bad["corrupt binary vtk"], "laa")) is None   # the message box a user sees
     from PySide6 import QtWidgets
 
     QtWidgets.QApplication.processEvents()

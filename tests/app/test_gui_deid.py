@@ -7,6 +7,7 @@ import logging
 
 import pytest
 
+from tests.app.gui_helpers import job_result
 from tests.core.test_deid_end_to_end import FOLDER, PHI, found_in, identifying_values, leaks
 
 pytestmark = pytest.mark.gui
@@ -32,7 +33,7 @@ def test_gui_dicom_import_keeps_identities_out(make_window, tmp_path, qtbot, mon
                                  ds.SOPInstanceUID])
     win = make_window()
     assert win.new_project(tmp_path / "proj")
-    pid = win.import_ct(folder)
+    pid = job_result(qtbot, win.import_ct(folder))
     assert pid is not None, win.last_error
     assert win.project.get_scan(pid).GetSize() == image.GetSize()
     assert win.project.get_patient(pid).name is None      # a DICOM folder's name is not kept

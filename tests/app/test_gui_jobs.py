@@ -117,3 +117,47 @@ def test_distances_cancel_in_the_jobs_panel_stops_and_keeps_the_done_pairs(make_
     wait_for(qtbot, lambda: not again.active, 120, "the second run")
     assert again.state == "done" and again.result["already"] == done
     assert again.result["computed"] == 12 - done and again.result["pending"] == 0
+
+
+def test_a_cancel_after_the_commit_is_refused_and_the_job_finishes(qtbot):
+    """``cancel.commit()`` is the point of no return: before it a cancel stops the work (state
+    cancelled), after it the cancel is refused and the job ends done, in a thread and in a process."""
+    import threading
+
+    from app.workers import JobManager, ProcessJob, ThreadJob
+    from laa_core.errors import Cancelled
+
+    manager = JobManager()
+    at_commit, go_on = threading.Event(), threading.Event()
+
+    def work(progress, cancel):
+        if not cancel.commit():
+            raise Cancelled("stopped before storing")
+        at_commit.set()
+        assert go_on.wait(10)
+        return "stored"
+
+    late = manager.submit(ThreadJob("late cancel", work))
+    wait_for(qtbot, at_commit.is_set, 10, "the commit")
+    assert late.committed and late.cancel() is False
+    go_on.set()
+    wait_for(qtbot, lambda: not late.active, 10, "the thread job")
+    assert late.state == "done" and late.result == "stored"
+    early = ThreadJob("early cancel", work)
+    early.cancel()                                 # queued: accepted, so the commit is refused
+    manager.submit(early)
+    wait_for(qtbot, lambda: not early.active, 10, "the cancelled thread job")
+    assert early.state == "cancelled" and not early.committed
+    # the same in a worker process: self_test commits at step 2 of 40
+    proc = manager.submit(ProcessJob("commit", "app.job_targets:self_test",
+                                     kwargs={"steps": 40, "delay_s": 0.05, "commit_at": 2}))
+    wait_for(qtbot, lambda: proc.fraction >= 0.1, 60, "the steps after the commit")
+    assert proc.cancel() is False
+    wait_for(qtbot, lambda: not proc.active, 30, "the process job")
+    assert proc.state == "done" and proc.result["steps"] == 40
+    before = manager.submit(ProcessJob("no commit yet", "app.job_targets:self_test",
+                                       kwargs={"steps": 400, "delay_s": 0.05, "commit_at": 300}))
+    wait_for(qtbot, lambda: before.fraction > 0, 60, "the first step")
+    assert before.cancel() is True
+    wait_for(qtbot, lambda: not before.active, 30, "the cancel")
+    assert before.state == "cancelled"

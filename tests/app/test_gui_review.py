@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore
 
+from tests.app.gui_helpers import job_result
 from tests.app.gui_helpers import actor_by_colour, assert_view_renders, hue_match, open_ostium_tab, pixels_at, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
@@ -205,7 +206,7 @@ def test_import_ct_file_shows_slices(make_window, phantom, tmp_path, qtbot):
     sitk.WriteImage(image, str(tmp_path / "CT_042.nii.gz"))
     win = make_window()
     assert win.new_project(tmp_path / "p")
-    pid = win.import_ct(tmp_path / "CT_042.nii.gz")
+    pid = job_result(qtbot, win.import_ct(tmp_path / "CT_042.nii.gz"))
     assert pid is not None, win.last_error
     assert win.project.get_patient(pid).name == "CT_042" and pid != "CT_042"
     assert win.project.get_patient(pid).state["scan"]

@@ -9,6 +9,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from tests.app.gui_helpers import BALL_CENTRE as CENTRE
 from tests.app.gui_helpers import BALL_SPACING as SPACING
+from tests.app.gui_helpers import job_result
 from tests.app.gui_helpers import _grab_array, hue_fraction, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
@@ -129,7 +130,7 @@ def test_import_ct_starts_the_cnn_with_progress(make_window, shared_data, tmp_pa
         pytest.skip("the shared CT is not there")
     win = make_window()
     assert win.new_project(tmp_path / "p")
-    pid = win.import_ct(cta)
+    pid = job_result(qtbot, win.import_ct(cta))
     assert pid is not None, win.last_error
     panel = win.panels["Segmentation"]
     job = win.segmentation_job(pid)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from tests.app.gui_helpers import Answers, save_shot, wait_for
+from tests.app.gui_helpers import Answers, job_result, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 
@@ -44,7 +44,7 @@ def test_menus_list_and_errors(make_window, tmp_path, artifacts, qtbot):
     from laa_core.synthetic import make_laa
 
     save_mesh(make_laa("cactus", 3, n_verts=300), tmp_path / "P7.ply")
-    pid = win.import_mesh(tmp_path / "P7.ply")            # open mesh, one loop: an LAA
+    pid = job_result(qtbot, win.import_mesh(tmp_path / "P7.ply"))            # open mesh, one loop: an LAA
     assert pid and win.project.get_mesh(pid, "laa") is not None
     assert win.project.get_patient(pid).name == "P7"       # the file name is not the ID
     item = win.patient_list.topLevelItem(0)
@@ -52,7 +52,7 @@ def test_menus_list_and_errors(make_window, tmp_path, artifacts, qtbot):
     assert item.toolTip(0) == f"{pid} (P7)"              # the full ID (it may be elided) and the name
     # a broken file gives a message, not a crash
     (tmp_path / "bad.stl").write_text("this is not a mesh")
-    assert win.import_mesh(tmp_path / "bad.stl") is None
+    assert job_result(qtbot, win.import_mesh(tmp_path / "bad.stl")) is None
     assert "bad.stl" in win.last_error                     # the user is told which file ...
     # Help > Show log lists what happened, without file names (they often carry a patient's name)
     dlg = win.show_log()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.app.gui_helpers import save_shot, wait_for
+from tests.app.gui_helpers import job_result, save_shot, wait_for
 
 pytestmark = pytest.mark.gui
 
@@ -126,17 +126,18 @@ def test_an_import_proposes_the_ostium_once(make_window, atrium_file, tmp_path, 
 
     proposals = lambda: [j for j in win.jobs.jobs if j.kind == "propose"]  # noqa: E731
     # from another tab: the import shows the Ostium tab, which proposes once
-    pid = win.import_mesh(atrium_file, "atrium")
+    pid = job_result(qtbot, win.import_mesh(atrium_file, "atrium"))
     assert pid is not None, win.last_error
     assert win.current_tab() == "Ostium"
     assert settled(1) == 1 and len(proposals()) == 1
     # with the Ostium tab shown, a new patient's atrium
-    pid2 = win.import_mesh(atrium_file, "atrium")
+    pid2 = job_result(qtbot, win.import_mesh(atrium_file, "atrium"))
     assert pid2 != pid and panel.patient_id == pid2
     assert settled(2) == 2 and len(proposals()) == 2
     # the same patient's atrium again (replaced), and a dropped file
-    win.import_mesh(atrium_file, "atrium", patient_id=pid2)
+    assert job_result(qtbot, win.import_mesh(atrium_file, "atrium", patient_id=pid2)) == pid2
     assert settled(3) == 3
     win.show_tab("Patient")
-    win.import_paths([str(atrium_file)])
+    [job] = win.import_paths([str(atrium_file)])
+    assert job_result(qtbot, job) is not None
     assert settled(4) == 4 and len(proposals()) == 4

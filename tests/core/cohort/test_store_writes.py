@@ -149,3 +149,32 @@ def test_one_project_shared_by_threads(project):
     assert int(sitk.GetArrayFromImage(project.get_scan(ids[4]))[0, 0, 0]) == 19
     assert project.check() == [] and not _temp_files(project)
     assert project.remove_orphan_files(min_age_s=0) == 0
+
+
+def test_a_new_patient_comes_with_its_scan_and_meshes_or_not_at_all(project, monkeypatch):
+    """``add_patient(scan=, meshes=)`` is one transaction: a failure while writing the scan (the
+    last file) leaves no patient, no row and no file; a refused ID likewise; when it succeeds the
+    patient has every part at once. A user would otherwise find a patient without its scan."""
+    laa, atrium = cohort_meshes(2)
+    pid = project.add_patient(name="first", scan=_image(7), meshes={"laa": laa})
+    assert pid == "LAA-0001" and project.get_patient(pid).state["scan"] and project.get_patient(pid).state["laa"]
+    assert sitk.GetArrayFromImage(project.get_scan(pid)).max() == 7
+    assert np.array_equal(project.get_mesh(pid, "laa").verts, laa.verts)
+    files = sorted(p for p in (project.root / "arrays").rglob("*") if p.is_file())
+
+    def disk_full(image, path, *args):
+        open(path, "wb").write(b"\0" * 10)
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(sitk, "WriteImage", disk_full)
+    with pytest.raises(OSError, match="No space"):
+        project.add_patient(scan=_image(8), meshes={"laa": laa, "atrium": atrium})
+    monkeypatch.undo()
+    with pytest.raises(store_mod.ProjectError, match="already exists"):
+        project.add_patient(patient_id=pid, scan=_image(9), meshes={"atrium": atrium})
+    with pytest.raises(store_mod.ProjectError, match="mesh kind"):
+        project.add_patient(meshes={"lungs": atrium})
+    assert project.patient_ids() == [pid] and project.check() == []
+    assert sorted(p for p in (project.root / "arrays").rglob("*") if p.is_file()) == files
+    assert project.add_patient(meshes={"atrium": atrium}) == "LAA-0002"   # the next automatic ID
+    assert project.get_patient("LAA-0002").state["atrium"] and not project.get_patient("LAA-0002").state["scan"]
