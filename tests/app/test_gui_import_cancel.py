@@ -9,11 +9,13 @@ then finishes: "cancelled" never hides a stored patient.
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
 from PySide6 import QtCore
 
+from app.workers import CANCEL_GRACE_S
 from tests.app.gui_helpers import job_result, wait_for
 from tests.core.bad_inputs_kit import store_checksum
 
@@ -140,21 +142,30 @@ def test_a_cancel_while_the_import_is_stored_is_refused_and_it_completes(make_wi
     assert win.project.check() == []
 
 
-def test_cancel_a_mesh_import_while_it_reads_stores_nothing(make_window, one_patient, tmp_path, qtbot,
-                                                            monkeypatch):
+@pytest.mark.parametrize("held", ["reading", "plausibility"])
+def test_cancel_a_mesh_import_stores_nothing(make_window, one_patient, tmp_path, qtbot, monkeypatch, held):
+    """Cancelled while the file is read (the work stops there: no checks, no repairs run) or
+    during the last check before the store (the store is refused): nothing is stored."""
     from laa_core.io import mesh as mesh_mod
+    from laa_core.io import mesh_check
     from laa_core.io.mesh import save_mesh
+    from laa_core.surface import plausibility
     from laa_core.synthetic import make_laa
 
     save_mesh(make_laa("cactus", 3, n_verts=300), tmp_path / "P7.ply")
     win = make_window(project=one_patient)
     before, files = store_checksum(one_patient), _files(one_patient)
-    reading, release = _hold(monkeypatch, mesh_mod, "load_mesh")
+    checked = []
+    real_check = mesh_check.check_mesh
+    monkeypatch.setattr(mesh_check, "check_mesh", lambda *a, **k: checked.append(1) or real_check(*a, **k))
+    module, name = (mesh_mod, "load_mesh") if held == "reading" else (plausibility, "check_laa")
+    entered, release = _hold(monkeypatch, module, name)
     job = win.import_mesh(tmp_path / "P7.ply", "laa")
-    _wait_event(qtbot, reading, "the mesh import to start reading")
+    _wait_event(qtbot, entered, f"the mesh import's {held}")
     _click_cancel(qtbot, win, job)
     release.set()
     assert job_result(qtbot, job) is None and job.state == "cancelled"
+    assert len(checked) == (0 if held == "reading" else 1)   # it stopped at the next step
     assert win.project.patient_ids() == ["P0"]
     assert store_checksum(one_patient) == before and _files(one_patient) == files
     # the same file imports when nobody cancels it (the cancel, not the file, stopped it)
@@ -194,8 +205,11 @@ def test_cancel_the_cnn_keeps_the_stored_mask(make_window, tmp_path, qtbot):
     n_windows = int(next(m for m in messages if m.startswith("window ")).split("/")[1])
     assert n_windows >= 8, n_windows                       # there was work left to cancel
     _click_cancel(qtbot, win, job)
+    t0 = time.monotonic()
     wait_for(qtbot, lambda: not job.active, 30, "the cancel")
-    assert job.state == "cancelled"
+    # the CNN stopped itself at its next window: well before the window would kill the process
+    assert job.state == "cancelled" and time.monotonic() - t0 < CANCEL_GRACE_S / 2
+    assert job._proc.exitcode == 0, "the worker process was killed, it did not stop"
     done = [m for m in messages if m.startswith("window ")]
     assert len(done) < n_windows                            # it stopped before the end
     assert store_checksum(root) == before and _files(root) == files

@@ -1,0 +1,51 @@
+"""The worker-process targets (``app.job_targets``) called in this process, without Qt: a cancel
+that lands after the CNN's last window but before its mask is stored stores nothing."""
+from __future__ import annotations
+
+import numpy as np
+import SimpleITK as sitk
+
+from app import job_targets
+from app.cancel_gate import CancelGate
+from laa_core.cohort.store import Project
+
+
+def _project(root):
+    arr = np.zeros((20, 24, 24), np.int16)
+    arr[5:15, 6:18, 6:18] = 400
+    image = sitk.GetImageFromArray(arr)
+    image.SetSpacing((1.0, 1.0, 1.0))
+    old = sitk.GetImageFromArray((arr > 0).astype(np.uint8))
+    old.CopyInformation(image)
+    pr = Project.create(root)
+    pr.add_patient(patient_id="S1", scan=image)
+    pr.set_mask("S1", "model", old)
+    pr.close()
+    return image, sitk.GetArrayFromImage(old)
+
+
+def test_segment_patient_stores_nothing_after_a_late_cancel_and_stores_without_one(tmp_path, monkeypatch):
+    import laa_core.segmentation as seg
+
+    image, old = _project(tmp_path / "p")
+    gate = CancelGate()
+
+    def network(scan, cancel=None, **_kw):      # the CNN's last window done: the cancel comes now
+        assert cancel is gate
+        gate.request()
+        out = sitk.GetImageFromArray(np.full(old.shape, 2, np.uint8))
+        out.CopyInformation(scan)
+        return out
+
+    monkeypatch.setattr(seg, "segment", network)
+    assert job_targets.segment_patient(str(tmp_path / "p"), "S1", cancel=gate) == {"cancelled": True}
+    with Project.open(tmp_path / "p") as pr:
+        assert np.array_equal(sitk.GetArrayFromImage(pr.get_mask("S1", "model")), old)
+        assert pr.check() == []
+
+    fresh = CancelGate()
+    monkeypatch.setattr(seg, "segment", lambda scan, **_kw: sitk.Cast(scan > 100, sitk.sitkUInt8) * 2)
+    out = job_targets.segment_patient(str(tmp_path / "p"), "S1", cancel=fresh)
+    assert fresh.committed.is_set() and out["laa_ml"] == 10 * 12 * 12 / 1000.0 and out["atrium_ml"] == 0
+    with Project.open(tmp_path / "p") as pr:
+        assert sitk.GetArrayFromImage(pr.get_mask("S1", "model")).max() == 2
