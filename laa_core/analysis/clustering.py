@@ -24,12 +24,25 @@ from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import pdist
 from sklearn.cluster import KMeans
-from threadpoolctl import threadpool_limits
 from sklearn.metrics import (adjusted_rand_score, calinski_harabasz_score,
                              davies_bouldin_score, normalized_mutual_info_score,
                              silhouette_score)
 
 from .errors import AnalysisError
+
+_THREADPOOLS = None
+
+
+def one_thread():
+    """A context that limits the BLAS/OpenMP pools to one thread (tiny problems: threads only add
+    overhead on a shared machine). The libraries are found once per process: ``threadpool_limits``
+    searches them on every call (~10 ms, which was half of an ``analyse`` of 20 patients)."""
+    global _THREADPOOLS
+    if _THREADPOOLS is None:
+        from threadpoolctl import ThreadpoolController
+
+        _THREADPOOLS = ThreadpoolController()
+    return _THREADPOOLS.limit(limits=1)
 
 
 def canonical_labels(labels) -> np.ndarray:
@@ -79,7 +92,7 @@ def kmeans_once(X: np.ndarray, k: int, seed: int) -> tuple[np.ndarray, float]:
     """One K-means run (pinned parameters, see module doc). Returns (labels 0..k-1, inertia)."""
     km = KMeans(n_clusters=k, init="k-means++", n_init=1, max_iter=300, tol=1e-4,
                 algorithm="lloyd", random_state=seed)
-    with threadpool_limits(1):      # tiny problems: threads only add overhead on a shared machine
+    with one_thread():
         km.fit(X)
     return km.labels_.astype(np.int64), float(km.inertia_)
 

@@ -107,10 +107,10 @@ def mds(D: np.ndarray, m: int = 2, max_iter: int = 300, eps: float = 1e-5) -> tu
     D = np.asarray(D, dtype=np.float64)
     if m < 1 or m >= D.shape[0]:
         raise AnalysisError(f"the MDS dimension m={m} must be between 1 and n-1={D.shape[0] - 1}")
-    from threadpoolctl import threadpool_limits
+    from .clustering import one_thread
 
     # memory-bound (n, n) passes and (n, 2) products: BLAS threads only add contention
-    with threadpool_limits(1):
+    with one_thread():
         X0 = classical_mds(D, m)
         X, _ = smacof(D, X0, max_iter=max_iter, eps=eps)
     return X, kruskal_stress(X, D)

@@ -18,8 +18,9 @@ compared with the patient's saved cluster. The unperturbed patient is placed the
 its stored distances (``baseline_cluster``): a patient whose baseline already differs from its
 saved label is flagged (``baseline_agrees`` False) — its changes are not the plane's doing alone.
 
-The volume change is that of the perturbed re-clip against a re-clip with the unperturbed
-stored plane (same remeshing), in mL and %.
+Every re-clip is re-meshed at the stored LAA's resolution (:func:`reclip_edge_mm`). The volume
+change is that of the perturbed re-clip against a re-clip with the unperturbed stored plane (same
+remeshing), in mL and %.
 
 Results are kept in the store (feature tables, see ``FEATURE_SCHEMAS`` in
 :mod:`laa_core.cohort.store`): :func:`save` / :func:`latest`.
@@ -133,6 +134,22 @@ def perturbed_plane(plane, pert: dict):
 
 
 # ---------------------------------------------------------------- the study
+def mean_edge_mm(mesh) -> float:
+    """Mean length (mm) of the unique edges of a triangle mesh (``verts`` (n, 3) mm, ``faces`` (m, 3))."""
+    f = np.asarray(mesh.faces)
+    e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    v = np.asarray(mesh.verts, dtype=np.float64)
+    return float(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1).mean())
+
+
+def reclip_edge_mm(stored_laa) -> float:
+    """The re-meshing edge (mm) for re-clips of a stored LAA: its clip's target when the mesh still
+    carries it (``meta["target_edge_mm"]``), else its own mean edge length (the store keeps no mesh
+    metadata; the re-mesher lands within ~3 % of its target), so re-clips match the stored resolution."""
+    edge = (stored_laa.meta or {}).get("target_edge_mm")
+    return float(edge) if edge else mean_edge_mm(stored_laa)
+
+
 def _members(result: dict):
     ids = list(result["mds"].keys())
     X = np.array([result["mds"][i] for i in ids], dtype=np.float64)
@@ -237,7 +254,7 @@ def run(project, shift_mm: float = DEFAULT_SHIFT_MM, tilt_deg: float = DEFAULT_T
         plane = Plane(pl["origin"], pl["normal"], pl.get("source", "auto"))
         atrium = project.get_mesh(pid, "atrium")
         stored_laa = other_mesh(pid)
-        edge = stored_laa.meta.get("target_edge_mm") if stored_laa.meta else None
+        edge = reclip_edge_mm(stored_laa)
         base = clip_laa(atrium, plane, target_edge_mm=edge)
         v0 = float(measure_laa(base, plane)["volume_ml"])
         saved = int(result["labels"][pid])

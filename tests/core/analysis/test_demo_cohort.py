@@ -93,11 +93,14 @@ def test_shipped_demo_meshes_are_the_current_synthetic_families(tmp_path):
     p = Project.open(tmp_path / "demo")
     try:
         settings = p.get_setting("demo")
-        fresh = make_cohort(settings["n_per_family"], seed=settings["seed"], n_verts=settings["n_verts"])
+        # the first two shapes of each family (8 of the 20, a third of the time): they depend on the
+        # family generators and on the per-shape seed
+        n = settings["n_per_family"]
+        fresh = make_cohort(min(2, n), seed=settings["seed"], n_verts=settings["n_verts"])
         stored = {p.get_patient(i).meta["synthetic"]: p.get_mesh(i, "laa") for i in p.laa_ids()}
     finally:
         p.close()
-    assert sorted(stored) == sorted(name for name, _, _ in fresh)
+    assert len(stored) == 4 * n and {name for name, _, _ in fresh} <= set(stored)
     for name, _, mesh in fresh:
         assert stored[name].faces.shape == mesh.faces.shape
         assert np.allclose(stored[name].verts, mesh.verts, atol=1e-4)

@@ -3,7 +3,9 @@
 A small cohort of synthetic atria (a ball with a finger-shaped appendage, two families: short
 thin fingers and long thick ones), each stored with its atrium and a known ostium plane.
 Most tests use a cheap shape distance (a symmetric chamfer distance) in place of the elastic
-engine; one uses the real elastic engine with its fast ``test`` preset.
+engine; one uses the real elastic engine on coarse meshes with a cut-down ``test`` preset (the
+heavy real-engine run, 1 mm meshes and the full ``test`` preset, is
+``benchmarks/bench_reader_robustness.py``).
 """
 from __future__ import annotations
 
@@ -48,7 +50,7 @@ def _plane():
     return Plane((R_BALL + 3.0) * AXIS, AXIS, "user")
 
 
-def _build(root, shapes, match_fn, key="chamfer", preset_name="chamfer", cluster=True):
+def _build(root, shapes, match_fn, key="chamfer", preset_name="chamfer", cluster=True, edge_mm=1.5):
     from laa_core.analysis import analyse
     from laa_core.cohort.store import Project
     from laa_core.pipeline import clip_and_store
@@ -58,7 +60,7 @@ def _build(root, shapes, match_fn, key="chamfer", preset_name="chamfer", cluster
         p.add_patient(pid)
         atrium = _atrium(r, length)
         p.set_mesh(pid, "atrium", atrium)
-        clip_and_store(p, pid, atrium, _plane())
+        clip_and_store(p, pid, atrium, _plane(), target_edge_mm=edge_mm)
     if cluster:
         ids = p.laa_ids()
         for s in ids:
@@ -189,22 +191,46 @@ def test_cli(cohort, tmp_path, capsys, monkeypatch):
     assert err.startswith("laa-studio robustness: error:") and "tilt" in err and "\n" not in err
 
 
-@pytest.mark.slow
-def test_real_elastic_test_preset(tmp_path):
-    """The elastic engine itself, fast preset, 3 patients, one patient's ±2.5 mm shifts (14 matches)."""
+#: The real engine, cut down for the suite: the ``test`` preset's two stages both on at most 300
+#: faces, one alignment start (about 1 s CPU per match on the 2.5 mm meshes below, where the full
+#: ``test`` preset on 1 mm meshes takes about 16 s; that run is benchmarks/bench_reader_robustness.py).
+def _cheap_preset():
+    from dataclasses import asdict
+
+    from laa_core.elastic.presets import PRESETS
+
+    s0, s1 = PRESETS["test"].stages[:2]
+    return {"base": "test", "name": "test-coarse", "align_starts": 1,
+            "stages": [asdict(s0), {**asdict(s1), "max_faces": 300, "max_iter": 60}]}
+
+
+def test_real_elastic_engine(tmp_path):
+    """The elastic engine itself on 3 coarse patients, one patient's ±2.5 mm shifts (6 + 8 matches).
+
+    The families are 13-14 apart within and 72-81 apart between with this preset, so the shifted
+    A1 must stay with A3; a broken study (wrong placement, wrong re-clip, distances of the wrong
+    meshes) moves it or fails.
+    """
     from laa_core.elastic import match
     from laa_core.elastic.presets import preset_key
 
+    preset = _cheap_preset()
+
     def m(a, b, **kw):
-        return match(a, b, preset="test")
+        return match(a, b, preset=preset)
 
     shapes = [SHAPES[0], SHAPES[2], SHAPES[3]]
-    p = _build(tmp_path / "e", shapes, m, key=preset_key("test"), preset_name="test")
+    p = _build(tmp_path / "e", shapes, m, key=preset_key(preset), preset_name=preset, edge_mm=2.5)
     try:
-        res = rr.run(p, tilt_deg=0, patients=["A1"], preset="test")
-        assert res["preset"] == "test"
+        D = p.distance_matrix(preset_key(preset))[1]
+        assert max(D[0, 1], D[1, 0]) < 0.5 * min(D[0, 2], D[2, 0], D[1, 2], D[2, 1])
+        res = rr.run(p, tilt_deg=0, patients=["A1"])  # the engine itself (no match_fn), preset from the run
+        assert res["preset"] == str(preset)
         pa = res["patients"]["A1"]
-        assert pa["baseline_agrees"] and pa["n_failed"] == 0
+        assert pa["baseline_agrees"] and pa["n_failed"] == 0 and len(pa["perturbed"]) == 2
         assert pa["n_changed"] == 0
+        assert all(abs(r["volume_change_ml"]) > 0.05 for r in pa["perturbed"])  # the plane really moved
+        # the store keeps no mesh metadata: re-clips take the stored LAA's resolution (not the ~0.5 mm default)
+        assert abs(rr.reclip_edge_mm(p.get_mesh("A1", "laa")) - 2.5) < 0.15
     finally:
         p.close()
