@@ -16,7 +16,7 @@ import pytest
 from PySide6 import QtCore
 
 from app.workers import CANCEL_GRACE_S
-from tests.app.gui_helpers import job_result, wait_for
+from tests.app.gui_helpers import job_result, save_shot, wait_for
 from tests.core.bad_inputs_kit import store_checksum
 
 pytestmark = pytest.mark.gui
@@ -75,7 +75,7 @@ def one_patient(tmp_path):
 
 
 def test_cancel_a_ct_import_while_it_reads_stores_nothing(make_window, one_patient, tmp_path, qtbot,
-                                                          monkeypatch):
+                                                          monkeypatch, artifacts):
     from laa_core.io import scan as scan_mod
 
     ct = _ct_file(tmp_path / "CT_7.nii.gz")
@@ -89,6 +89,7 @@ def test_cancel_a_ct_import_while_it_reads_stores_nothing(make_window, one_patie
     _wait_event(qtbot, reading, "the import to start reading")
     assert win.isVisible() and job.active                   # the GUI thread is free meanwhile
     row = _click_cancel(qtbot, win, job)
+    save_shot(win, artifacts, "gui_import_ct_cancelling")
     release.set()                                          # the read finishes, then sees the cancel
     assert job_result(qtbot, job) is None
     assert job.state == "cancelled" and row.info.text() == "cancelled"
@@ -120,7 +121,7 @@ def test_a_failed_write_of_an_imported_ct_leaves_no_half_patient(make_window, on
 
 
 def test_a_cancel_while_the_import_is_stored_is_refused_and_it_completes(make_window, one_patient, tmp_path,
-                                                                         qtbot, monkeypatch):
+                                                                         qtbot, monkeypatch, artifacts):
     import SimpleITK as sitk
 
     ct = _ct_file(tmp_path / "CT_9.nii.gz")
@@ -133,6 +134,7 @@ def test_a_cancel_while_the_import_is_stored_is_refused_and_it_completes(make_wi
     assert job.committed
     row = _click_cancel(qtbot, win, job)
     assert "too late" in row.info.text() and not job.cancel()
+    save_shot(win, artifacts, "gui_import_cancel_refused_while_storing")
     release.set()
     pid = job_result(qtbot, job)
     assert job.state == "done" and pid is not None and pid != "P0"
