@@ -37,10 +37,11 @@ ROOT = Path(__file__).resolve().parents[1]
 SELECTIONS = {
     "io/deid.py": ["tests/core/test_scan_io.py", "tests/core/test_deid.py"],  # the end-to-end test: 1 min each
     "cohort/store.py": ["tests/core/cohort/test_store.py", "tests/core/cohort/test_store_writes.py",
-                        "tests/core/cohort/test_store_properties.py"],
+                        "tests/core/cohort/test_store_properties.py", "tests/core/cohort/test_store_mutants.py"],
     "analysis/clustering.py": ["tests/core/analysis/test_analysis.py"],
     "cohort/jobs.py": ["tests/core/cohort/test_jobs.py"],
-    "surface/clip.py": ["tests/core/surface/test_clip_measure.py"],
+    "surface/clip.py": ["tests/core/surface/test_clip_measure.py", "tests/core/surface/test_clip_mutants.py"],
+    "io/scan.py": ["tests/core/test_scan_io.py", "tests/core/test_scan_mutants.py"],
 }
 
 
