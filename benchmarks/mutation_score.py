@@ -3,7 +3,7 @@
 For each module it exports a clean copy of the repository at a git revision (``git archive``),
 writes a ``[mutmut]`` section that mutates only that module and runs only the tests that
 exercise it, runs ``mutmut run`` at the lowest CPU priority, and prints the score
-``killed / (killed + survived)`` (timeouts count as killed; mutants no selected test reaches
+``killed / (killed + survived)`` (timeouts and segfaults count as killed; mutants no selected test reaches
 are reported separately as "no tests"). The surviving mutants are written to
 ``benchmarks/results/mutation_<module>.txt`` for a person to read.
 
@@ -13,6 +13,9 @@ are reported separately as "no tests"). The surviving mutants are written to
 ``--only`` mutates only the named functions or methods (the ones that carry the module's
 promises), so that a module of a thousand lines is scored in minutes on a shared core; the
 score then covers those functions alone and says so (``"only"`` in the output).
+``--budget-s S`` stops mutmut after S seconds and scores the mutants checked by then (the rest
+are counted as "not checked"). ``--names FILE`` runs only the mutants named in FILE (one mutmut name a line, e.g. the survivors
+of an earlier run: new tests cannot let a killed mutant of unchanged code survive).
 
 ``--tests-rev`` takes the tests from another revision (e.g. the commit before the tests were
 strengthened) with the code of ``--rev``: the "before" score of a test change. Install with
@@ -26,6 +29,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -65,7 +69,8 @@ def mutant_patterns(module: str, only: list[str] | None) -> list[str]:
 
 
 def run(module: str, rev: str, tests_rev: str | None, max_children: int,
-        only: list[str] | None = None, tag: str | None = None) -> dict:
+        only: list[str] | None = None, tag: str | None = None, names: list[str] | None = None,
+        budget_s: float | None = None) -> dict:
     work = Path(tempfile.mkdtemp(prefix="laa-mutation-"))
     try:
         export(rev, work)
@@ -91,12 +96,20 @@ def run(module: str, rev: str, tests_rev: str | None, max_children: int,
         env = {**os.environ, "PYTHONPATH": str(work), "OMP_NUM_THREADS": "1"}
         env.pop("LAA_STUDIO_HOME", None)
         mutmut = [str(Path(sys.executable).with_name("mutmut"))]
-        patterns = mutant_patterns(module, only)
-        proc = subprocess.run(["nice", "-n", "19", *mutmut, "run", "--max-children", str(max_children),
-                               *patterns], cwd=work, env=env, capture_output=True, text=True)
+        patterns = mutant_patterns(module, only) + list(names or [])
+        proc = subprocess.Popen(["nice", "-n", "19", *mutmut, "run", "--max-children", str(max_children),
+                                 *patterns], cwd=work, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        try:
+            log, _ = proc.communicate(timeout=budget_s)
+        except subprocess.TimeoutExpired:  # the budget: stop mutmut and its forked mutants
+            os.killpg(proc.pid, signal.SIGTERM)
+            log, _ = proc.communicate()
+            log += f"\n[stopped after the budget of {budget_s:.0f} s]"
         res = subprocess.run([*mutmut, "results", "--all", "true"], cwd=work, env=env,
                              capture_output=True, text=True)
         counts: dict[str, int] = {}
+        statuses: dict[str, str] = {}  # every mutant's status (per-function comparisons of two runs)
         survivors = []
         for line in res.stdout.splitlines():
             m = re.match(r"\s*(\S+): (.+)$", line)
@@ -106,22 +119,26 @@ def run(module: str, rev: str, tests_rev: str | None, max_children: int,
             if patterns and not any(fnmatch.fnmatch(m.group(1), p) for p in patterns):
                 continue
             counts[status] = counts.get(status, 0) + 1
+            statuses[m.group(1)] = status
             if status == "survived":
                 survivors.append(m.group(1))
-        killed = counts.get("killed", 0) + counts.get("timeout", 0)
+        killed = counts.get("killed", 0) + counts.get("timeout", 0) + counts.get("segfault", 0)
         survived = counts.get("survived", 0)
-        out = {"module": module, "rev": rev, "tests_rev": tests_rev or rev, "tests": tests, "only": only or "all",
+        out = {"module": module, "rev": rev, "tests_rev": tests_rev or rev, "tests": tests,
+               "only": only or ("named" if names else "all"),
                "counts": counts, "score": round(killed / (killed + survived), 3) if killed + survived else None}
         results = ROOT / "benchmarks" / "results"
         results.mkdir(exist_ok=True)
-        name = module.replace("/", "_").removesuffix(".py") + ("" if not only else "_" + (tag or "only"))
+        name = module.replace("/", "_").removesuffix(".py") + ("" if not (only or names or tag) else "_" + (tag or "only"))
         diffs = []
         for s in survivors[:200]:
             d = subprocess.run([*mutmut, "show", s], cwd=work, env=env, capture_output=True, text=True).stdout
             diffs.append(d)
         (results / f"mutation_{name}.txt").write_text(json.dumps(out, indent=1) + "\n\n" + "\n".join(diffs))
+        (results / f"mutation_{name}.survivors").write_text("".join(f"{x}\n" for x in survivors))  # for --names
+        (results / f"mutation_{name}.status.json").write_text(json.dumps(statuses, indent=0))
         if proc.returncode not in (0, 1) and not counts:
-            out["error"] = (proc.stdout + proc.stderr)[-2000:]
+            out["error"] = log[-2000:]
         return out
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -134,11 +151,16 @@ def main(argv=None) -> int:
     ap.add_argument("--tests-rev", default=None, help="take tests/ from this revision instead")
     ap.add_argument("--only", nargs="+", default=None, metavar="FUNC",
                     help="mutate only these functions/methods of the module (default: all)")
-    ap.add_argument("--tag", default=None, help="suffix of the results file of an --only run")
+    ap.add_argument("--names", default=None, metavar="FILE",
+                    help="run only the mutants named in FILE (one a line; added to --only)")
+    ap.add_argument("--tag", default=None, help="suffix of the results file")
+    ap.add_argument("--budget-s", type=float, default=None, help="stop mutmut after this many seconds")
     ap.add_argument("--max-children", type=int, default=1, help="parallel mutants (default 1: CPU is shared)")
     args = ap.parse_args(argv)
     for m in args.modules:
-        print(json.dumps(run(m, args.rev, args.tests_rev, args.max_children, args.only, args.tag)),
+        names = Path(args.names).read_text().split() if args.names else None
+        print(json.dumps(run(m, args.rev, args.tests_rev, args.max_children, args.only, args.tag, names,
+                             args.budget_s)),
               flush=True)
     return 0
 

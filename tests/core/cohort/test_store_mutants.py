@@ -93,3 +93,48 @@ def test_a_damaged_scan_file_is_named_with_the_readers_reason(project):
     text = str(err.value)
     assert f"the scan file of {pid} ({(project.root / rel).name}) is missing or damaged" in text
     assert "import it again (" in text and "\n" not in text and not text.endswith("()")
+
+
+def test_a_computed_pair_keeps_its_run_record_and_a_path_without_faces(project):
+    a, b = _laa_patients(project)
+    path = np.arange(2 * 4 * 3, dtype=float).reshape(2, 4, 3)
+    project.save_pair(a, b, "K", {"distance": 1.5, "energy": 2.0, "iterations": 9, "seconds": 0.75,
+                                  "device": "cpu", "converged": True, "params": {"p": 2}, "path": path})
+    row = project.pair_results("K")[0]
+    assert (row["seconds"], row["converged"], row["iterations"], row["energy"]) == (0.75, 1, 9, 2.0)
+    got, faces = project.load_path(a, b, "K")
+    np.testing.assert_array_equal(got, path.astype(np.float32))
+    assert faces.shape == (0, 3)                          # no faces given: an empty (0, 3) array
+
+
+def test_a_pair_for_a_patient_without_an_laa_names_that_patient(project):
+    a, b = _laa_patients(project)
+    c = project.add_patient()
+    for src, tgt in ((c, a), (b, c)):
+        with pytest.raises(ProjectError, match=f"patient '{c}' has no LAA mesh"):
+            project.save_pair(src, tgt, "K", {"distance": 1.0})
+    with pytest.raises(ProjectError, match=f"got '{a}' twice"):
+        project.save_pair(a, a, "K", {"distance": 1.0})
+    assert project.pair_results("K") == []
+
+
+def test_a_replaced_mesh_leaves_no_old_file_and_comes_back_labelled(project):
+    from laa_core.io.mesh import TriMesh
+
+    a, _ = _laa_patients(project)
+    m1, m2 = cohort_meshes(3)[1:]
+    project.set_mesh(a, "laa", m2)
+    project.set_mesh(a, "atrium", m1)
+    project.set_mesh(a, "atrium", m2)
+    assert project.orphan_files() == [] and len(list((project.root / "arrays" / "meshes").iterdir())) == 3
+    got = project.get_mesh(a, "atrium")
+    assert got.meta["patient_id"] == a and got.meta["kind"] == "atrium"
+    [rel] = [r[0] for r in project._q("SELECT file FROM meshes WHERE patient_id = ? AND kind = 'laa'", (a,))]
+    (project.root / rel).write_bytes(b"damaged")
+    with pytest.raises(ProjectError, match=f"the laa mesh file of {a} .* is missing or damaged"):
+        project.get_mesh(a)
+    with pytest.raises(ProjectError, match="only 2 faces"):
+        project.set_mesh(a, "laa", TriMesh(np.eye(3), np.array([[0, 1, 2], [0, 2, 1]])))
+    v = np.random.default_rng(0).normal(size=(10, 3))
+    with pytest.raises(ProjectError, match=r"out of range \(0\.\.9\)"):
+        project.set_mesh(a, "laa", TriMesh(v, np.array([[0, 1, 2], [1, 2, 3], [2, 3, 4], [3, 4, 10]])))
