@@ -85,3 +85,45 @@ def test_too_few_faces_is_a_clear_error():
     tri = TriMesh(np.eye(3), np.array([[0, 1, 2]]))
     with pytest.raises(ClipError, match="fewer than 4 faces"):
         clip_laa(tri, Plane([0, 0, 0.0], [0, 0, 1]))
+
+
+@pytest.fixture(scope="module")
+def raw_cut(tube):
+    plane = Plane([0, 0, 40.0], [0, 0, 1])
+    return clip_laa(tube, plane, remesh=False), plane
+
+
+def test_remesh_puts_the_border_on_the_given_plane_and_leaves_it_without_one(raw_cut):
+    from laa_core.surface.clip import remesh_open
+
+    raw, plane = raw_cut
+    free = remesh_open(raw, 1.5)
+    [b] = boundary_loops(free)
+    assert np.abs(free.verts[b, 2] - 40.0).max() < 1e-6     # no plane: the border stays where it was
+    lifted = Plane([0, 0, 40.3], [0, 0, 1])                  # a plane 0.3 mm beyond the cut
+    out = remesh_open(raw, 1.5, lifted)
+    [b] = boundary_loops(out)
+    assert np.abs(out.verts[b, 2] - 40.3).max() < 1e-9      # projected onto it, not pushed away
+
+
+def test_remesh_falls_back_to_pymeshlab_and_keeps_the_cut_when_the_border_breaks(raw_cut, monkeypatch):
+    from laa_core.io.mesh import MeshError
+    from laa_core.surface import clip as clip_mod
+
+    raw, plane = raw_cut
+
+    def fails(mesh, h):
+        raise MeshError("remeshing failed")
+
+    monkeypatch.setattr(clip_mod, "remesh_isotropic", fails)
+    out = clip_mod.remesh_open(raw, 2.0, plane)             # the direct pymeshlab call
+    assert len(boundary_loops(out)) == 1 and 1.4 < _mean_edge(out) < 2.6
+    assert out.n_faces < raw.n_faces / 2                    # it really re-meshed the 0.7 mm cut
+
+    def two_openings(mesh, h):                              # a re-mesh that tore a hole
+        return TriMesh(mesh.verts, mesh.faces[np.arange(mesh.n_faces) != mesh.n_faces // 2])
+
+    monkeypatch.setattr(clip_mod, "remesh_isotropic", two_openings)
+    kept = clip_mod.remesh_open(raw, 2.0, plane)
+    np.testing.assert_array_equal(kept.faces, raw.faces)    # the un-remeshed cut is kept
+    assert len(boundary_loops(kept)) == 1
