@@ -32,6 +32,7 @@ import json
 import os
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +51,11 @@ def _rotation(seed: int) -> np.ndarray:
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _seed(name: str, salt: int = 0) -> int:
+    """A seed from a case name that is the same in every run (``hash`` of a str is not)."""
+    return (zlib.crc32(name.encode()) + salt) % 1000
 
 
 def _transform(mesh, ref, R=np.eye(3), t=np.zeros(3), scale=1.0):
@@ -237,6 +243,46 @@ def phantom_cases(n):
         yield f"phantom_{300 + k}_{fam}", mask_to_mesh(label), ref, label_points(label)
 
 
+def _hole_near_tip(mesh, ref, depth_mm=6.0, radius=5.0):
+    """A wider hole than the standard variant's, ``depth_mm`` from the tip toward the ostium."""
+    tip = _tip_of(mesh, ref)
+    p = tip - depth_mm * np.asarray(ref["normal"])
+    return _punch_hole(mesh, mesh.verts[int(np.argmin(np.linalg.norm(mesh.verts - p, axis=1)))], radius)
+
+
+def heldout_cases(tmp: Path, n_phantoms: int = 12):
+    """Variants not looked at while the rules were set: (name, mesh, ref, has_laa).
+
+    Every shared atrium: another rotation + translation, quadric decimation to 4,000
+    triangles (as the shipped fixture), re-meshing at 2.2 mm, scaling by 1.2 and a 5 mm hole
+    6 mm from the tip; the real CT's atrium: the shipped decimated fixture, a rotation, a
+    re-meshing; segmentation phantoms of seeds 400-411."""
+    from laa_core.io.mesh import load_mesh
+    from laa_core.surface.meshing import decimate
+
+    for name, mesh, ref in shared_cases():
+        R = _rotation(_seed(name, 7))
+        yield f"{name}+rotated2", *_transform(mesh, ref, R, np.array([-60.0, 90.0, -150.0]))
+        yield f"{name}+decimated4k", decimate(mesh, 4000), ref
+        yield f"{name}+remeshed2.2", _remesh(mesh, 2.2), ref
+        yield f"{name}+scaled1.2", *_transform(mesh, ref, scale=1.2)
+        yield f"{name}+hole5mm", _hole_near_tip(mesh, ref), ref
+    ref = next(c for c in REF["cases"] if c["case"] == "ct_cnn")
+    yield "ct_fixture_decimated", load_mesh(ROOT / "tests" / "data" / "real_ct_atrium.vtp"), ref
+    if (SHARED / "ct" / "cta_heart_crop.nii.gz").exists():
+        atrium, _, _ = ct_atrium(tmp)
+        yield "ct_cnn+rotated2", *_transform(atrium, ref, _rotation(_seed("ct_cnn", 7)), np.array([30.0, 10.0, -500.0]))
+        yield "ct_cnn+remeshed2.2", _remesh(atrium, 2.2), ref
+    from laa_core.segmentation.phantoms import FAMILIES, make_phantom
+    from laa_core.surface import mask_to_mesh
+
+    for k in range(n_phantoms):
+        fam = FAMILIES[k % len(FAMILIES)]
+        _, label, truth = make_phantom(400 + k, spacing=1.5, source="synthetic", family=fam)
+        yield (f"phantom_{400 + k}_{fam}", mask_to_mesh(label),
+               {"origin": list(truth.meta["ostium_origin"]), "normal": list(truth.meta["ostium_normal"])})
+
+
 def table(rows) -> str:
     head = ("| case | mode | result | origin err mm | plane offset mm | normal deg | volume mL | ostium min/max mm | depth mm "
             "| confidence | rule | CPU s | note |")
@@ -261,6 +307,9 @@ def main():
     ap.add_argument("--quick", action="store_true", help="three atria, no phantoms, fewer variants")
     ap.add_argument("--no-render", action="store_true")
     ap.add_argument("--phantoms", type=int, default=8)
+    ap.add_argument("--heldout", action="store_true",
+                    help="the held-out variants instead (ostium_bench_heldout.md, renders in ostium/heldout/)")
+    ap.add_argument("--start-at", default=None, help="with --heldout: skip the cases before this one (resume)")
     args = ap.parse_args()
     try:
         import torch
@@ -277,6 +326,14 @@ def main():
         print(json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
 
     variants_of = ("kit_la_mri", "asc2018_06SR5_la", "kit_ssm_la_05", "kit_ssm_la_07")
+    if args.heldout:
+        with tempfile.TemporaryDirectory() as tmp:
+            for name, mesh, ref in heldout_cases(Path(tmp)):
+                if args.start_at is not None and name != args.start_at and not rows:
+                    continue
+                add(evaluate(name, mesh, ref, out_dir=out_dir / "heldout", render=render))
+        _write(args.out / "ostium_bench_heldout.md", "Ostium benchmark, held-out variants (--heldout)", rows)
+        return
     for name, mesh, ref in shared_cases(args.quick):
         add(evaluate(name, mesh, ref, out_dir=out_dir, render=render))
         if name == "kit_la_mri":
@@ -286,7 +343,7 @@ def main():
         if name not in variants_of:
             continue
         tip = _tip_of(mesh, ref)
-        R = _rotation(hash(name) % 1000)
+        R = _rotation(_seed(name))
         m2, r2 = _transform(mesh, ref, R, np.array([120.0, -40.0, 300.0]))
         add(evaluate(f"{name}+rotated", m2, r2, out_dir=out_dir, render=render))
         if args.quick:
@@ -307,6 +364,10 @@ def main():
     if not args.quick:
         for name, mesh, ref, pts in phantom_cases(args.phantoms):
             add(evaluate(name, mesh, ref, out_dir=out_dir, render=render))
+    _write(args.out / "ostium_bench.md", "Ostium benchmark (benchmarks/bench_ostium.py)", rows)
+
+
+def _write(path: Path, title: str, rows) -> None:
     text = table(rows)
     print(text)
     with_laa = [r for r in rows if not r["case"].endswith("-no_laa")]
@@ -317,8 +378,8 @@ def main():
                f"{OK_DEG:g} deg, {n_ref} refused, {n_wrong} wrong (a cut kept that misses, or one kept on an "
                f"atrium without an appendage).")
     print(summary)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "ostium_bench.md").write_text("# Ostium benchmark (benchmarks/bench_ostium.py)\n\n" + text + "\n" + summary + "\n")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f"# {title}\n\n" + text + "\n" + summary + "\n")
 
 
 if __name__ == "__main__":

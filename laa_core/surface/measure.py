@@ -39,6 +39,8 @@ def measure_laa(laa: TriMesh, plane: Plane) -> dict:
     - ``ostium_dmin_mm``, ``ostium_dmax_mm``: minimum / maximum Feret (caliper) diameters
       of the projected contour (mm);
     - ``ostium_deq_mm``: diameter of the circle with the ostium's area (mm);
+    - ``ostium_solidity``: the contour's area / its convex hull's area (1 for an oval; a plane
+      that runs through a fold instead of across the neck gives a notched outline, < 1);
     - ``depth_mm``: the largest distance of the LAA surface from the ostium plane (mm)
       (not the centreline length: a folded chicken wing is shallower than it is long);
     - ``volume_ml``: volume enclosed by the LAA surface and the ostium plane (mL);
@@ -57,6 +59,7 @@ def measure_laa(laa: TriMesh, plane: Plane) -> dict:
     area = polygon_area_2d(p2)
     perim = float(np.linalg.norm(p2 - np.roll(p2, -1, axis=0), axis=1).sum())
     dmin, dmax = feret_diameters(p2)
+    hull = float(ConvexHull(p2).volume)
     # Volume: tetrahedra from a point on the plane; the planar cap then adds nothing.
     v = laa.verts[laa.faces] - plane.origin
     vol = abs(float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum()) / 6.0)
@@ -67,6 +70,7 @@ def measure_laa(laa: TriMesh, plane: Plane) -> dict:
         "ostium_dmin_mm": dmin,
         "ostium_dmax_mm": dmax,
         "ostium_deq_mm": float(2.0 * np.sqrt(area / np.pi)),
+        "ostium_solidity": float(area / hull) if hull > 0 else 1.0,
         "depth_mm": depth,
         "volume_ml": vol / 1000.0,
         "surface_area_mm2": laa.area,

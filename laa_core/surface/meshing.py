@@ -106,12 +106,7 @@ def mask_to_mesh(mask_image, labels=(1, 2), smoothing_iterations: int = 20, pass
         target_faces = int(min(60000, max(2000, 2.3 * smoothed.area / (h * h))))
     result = smoothed
     if smoothed.n_faces > 1.2 * target_faces:
-        dec = vtk.vtkQuadricDecimation()
-        dec.SetInputData(smoothed.to_pyvista())
-        dec.SetTargetReduction(1.0 - target_faces / smoothed.n_faces)
-        dec.VolumePreservationOn()
-        dec.Update()
-        decimated = largest_component(TriMesh.from_pyvista(pv.wrap(dec.GetOutput()).clean()))
+        decimated = decimate(smoothed, target_faces)
         if is_watertight(decimated):
             result = decimated
         else:
@@ -160,3 +155,20 @@ def label_points(mask_image, label: int = 2, max_points: int = 20000) -> np.ndar
     if not len(idx):
         return np.zeros((0, 3))
     return index_to_physical(mask_image, idx.astype(np.float64))
+
+
+def decimate(mesh: TriMesh, target_faces: int) -> TriMesh:
+    """``mesh`` reduced to about ``target_faces`` triangles (VTK quadric decimation, volume
+    preserving), its largest connected component; unchanged when it has no more faces."""
+    import pyvista as pv
+    import vtk
+
+    if mesh.n_faces <= target_faces:
+        return mesh
+    dec = vtk.vtkQuadricDecimation()
+    dec.SetInputData(mesh.to_pyvista())
+    dec.SetTargetReduction(1.0 - target_faces / mesh.n_faces)
+    dec.VolumePreservationOn()
+    dec.Update()
+    return largest_component(TriMesh.from_pyvista(pv.wrap(dec.GetOutput()).clean()))
+

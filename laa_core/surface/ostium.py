@@ -73,6 +73,14 @@ MAX_OPEN_GAP_MM = 20.0
 #: appendage): that notch is not the junction with the body.
 SOLID_TUBE = 0.998
 RETURN_MM = 15.0
+#: A notched section this many times as wide as the section before it, with sections back at
+#: the appendage's calibre soon after, is the plane catching a neighbouring fold (a lobe of a
+#: lobulated appendage), not the junction.
+FOLD_BLIP = 1.5
+#: Beyond a notch the neck moves on (at most PLATEAU_MM) while the sections stay within
+#: PLATEAU_TOL_MM of the narrowest so far: the opening is where they start to widen.
+PLATEAU_MM = 12.0
+PLATEAU_TOL_MM = 0.5
 
 
 # ---------------------------------------------------------------- step 2: a branch's profile
@@ -301,6 +309,35 @@ def find_neck(profile: dict, start_mm: float = 0.0) -> dict:
         run = int(round(3.0 / STEP_MM))  # for 3 mm in a row: a tube goes on, a flicker does not
         return bool(np.any(np.convolve(ok.astype(int), np.ones(run, int), "valid") >= run)) if ok.size >= run else False
 
+    def caught_fold(i):
+        """A notched section more than FOLD_BLIP times as wide as the one before it, after
+        which the sections come back to the appendage's calibre (at most 1.3x) for 3 mm in a
+        row within RETURN_MM: the plane briefly caught a neighbouring fold or lobe, the
+        appendage goes on. Returns the index where the sections are back, or None."""
+        d0 = big[i - 1] if i > 0 else np.inf
+        if not (np.isfinite(d0) and big[i] > FOLD_BLIP * d0):
+            return None
+        run = int(round(3.0 / STEP_MM))
+        ok = np.isfinite(big[i + 1: i + 1 + back]) & (big[i + 1: i + 1 + back] <= 1.3 * d0)
+        for k in range(len(ok) - run + 1):
+            if ok[k:k + run].all():
+                return i + 1 + k
+        return None
+
+    def plateau_end(n, stop):
+        """From the last convex section ``n`` before a notch: the narrowest section of the
+        stretch (up to PLATEAU_MM further, before ``stop``, the body) over which the sections
+        keep the neck's calibre (no wider than the narrowest so far + PLATEAU_TOL_MM). A notch
+        beyond which the appendage keeps its calibre or narrows is a fold running along its
+        side; the opening into the body is where the sections start to widen."""
+        j, lo_d = n, big[n]
+        last = min(stop - 1, n + int(round(PLATEAU_MM / STEP_MM)), m - 1)
+        while j < last and np.isfinite(big[j + 1]) and big[j + 1] <= lo_d + PLATEAU_TOL_MM:
+            j += 1
+            lo_d = min(lo_d, big[j])
+        seg = big[n:j + 1]
+        return n + int(np.flatnonzero(seg <= seg.min() + 0.1)[-1])  # the narrowest (the last of near-ties)
+
     def reached_body(i):
         return i + 3 <= m and bool(bodyish[i:i + 3].all()) and not returns_to_tube(i)
 
@@ -309,13 +346,21 @@ def find_neck(profile: dict, start_mm: float = 0.0) -> dict:
     if sol is not None:
         notched = bodyish | ~(sol >= SOLID_MIN)  # NaN (no section) counts as open
         gap = int(round(MAX_OPEN_GAP_MM / STEP_MM))
-        for i in range(start, min(i_body + 1, m)):
+        i, hi = start, min(i_body + 1, m)
+        while i < hi:
+            if i < i_body and sol[i] < SOLID_MIN:
+                back_at = caught_fold(i)
+                if back_at is not None:  # the plane caught a neighbouring fold; the tube goes on
+                    i = back_at
+                    continue
             if i == i_body or (sol[i] < SOLID_MIN and np.mean(notched[i:i + persist]) >= 0.5
                                and i_body - i <= gap and not returns_to_tube(i)):
                 if i > start:
-                    found.append({"index": i - 1, "jump": i, "found": True,
-                                  "rule": "opening" if i == i_body and not sol[i] < SOLID_MIN else "notch"})
+                    rule = "opening" if i == i_body and not sol[i] < SOLID_MIN else "notch"
+                    n = plateau_end(i - 1, i_body) if rule == "notch" else i - 1
+                    found.append({"index": n, "jump": n + 1, "found": True, "rule": rule})
                 break
+            i += 1
     sharp = _sharp_opening(big, start, persist)
     if sharp is not None:
         found.append({"index": sharp[0], "jump": sharp[0] + 1, "found": True, "rule": "sharp"})
@@ -813,10 +858,23 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
         "profile_area": [None if not np.isfinite(a) else float(a) for a in prof["area"]],
         "centerline": prof["center"].tolist(),
     })
+    waist = _waist_ostium(prof)
+    meta["waist_s_mm"] = float(prof["s"][waist["index"]]) if waist["found"] else None
     meta["confidence"], meta["reason"] = _confidence(prof, neck, cands if apex is None else None, tip)
+    if meta["waist_s_mm"] is not None and abs(meta["waist_s_mm"] - meta["neck_s_mm"]) > DISAGREE_MM:
+        # Two independent signs of the neck (the junction's fold or widening, and the
+        # narrowest section before the opening) far apart: one of them is on something else.
+        meta["confidence"] = float(round(meta["confidence"] * 0.7, 3))
+        meta["reason"] += (f"; the narrowest section ({meta['waist_s_mm']:.0f} mm from the tip) and the "
+                           f"junction ({meta['neck_s_mm']:.0f} mm) disagree")
     plane.meta = meta
     return plane
 
+
+#: The neck (junction) and the branch's narrowest section before its opening
+#: (:func:`_waist_ostium`) farther apart than this (mm, about half a typical LAA depth):
+#: confidence x 0.7.
+DISAGREE_MM = 15.0
 
 #: A branch whose section diameter varies less than this (std / mean over 30-90 % of its
 #: length) and that joins the body without a fold is vein-like (automatic detection only).
@@ -939,6 +997,11 @@ TYPICAL = {"volume_ml": (2.0, 15.0), "ostium_dmax_mm": (15.0, 35.0), "depth_mm":
 HARD = {"volume_ml": (0.5, 40.0), "ostium_dmax_mm": (8.0, 50.0), "depth_mm": (8.0, 70.0)}
 _WHAT = {"volume_ml": ("volume", "mL"), "ostium_dmax_mm": ("ostium max diameter", "mm"),
          "depth_mm": ("depth", "mm")}
+#: An automatic cut is refused beyond these (a given tip only warns): an ostium wider than
+#: clinical ostia (CLINICAL.md: about 10-40 mm), or a notched outline (the plane runs through
+#: a fold of the wall instead of across the neck; a neck's outline is an oval, solidity ~1).
+AUTO_MAX_DMAX_MM = 40.0
+AUTO_MIN_OSTIUM_SOLIDITY = 0.97
 #: An automatic proposal less sure than this is refused (the user clicks the LAA tip).
 REFUSE_BELOW = 0.5
 #: Below this it is kept but flagged "unsure: check it".
@@ -949,7 +1012,10 @@ def assess_cut(plane: Plane, measurements: dict) -> dict:
     """How far to trust a proposed plane once the LAA is cut and measured.
 
     Starts from ``plane.meta["confidence"]`` (:func:`propose_plane`); each of volume, ostium
-    maximum diameter and depth outside :data:`TYPICAL` multiplies it by 0.7. Returns
+    maximum diameter and depth outside :data:`TYPICAL` multiplies it by 0.7. An automatic cut
+    whose ostium is wider than :data:`AUTO_MAX_DMAX_MM` or whose outline is notched
+    (``ostium_solidity`` below :data:`AUTO_MIN_OSTIUM_SOLIDITY`) is refused (from a given tip:
+    x 0.7 and said). Returns
     ``{"confidence", "reason", "refused": bool, "unsure": bool}``: refused when a number is
     outside :data:`HARD`, or (automatic proposals only) when the confidence is below
     :data:`REFUSE_BELOW`; a proposal from a given apex (a click, a landmark) is refused only
@@ -975,6 +1041,19 @@ def assess_cut(plane: Plane, measurements: dict) -> dict:
             conf *= 0.7
             why.append(f"its {name} is {v:.1f} {unit} (typical {lo:g}-{hi:g} {unit})")
     auto = meta.get("apex_source") == "auto"
+    dmax, sol = measurements.get("ostium_dmax_mm"), measurements.get("ostium_solidity")
+    outline = []
+    if dmax is not None and dmax > AUTO_MAX_DMAX_MM:
+        outline.append(f"its ostium would be {dmax:.0f} mm across (clinical ostia: up to {AUTO_MAX_DMAX_MM:g} mm)")
+    if sol is not None and sol < AUTO_MIN_OSTIUM_SOLIDITY:
+        outline.append(f"its outline is notched (solidity {sol:.2f}): the plane runs through a fold, "
+                       "not across the neck")
+    if outline:
+        why.extend(outline)
+        if auto:
+            refused = True
+        else:
+            conf *= 0.7
     if auto and conf < REFUSE_BELOW:
         refused = True
     return {"confidence": round(conf, 3), "reason": "; ".join(w for w in why if w), "refused": refused,

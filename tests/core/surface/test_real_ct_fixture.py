@@ -1,5 +1,8 @@
 """The shipped real-anatomy fixture (tests/data/real_ct_atrium.vtp, a real CT's atrium through our
-network): import-atrium clips an LAA whose measurements are in the clinical ranges (CLINICAL.md).
+network, decimated to 4,000 triangles). On this surface alone the automatic plane lands where the
+lobulated appendage meets the body at a slant (an ostium 44 mm across with a notched outline,
+11 mm from the reader's plane on the full-resolution atrium): the import must refuse it, saying
+why and asking for the tip, not store a wrong LAA. From the tip it is kept, flagged unsure.
 Runs without ../shared/data."""
 from __future__ import annotations
 
@@ -13,33 +16,34 @@ DATA = Path(__file__).resolve().parents[2] / "data"
 
 
 @pytest.fixture(scope="module")
-def clipped(tmp_path_factory):
+def apex():
+    return np.asarray(json.loads((DATA / "real_ct_atrium_apex.json").read_text())["apex_mm"])
+
+
+def test_real_ct_fixture_automatic_cut_is_refused_with_its_reason(tmp_path):
+    from laa_core.cohort.store import Project
     from laa_core.pipeline import import_atrium
+    from laa_core.surface.errors import SurfaceError
 
-    apex = json.loads((DATA / "real_ct_atrium_apex.json").read_text())["apex_mm"]
-    res = import_atrium(tmp_path_factory.mktemp("rct") / "p", "RCT-1", DATA / "real_ct_atrium.vtp")
-    return res, np.asarray(apex)
+    with pytest.raises(SurfaceError) as exc:
+        import_atrium(tmp_path / "p", "RCT-1", DATA / "real_ct_atrium.vtp")
+    msg = str(exc.value)
+    assert "\n" not in msg and "refused" in msg and ("mm across" in msg or "notched" in msg)
+    assert "--apex" in msg                       # it asks for the tip
+    with Project.open(tmp_path / "p") as p:      # the atrium is kept, no LAA entered the cohort
+        assert p.get_mesh("RCT-1", "atrium") is not None
+        assert p.get_mesh("RCT-1", "laa") is None
 
 
-def test_real_ct_fixture_gives_an_laa_in_the_clinical_ranges(clipped):
-    from laa_core.io.mesh_check import boundary_loops
+def test_real_ct_fixture_from_the_tip_is_kept_but_flagged(tmp_path, apex):
+    from laa_core.pipeline import import_atrium
     from laa_core.surface import Plane
 
-    res, apex = clipped
-    m, laa = res["measurements"], res["laa"]
-    assert len(boundary_loops(laa)) == 1                       # one opening: the ostium
-    assert 10.0 <= m["ostium_dmin_mm"] <= m["ostium_dmax_mm"]  # diameters 10-40 mm (CLINICAL.md)
-    assert 10.0 <= m["ostium_deq_mm"] <= 40.0
-    assert 15.0 <= m["depth_mm"] <= 50.0                       # depth 15-50 mm
-    assert 2.0 <= m["volume_ml"] <= 20.0                       # volume 2-20 mL
-    # the appendage found without help is the one the network labelled: its tip is in the LAA
+    res = import_atrium(tmp_path / "p", "RCT-1", DATA / "real_ct_atrium.vtp", apex=apex)
     plane = Plane.from_dict(res["plane"])
-    assert plane.signed_distance(apex[None])[0] > 5.0            # beyond the plane, in the LAA
+    # the appendage followed is the one the network labelled: its tip is beyond the plane, in the LAA
+    assert plane.signed_distance(apex[None])[0] > 5.0
     # (the label tip is a voxel inside the appendage: within five 1.5 mm voxels of its smoothed wall)
-    assert np.min(np.linalg.norm(laa.verts - apex, axis=1)) < 7.5
-
-
-@pytest.mark.xfail(strict=True, reason="the proposed plane cuts a 44 mm long ostium on this atrium "
-                   "(proximal of the neck): a job for the ostium proposal (issue 12)")
-def test_real_ct_fixture_ostium_is_at_most_40_mm(clipped):
-    assert clipped[0]["measurements"]["ostium_dmax_mm"] <= 40.0
+    assert np.min(np.linalg.norm(res["laa"].verts - apex, axis=1)) < 7.5
+    assert any("unsure" in w for w in res["warnings"])
+    assert res["confidence"] < 0.6

@@ -1,0 +1,85 @@
+"""The neck rules on hand-made section profiles, and the refusals of automatic cuts whose
+ostium is not an appendage's (too wide, or a notched outline). No meshes: milliseconds."""
+import numpy as np
+import pytest
+
+from laa_core.surface import ostium as O
+from laa_core.surface.measure import measure_laa
+from laa_core.surface.plane import Plane
+
+
+def _profile(diameters, solidity):
+    """A branch profile from per-mm section diameters (mm) and solidities (NaN: no section)."""
+    d = np.asarray(diameters, float)
+    return {"s": np.arange(1.0, len(d) + 1.0), "area": np.pi * (d / 2.0) ** 2,
+            "solidity": np.asarray(solidity, float)}
+
+
+def test_a_notch_along_a_tube_of_constant_calibre_is_not_the_junction():
+    # Convex sections of 20 mm to 30 mm from the tip; a shallow notch from 31 mm (a fold running
+    # along the appendage's side) while the calibre stays 20 -> 19 mm; the body opens at 38 mm.
+    d = [12.0] * 10 + list(np.linspace(12, 20, 10)) + [20.0] * 10 + [20.0, 19.8, 19.5, 19.2, 19.0, 19.3, 19.6]
+    d += [np.nan] * 20
+    sol = [1.0] * 30 + [0.985] * 7 + [np.nan] * 20
+    neck = O.find_neck(_profile(d, sol))
+    assert neck["rule"] == "notch"
+    # the neck is the narrowest section before the sections widen (35 mm), not the last convex one (30 mm)
+    assert neck["index"] + 1.0 == 35.0
+
+
+def test_a_notch_where_the_sections_widen_at_once_stays_the_junction():
+    d = [12.0] * 10 + list(np.linspace(12, 20, 10)) + [20.0] * 10 + list(np.linspace(21, 34, 8)) + [np.nan] * 20
+    sol = [1.0] * 30 + [0.95] * 8 + [np.nan] * 20
+    neck = O.find_neck(_profile(d, sol))
+    assert neck["rule"] == "notch" and neck["index"] + 1.0 == 30.0
+
+
+def test_a_fold_caught_briefly_inside_a_lobed_appendage_is_passed():
+    # 27 mm: the neck between two lobes (15 mm); 28-30 mm: the plane catches the proximal lobe's
+    # fold (a notched section twice as wide); 31-39 mm: back to an 18 mm tube; 40 mm on: the body.
+    d = [14.0] * 20 + [16, 16, 15.5, 15, 14.8, 15, 15.5] + [31.5, 32.4, 28.1] + [18.5, 18.2] + [18.0] * 6
+    d += [18.5, 36.0, 40.0, 42.0] + [np.nan] * 15
+    sol = [1.0] * 27 + [0.79, 0.81, 0.86] + [1.0] * 9 + [0.85, 0.88, 0.9] + [np.nan] * 15
+    prof = _profile(d, sol)
+    neck = O.find_neck(prof)
+    assert prof["s"][neck["index"]] >= 36.0, "the fold inside the appendage was taken for its junction"
+    assert prof["s"][neck["index"]] <= 39.0
+
+
+def _plane(source="auto"):
+    p = Plane(np.zeros(3), np.array([0.0, 0.0, 1.0]), "auto")
+    p.meta = {"confidence": 0.9, "reason": "test", "apex_source": source}
+    return p
+
+
+GOOD = {"volume_ml": 5.0, "ostium_dmax_mm": 25.0, "depth_mm": 25.0, "ostium_solidity": 1.0}
+
+
+# 44 mm is also outside the typical 15-35 mm (x 0.7 again); a notch alone is x 0.7.
+@pytest.mark.parametrize("change, words, kept", [({"ostium_dmax_mm": 44.0}, "44 mm across", 0.9 * 0.7 * 0.7),
+                                                 ({"ostium_solidity": 0.93}, "notched", 0.9 * 0.7)])
+def test_an_automatic_cut_with_an_ostium_no_appendage_has_is_refused(change, words, kept):
+    assert not O.assess_cut(_plane(), GOOD)["refused"]
+    v = O.assess_cut(_plane(), {**GOOD, **change})
+    assert v["refused"] and words in v["reason"]
+    # from a tip the user gave, the same cut is kept, less sure, with the reason said
+    g = O.assess_cut(_plane("given"), {**GOOD, **change})
+    assert not g["refused"] and g["confidence"] == pytest.approx(kept, abs=1e-3) and words in g["reason"]
+
+
+def test_ostium_solidity_of_an_oval_and_of_a_notched_outline():
+    from laa_core.io.mesh import TriMesh
+
+    def fan(r):  # an open cup: a planar fan of outline radius r(phi) at z=0 and a point at z=10
+        phi = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+        rim = np.stack([r(phi) * np.cos(phi), r(phi) * np.sin(phi), np.zeros_like(phi)], axis=1)
+        verts = np.vstack([rim, [[0.0, 0.0, 10.0]]])
+        faces = np.stack([np.arange(64), np.roll(np.arange(64), -1), np.full(64, 64)], axis=1)
+        return TriMesh(verts, faces)
+
+    plane = Plane(np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    oval = measure_laa(fan(lambda p: 10.0 / np.sqrt(np.cos(p) ** 2 + (np.sin(p) / 0.6) ** 2)), plane)
+    assert oval["ostium_solidity"] > 0.99
+    # a deep fold (the outline's radius halves over a quarter of the turn): clearly below the 0.97 limit
+    notched = measure_laa(fan(lambda p: 10.0 - 5.0 * np.exp(-((p - np.pi) / 0.4) ** 2)), plane)
+    assert notched["ostium_solidity"] < O.AUTO_MIN_OSTIUM_SOLIDITY
