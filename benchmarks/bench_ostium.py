@@ -1,6 +1,6 @@
 """The automatic ostium against a reader's planes, on every atrium we have and on variants.
 
-    .venv/bin/python benchmarks/bench_ostium.py [--out benchmarks/results] [--quick] [--no-render]
+    .venv/bin/python benchmarks/bench_ostium.py [--out benchmarks/results] [--quick] [--no-render] [--heldout]
 
 Cases (the reader's planes are in benchmarks/ostium_reference.json; see its "about"):
 
@@ -12,7 +12,9 @@ Cases (the reader's planes are in benchmarks/ostium_reference.json; see its "abo
   (1.6 mm edges), scaling by 0.8, a hole punched 3 mm from the LAA tip, and the atrium with
   its appendage cut off and capped (must be refused);
 - segmentation phantoms (``laa_core.segmentation.phantoms``, truth labels meshed): their own
-  true ostium plane is the reference.
+  true ostium plane is the reference;
+- ``--heldout``: variants made after the neck rules were set (:func:`heldout_cases`), to
+  ``ostium_bench_heldout.md`` (renders, unless ``--no-render``, in ``ostium/heldout/``, not kept).
 
 For each: the proposal's origin error (mm: its section centroid to the reader's origin), the
 plane offset (mm: the reader's origin to the proposed plane, along its normal) and normal

@@ -358,7 +358,7 @@ def find_neck(profile: dict, start_mm: float = 0.0) -> dict:
                 if i > start:
                     rule = "opening" if i == i_body and not sol[i] < SOLID_MIN else "notch"
                     n = plateau_end(i - 1, i_body) if rule == "notch" else i - 1
-                    found.append({"index": n, "jump": n + 1, "found": True, "rule": rule})
+                    found.append({"index": n, "jump": n + 1, "found": True, "rule": rule, "first_index": i - 1})
                 break
             i += 1
     sharp = _sharp_opening(big, start, persist)
@@ -849,6 +849,14 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
     if appendage_points is not None and len(appendage_points):
         neck = label_neck(atrium, prof, neck, np.asarray(appendage_points, dtype=np.float64))
     plane = plane_at_neck(atrium, prof, neck, max_tilt_deg)
+    first = neck.get("first_index", neck["index"])
+    if first != neck["index"]:
+        # The neck moved along a stretch of constant calibre beyond the first notch: kept only
+        # when the plane there cuts a clean oval (else it slides along the fold; back to the notch).
+        sec = LocalSections(atrium).section(plane.origin, plane.normal)
+        if sec is None or sec[2] < AUTO_MIN_OSTIUM_SOLIDITY:
+            neck = {**neck, "index": int(first), "jump": int(first) + 1}
+            plane = plane_at_neck(atrium, prof, neck, max_tilt_deg)
     meta.update({
         "apex": atrium.verts[tip].tolist(),
         "neck_s_mm": float(prof["s"][neck["index"]]),
