@@ -1,6 +1,6 @@
 """Does relaxed matching converge? Known-correspondence pairs, cohort asymmetry, CPU time.
 
-For each preset (default: today's ``laa`` and the new default), one table:
+For each preset (default: ``laa_v1``, ``laa_v2`` and today's ``laa``), one table:
 
 - known pairs (laa_core.elastic.known_pairs: capsule bends 30/90/120°, twist 60°, stretch,
   growing lobe; synthetic LAAs under smooth known maps; the source re-meshed): endpoint to
@@ -13,7 +13,12 @@ For each preset (default: today's ``laa`` and the new default), one table:
 
 The machine is shared (2 cores, several engineers): CPU time, not wall time, is reported.
 
-    .venv/bin/python benchmarks/bench_elastic_converge.py --presets laa laa2 --cohort 2
+    .venv/bin/python benchmarks/bench_elastic_converge.py --presets laa_v1 laa_v2 laa --cohort 1
+
+``--merge`` keeps the rows of an earlier run (same ``--out``) that this run does not measure
+again and reuses its reference energies (the parametrised geodesics do not depend on the
+preset's schedule, only on its coefficients and T), so one preset, or only the timings
+(``--pairs --cohort 0``), can be measured again.
 """
 from __future__ import annotations
 
@@ -29,7 +34,7 @@ import torch
 
 torch.set_num_threads(1)
 
-from laa_core.elastic import get_preset, match  # noqa: E402
+from laa_core.elastic import PRESETS, get_preset, match  # noqa: E402
 from laa_core.elastic.fit import surface_distance  # noqa: E402
 from laa_core.elastic.known_pairs import known_pairs  # noqa: E402
 from laa_core.elastic.matching import parametrised_geodesic  # noqa: E402
@@ -121,7 +126,8 @@ def table(results) -> str:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--presets", nargs="+", default=["laa", "laa2"])
+    ap.add_argument("--presets", nargs="+", default=["laa_v1", "laa_v2", "laa"])
+    ap.add_argument("--merge", action="store_true", help="keep the other presets' rows of --out, reuse its references")
     ap.add_argument("--n-verts", type=int, default=1000, help="vertices of the known pairs and the cohort")
     ap.add_argument("--pairs", nargs="*", default=None, help="only these known pairs (names)")
     ap.add_argument("--cohort", type=int, default=2, help="shapes per family of the cohort (0: skip)")
@@ -129,6 +135,14 @@ def main():
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "elastic_converge.json"))
     args = ap.parse_args()
     results = {}
+    if args.merge and Path(args.out).exists():
+        old = json.loads(Path(args.out).read_text())["results"]
+        for name, r in old.items():
+            if name in PRESETS:
+                p = get_preset(name)
+                for row in r.get("known", []):
+                    _REF[(row["pair"], p.stages[-1].time_steps, p.coeffs)] = row["energy_ref"]
+            results[name] = r  # a preset measured again below replaces the parts it measures
     print("load average at start", os.getloadavg(), flush=True)
     from laa_core.elastic.shapes import tube
 
@@ -136,7 +150,9 @@ def main():
     match((tv, tf), (tv * 1.1, tf), preset="test")
     for name in args.presets:
         print(f"preset {name}", flush=True)
-        r = results[name] = {"known": known_rows(name, args.n_verts, args.pairs)}
+        r = results.setdefault(name, {})
+        if args.pairs is None or args.pairs:  # `--pairs` with no names: skip the known pairs
+            r["known"] = known_rows(name, args.n_verts, args.pairs)
         if args.cohort:
             r["cohort"] = cohort_rows(name, args.cohort, args.n_verts)
         if args.timing:

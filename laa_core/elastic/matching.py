@@ -24,7 +24,8 @@ from .errors import ElasticInputError, MatchCancelled, UnitsMismatchError
 from .fit import surface_distance
 from .geometry import interior_vertex_mask
 from .metric import path_energy
-from .multires import decimate, resample_time, transfer_matrix, upsample_displacements
+from .multires import (closest_barycentric, decimate, mean_edge_length, resample_time, transfer_matrix,
+                       upsample_displacements)
 from .precondition import MAX_DENSE, StepBasis
 from .presets import get_preset, preset_key
 from .result import MatchResult, _json_safe  # noqa: F401  (torch-free, shared with the stand-in)
@@ -109,6 +110,16 @@ def _device(device):
     return dev
 
 
+def stage_sigma(rel_sigma, diam, preset, meshes):
+    """A stage's kernel width (mm): ``rel_sigma`` x the target diameter ``diam`` (mm), and at
+    least ``preset.sigma_min_edges`` x the largest mean edge length of ``meshes`` ((verts,
+    faces) pairs: the source and target as matched at that stage)."""
+    sigma = rel_sigma * diam
+    if preset.sigma_min_edges > 0:
+        sigma = max(sigma, preset.sigma_min_edges * max(mean_edge_length(v, f) for v, f in meshes))
+    return sigma
+
+
 # ----------------------------------------------------------------------------- one stage
 class _NonFinite(Exception):
     pass
@@ -122,21 +133,31 @@ def _target_data(tv, tf, sigma, kind, sigma_n, dtype, dev):
     return cy, fy, tt
 
 
-def _objective(q0, F, interior, D, coeffs, target, sigma, lam, kind, sigma_n):
-    """Returns (loss, energy, relative varifold) for displacements D (T, n, 3) of q0 (n, 3)."""
+def _objective(q0, F, interior, D, coeffs, target, sigma, lam, kind, sigma_n, fid=None):
+    """Returns (loss, energy, relative varifold) for displacements D (T, n, 3) of q0 (n, 3).
+
+    fid: None (the varifold sees the endpoint's own faces) or (index (p, 3), weights (p, 3, 1),
+    faces (g, 3)): a coarser copy of the source whose p vertices are interpolated from the
+    endpoint's (barycentric), on whose g faces the varifold is computed instead.
+    """
     path = torch.cat([q0.unsqueeze(0), q0.unsqueeze(0) + D])
     e = path_energy(path, F, coeffs, interior)
     cy, fy, tt = target
-    cx, fx = face_features(path[-1], F, kind)
+    if fid is None:
+        cx, fx = face_features(path[-1], F, kind)
+    else:
+        idx, w, cf = fid
+        cx, fx = face_features((path[-1][idx] * w).sum(-2), cf, kind)
     ss = kernel_sum(cx, fx, cx, fx, sigma, kind, sigma_n, symmetric=True)
     st = kernel_sum(cx, fx, cy, fy, sigma, kind, sigma_n)
     g = (ss - 2 * st + tt) / tt
     return e + lam * g, e, g
 
 
-def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, basis=None):
+def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, basis=None, fid=None):
     """L-BFGS on displacements D (T, n, 3), or on the variables of ``basis`` (a
-    :class:`~laa_core.elastic.precondition.StepBasis`) when given. Returns (D, info dict, energy list)."""
+    :class:`~laa_core.elastic.precondition.StepBasis`) when given; ``fid``: see :func:`_objective`.
+    Returns (D, info dict, energy list)."""
     interior = interior_vertex_mask(F, q0.shape[0])
     coeffs, kind, sn = preset.coeffs, preset.kernel, preset.sigma_n
     to_disp = basis.to_disp if basis is not None else (lambda X: X)
@@ -150,7 +171,7 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
     def closure():
         check_cancel()
         opt.zero_grad()
-        loss, e, g = _objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn)
+        loss, e, g = _objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn, fid)
         if not torch.isfinite(loss):
             raise _NonFinite()
         loss.backward()
@@ -164,7 +185,7 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
     iters, retries, converged, prev = 0, 0, False, None
     if stage.rtol is not None:  # judge the first chunk against the starting point too
         with torch.no_grad():
-            prev = float(_objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn)[0])
+            prev = float(_objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn, fid)[0])
     good = D.detach().clone()
     while iters < stage.max_iter:
         n = min(_CHUNK, stage.max_iter - iters)
@@ -267,7 +288,8 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
     starts = [(np.eye(3), np.zeros(3))]
     align_info = {}
     if align:
-        R, t, align_info = rigid_align(sv, sf, tv, tf, p.align_sigma, p.align_iter, dtype=torch.float64, device=dev,
+        R, t, align_info = rigid_align(sv, sf, tv, tf, p.align_sigma, p.align_iter,
+                                       dtype=_torch_dtype(p.align_dtype, p), device=dev,
                                        tol=p.align_tol, keep=p.align_starts)
         starts = [(R, t)] + [(r_, t_) for r_, t_ in align_info.pop("others", [])]
     check_cancel()
@@ -285,10 +307,11 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
         moved = st_.setdefault("moved", {})
         for k in ks:
             st = p.stages[k]
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             if st.skip_below is not None and sf.shape[0] < st.skip_below and k < last_k:
                 st_["done_w"] += weights[k] * 0.93
                 continue
+            fid, fid_mesh = None, []
             if st.max_faces is None:
                 if "full" not in moved:
                     moved["full"] = (sv_in @ R_.T + t_, sf)
@@ -299,6 +322,17 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
                     if key not in decimated:
                         decimated[key] = decimate(tv, tf, st.target_max_faces)
                     yv, yf = decimated[key]
+                if st.source_max_faces is not None and sf.shape[0] > st.source_max_faces:
+                    key = ("fid", st.source_max_faces)
+                    if key not in decimated:  # on the unaligned source: a rigid motion commutes with it
+                        cv, cf = decimate(sv_in, sf, st.source_max_faces)
+                        fidx, fw = closest_barycentric(cv, sv_in, sf)
+                        decimated[key] = (sf[fidx], fw, cf)
+                        decimated[("fidv", st.source_max_faces)] = cv
+                    fidx, fw, cf = decimated[key]
+                    fid_mesh = [(decimated[("fidv", st.source_max_faces)], cf)]
+                    fid = (torch.as_tensor(fidx, device=dev), torch.as_tensor(fw[..., None], dtype=dt, device=dev),
+                           torch.as_tensor(cf, device=dev))
             else:
                 if ("s", st.max_faces) not in decimated:
                     decimated[("s", st.max_faces)] = decimate(sv_in, sf, st.max_faces)
@@ -318,7 +352,7 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
                     d = upsample_displacements(d, idx, w)
                 d = resample_time(d, st.time_steps)
                 disp = d[1:]
-            sigma = st.sigma * diam
+            sigma = stage_sigma(st.sigma, diam, p, [(qv, qf), (yv, yf)] + fid_mesh)
             q0 = torch.as_tensor(qv, dtype=dt, device=dev)
             F = torch.as_tensor(qf, device=dev)
             tgt = _target_data(yv, yf, sigma, p.kernel, p.sigma_n, dt, dev)
@@ -332,11 +366,11 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
                 if not quiet:
                     say(base + wk * frac, f"stage {k + 1}/{len(p.stages)}")
 
-            D, info, c = _run_stage(q0, F, D0, tgt, st, sigma, p, check_cancel, report, basis)
+            D, info, c = _run_stage(q0, F, D0, tgt, st, sigma, p, check_cancel, report, basis, fid)
             st_["done_w"] += wk
             info.update(stage=k + 1, n_verts=int(qv.shape[0]), n_faces=int(qf.shape[0]),
                         target_faces=int(yf.shape[0]), sigma_mm=float(sigma), lam=st.lam, time_steps=st.time_steps,
-                        seconds=round(time.perf_counter() - t0, 3))
+                        seconds=round(time.perf_counter() - t0, 3), cpu_seconds=round(time.process_time() - c0, 3))
             st_["stages"].append(info)
             st_["curve"] += c
             st_["total_iter"] += info["iterations"]
@@ -377,12 +411,11 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
         P64 = torch.as_tensor(path, dtype=torch.float64, device=dev)
         F64 = torch.as_tensor(sf, device=dev)
         energy = float(path_energy(P64, F64, p.coeffs, interior_vertex_mask(F64, sv.shape[0])))
-        last = p.stages[-1]
         y = torch.as_tensor(tv, dtype=torch.float64, device=dev)
         tF = torch.as_tensor(tf, device=dev)
         cy, fy = face_features(y, tF, p.kernel)
         cx, fx = face_features(P64[-1], F64, p.kernel)
-        s = last.sigma * diam
+        s = stages[-1]["sigma_mm"]  # the last stage's width (its floor included), on the full target
         tt = kernel_sum(cy, fy, cy, fy, s, p.kernel, p.sigma_n, symmetric=True)
         gam = float((kernel_sum(cx, fx, cx, fx, s, p.kernel, p.sigma_n, symmetric=True)
                      - 2 * kernel_sum(cx, fx, cy, fy, s, p.kernel, p.sigma_n) + tt) / tt)

@@ -20,6 +20,14 @@ def decimate(verts: np.ndarray, faces: np.ndarray, max_faces: int):
     return out.verts, out.faces
 
 
+def mean_edge_length(verts: np.ndarray, faces: np.ndarray) -> float:
+    """Mean length (mm) of the edges of a mesh: verts (n, 3) mm, faces (f, 3); interior edges count twice."""
+    v = np.asarray(verts, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    e = v[np.roll(f, -1, axis=1)] - v[f]
+    return float(np.linalg.norm(e, axis=-1).mean())
+
+
 def closest_barycentric(points: np.ndarray, verts: np.ndarray, faces: np.ndarray, k: int = 8):
     """For each point (p, 3), a face of the mesh (verts, faces) near it and barycentric weights.
 

@@ -12,6 +12,8 @@ Presets:
   LAA families (benchmarks/bench_elastic_grid.py), a converging schedule (metric
   preconditioning, stages that stop on their relative decrease; docs/ELASTIC.md §7,
   benchmarks/bench_elastic_converge.py).
+- ``laa_v2``: the first converging schedule (session 3), kept so that its results can be
+  reproduced and compared.
 - ``laa_v1``: the production preset before the converging schedule (iteration caps), kept
   so that older results can be reproduced and compared.
 - ``test``: small meshes, the same converging scheme: for the test suite (seconds per pair).
@@ -61,7 +63,11 @@ class Stage:
     lam: weight of the relative varifold residual; time_steps: T (the path has
     T+1 points); max_iter: L-BFGS iterations at most; target_max_faces: at a
     full-resolution stage, the target may still be decimated to this many faces
-    (a mesh much finer than sigma adds cost, not information; None: full target).
+    (a mesh much finer than sigma adds cost, not information; None: full target);
+    source_max_faces: likewise, at a full-resolution stage the varifold term may see the
+    endpoint through a decimated copy of the source with at most this many faces, its vertices
+    interpolated (barycentric) from the endpoint's (the path and its energy stay on the full
+    source; the result's residual is measured on the full endpoint).
     """
 
     max_faces: int | None
@@ -73,6 +79,7 @@ class Stage:
     stop_residual: float | None = None  # also stop once the relative residual is this small
     rtol: float | None = None  # this stage's relative-decrease tolerance (None: the preset's)
     skip_below: int | None = None  # skip this stage when the source has fewer faces than this
+    source_max_faces: int | None = None  # see the class doc
 
 
 @dataclass(frozen=True)
@@ -93,6 +100,12 @@ class Preset:
     precondition: bool = False  # optimise in the metric's variables (precondition.py)
     align_tol: float = 1e-9  # L-BFGS tolerances of the rigid alignment's refinement
     align_starts: int = 1  # alignment candidates that each run the coarsest stages (the best goes on)
+    #: a stage's kernel width is at least this many mean edge lengths of the meshes it matches
+    #: (0: no floor). A kernel narrower than the triangles measures the triangulation, not the
+    #: shape: the optimum then depends on how the faces of source and target interleave (a
+    #: rigid motion of a coarse target changed the distance by 15 %, issue 13).
+    sigma_min_edges: float = 0.0
+    align_dtype: str = "float64"  # of the rigid alignment (float32 finds the same motions, ~20 % faster)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -111,20 +124,38 @@ class Preset:
 #: best within/between-family distance ratio among the candidates tried, with a good fit.
 _LAA_COEFFS = H2Coefficients(a0=0.01, a1=1.0, b1=5.0, c1=1.0, d1=0.1, a2=10.0)
 
+#: The converging schedule of issue 13 (key 6f6d9472b222), kept as ``laa_v2``.
+_LAA_V2_STAGES = (
+    Stage(max_faces=500, sigma=0.25, lam=1e4, time_steps=2, max_iter=300, rtol=1e-3),
+    Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200),
+    Stage(max_faces=1000, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=1500),
+    Stage(max_faces=2500, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=4000),
+    Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000, rtol=2e-3),
+)
+
 PRESETS: dict[str, Preset] = {
-    # converged matching (issue 13): metric-preconditioned L-BFGS, most iterations on the coarse
-    # levels, every stage stops on its relative decrease (the caps are safety nets, not a budget)
+    # converged matching (issue 13), faster: as laa_v2, with the alignment in float32, the second
+    # stage stopping at the same relative decrease as the others, no 2500-face stage, the
+    # full-resolution stage's varifold on a 2000-face copy of the endpoint (like the target), and
+    # kernels never narrower than the triangles (docs/ELASTIC.md §5, §7)
     "laa": Preset(
         name="laa",
         coeffs=_LAA_COEFFS,
         stages=(
-            Stage(max_faces=500, sigma=0.25, lam=1e4, time_steps=2, max_iter=300, rtol=1e-3),
-            Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200),
-            Stage(max_faces=1000, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=1500),
-            Stage(max_faces=2500, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=4000),
+            _LAA_V2_STAGES[0],
+            Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200, rtol=1e-3),
+            _LAA_V2_STAGES[2],
             Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000,
-                  rtol=2e-3),
+                  source_max_faces=2000, rtol=2e-3),
         ),
+        rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3, align_dtype="float32", sigma_min_edges=1.0,
+    ),
+    # metric-preconditioned L-BFGS, most iterations on the coarse levels, every stage stops on
+    # its relative decrease (the caps are safety nets, not a budget); the default of session 3
+    "laa_v2": Preset(
+        name="laa_v2",
+        coeffs=_LAA_COEFFS,
+        stages=_LAA_V2_STAGES,
         rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3,
     ),
     # the production preset before issue 13 (key cddf3591eb34): capped at 50 + 30 + 15 iterations,

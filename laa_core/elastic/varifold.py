@@ -85,14 +85,32 @@ def _blocks(c: torch.Tensor, size: int):
     return perm, slices, blk.min(1).values, blk.max(1).values
 
 
-def _block_kernel(kind, xb, x2b, fxb, yc, y2c, fyc, sigma_n):
+def _augment(xs: torch.Tensor, ys: torch.Tensor):
+    """Rows (N, 5) and (M, 5) whose products are -|x_i - y_j|^2: [2x, -|x|^2, -1] . [y, 1, |y|^2].
+
+    One matrix product then gives the kernel's exponent with no (N, M) temporaries (an
+    ``addmm`` on a broadcast sum of the squared norms built and copied two more N x M matrices:
+    ~40 % of the kernel's time).
+    """
+    x2, y2 = (xs * xs).sum(1, keepdim=True), (ys * ys).sum(1, keepdim=True)
+    xa = torch.cat([2 * xs, -x2, -torch.ones_like(x2)], 1)
+    ya = torch.cat([ys, torch.ones_like(y2), y2], 1)
+    return xa, ya
+
+
+def _position_kernel(xab, yac):
+    """exp(-|x - y|^2) (B, M) from augmented rows (:func:`_augment`) of coordinates / sigma."""
+    K = xab @ yac.T
+    return K.clamp_(min=-60.0, max=0.0).exp_()  # no denormals (slow on CPUs)
+
+
+def _block_kernel(kind, xab, fxb, yac, fyc, sigma_n):
     """One block: (W, K, KE) with K = exp(-|x - y|^2) for coordinates already divided by sigma.
 
     W (B, M) is the full summand; K the position kernel; KE = K * orientation kernel (oriented
-    only, else None). x2b (B, 1) and y2c (M,) are the squared norms of the rows.
+    only, else None). xab (B, 5), yac (M, 5): augmented rows (:func:`_augment`).
     """
-    K = torch.addmm(x2b + y2c, xb, yc.T, beta=-1.0, alpha=2.0)  # -(|x|^2 + |y|^2) + 2 x.y
-    K.clamp_(min=-60.0, max=0.0).exp_()  # no denormals (slow on CPUs)
+    K = _position_kernel(xab, yac)
     if kind == "unoriented":
         return (fxb @ fyc.T).mul_(K), K, None
     E = (fxb[:, 1:] @ fyc[:, 1:].T).sub_(1.0).mul_(2 / (sigma_n * sigma_n)).exp_()
@@ -140,7 +158,7 @@ class _KernelSum(torch.autograd.Function):
             # gathering the kept columns costs more than it saves unless most pairs are skipped
             dense = bool(keep.float().mean() > DENSE_ABOVE)
             xs, fxs, ys, fys = cx[px] / sigma, fx[px], cy[py] / sigma, fy[py]
-            x2, y2 = (xs * xs).sum(1, keepdim=True), (ys * ys).sum(1)
+            xa, ya = _augment(xs, ys)
             block_of = torch.arange(M, device=cy.device) // BLOCK
             row_sums = []
             gcx = torch.zeros_like(xs) if need_x else None
@@ -170,16 +188,15 @@ class _KernelSum(torch.autograd.Function):
                         continue
                     cols = None if kb.all() else torch.nonzero(kb.to(cy.device)[block_of]).flatten()
                 bi = b1
-                xb, x2b, fxb = xs[s], x2[s], fxs[s]
+                xb, xab, fxb = xs[s], xa[s], fxs[s]
                 if cols is None:
-                    yc, y2c, fyc = ys, y2, fys
+                    yc, yac, fyc = ys, ya, fys
                 else:
-                    yc, y2c, fyc = ys[cols], y2[cols], fys[cols]
+                    yc, yac, fyc = ys[cols], ya[cols], fys[cols]
                 if kind == "unoriented":
                     # one matrix product gives value and gradient: the summand is
                     # K_ij <fx_i, fy_j>, so everything is a contraction of K @ [fy | fy (x) y]
-                    K = torch.addmm(x2b + y2c, xb, yc.T, beta=-1.0, alpha=2.0)
-                    K.clamp_(min=-60.0, max=0.0).exp_()  # no denormals (slow on CPUs)
+                    K = _position_kernel(xab, yac)
                     k = kf
                     Z = K @ (yfeat if cols is None else yfeat[cols])
                     Kf, Kfy = Z[:, :k], Z[:, k:].reshape(-1, k, 3)
@@ -196,7 +213,7 @@ class _KernelSum(torch.autograd.Function):
                         _add_rows(gcy, cols, dy)
                         _add_rows(gfy, cols, Kt)
                     continue
-                W, K, KE = _block_kernel(kind, xb, x2b, fxb, yc, y2c, fyc, sigma_n)
+                W, K, KE = _block_kernel(kind, xab, fxb, yac, fyc, sigma_n)
                 wr = W.sum(1)
                 row_sums.append(wr.sum(dtype=torch.float64))
                 if need_x:

@@ -19,11 +19,24 @@ def pairs():
     return {p.name: p for p in capsule_pairs(N, names=("bend90", "lobe")) + laa_pairs(N, names=("laa_cactus",))}
 
 
+@pytest.fixture(scope="module")
+def geodesics(pairs):
+    """The parametrised geodesic (energy, path) of each known pair, computed once."""
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            p = pairs[name]
+            cache[name] = parametrised_geodesic(p.source[0], p.source_image, p.source[1], preset="test")
+        return cache[name]
+    return get
+
+
 @pytest.mark.parametrize("name", ["bend90", "lobe", "laa_cactus"])
-def test_known_pair_ends_on_the_target_near_the_geodesic(pairs, name):
+def test_known_pair_ends_on_the_target_near_the_geodesic(pairs, geodesics, name):
     p = pairs[name]
     r = match(p.source, p.target, preset="test", align=False)
-    e_ref, ref_path = parametrised_geodesic(p.source[0], p.source_image, p.source[1], preset="test")
+    e_ref, ref_path = geodesics(name)
     assert np.allclose(ref_path[-1], p.source_image)
     fit = surface_distance(r.path[-1], r.faces, *p.target)
     # the reported fit is the endpoint's surface distance to the target
@@ -65,3 +78,35 @@ def test_directions_agree_on_a_small_cohort():
         D[i, j] = match(shapes[i], shapes[j], preset="test").distance
     asym = [abs(D[i, j] - D[j, i]) / (0.5 * (D[i, j] + D[j, i])) for i, j in itertools.combinations(range(4), 2)]
     assert np.mean(asym) <= 0.09, np.round(asym, 3)
+
+
+def test_last_stage_fidelity_on_a_decimated_copy_of_the_endpoint(pairs, geodesics):
+    """``source_max_faces``: the last stage's varifold sees the endpoint through a ~4x coarser
+    copy of the source (the `laa` preset does this above 2000 faces, 3.5x cheaper per
+    evaluation at 3k vertices). The path stays on the full source and still ends on the target
+    near the geodesic; the reported residual and fit are those of the full endpoint."""
+    p = pairs["bend90"]
+    coarse = {"base": "test", "name": "test-coarse-fidelity",
+              "stages": [dict(max_faces=300, sigma=0.25, lam=1e4, time_steps=2, max_iter=200, rtol=1e-3),
+                         dict(max_faces=None, sigma=0.10, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3,
+                              source_max_faces=200)]}
+    r = match(p.source, p.target, preset=coarse, align=False)
+    assert p.source[1].shape[0] > 3 * 200                 # the copy is much coarser than the source
+    assert r.path.shape[1] == p.source[0].shape[0]        # the path is on the full source
+    e_ref, _ = geodesics("bend90")
+    assert r.fit_mean_mm <= 0.5 and r.varifold <= 0.02, (r.fit_mean_mm, r.varifold)
+    assert 0.3 * e_ref <= r.energy <= 1.25 * e_ref, (r.energy, e_ref)
+
+
+def test_kernel_width_has_a_floor_at_the_mesh_resolution():
+    """``sigma_min_edges``: a stage's σ is at least that many mean edge lengths of its meshes."""
+    from laa_core.elastic import get_preset
+    from laa_core.elastic.matching import stage_sigma
+    from laa_core.elastic.shapes import tube
+
+    v, f = tube(12, 10)                                    # 3.2 mm mean edge (radius 5, length 32.5)
+    e = np.linalg.norm(v[np.roll(f, -1, axis=1)] - v[f], axis=-1).mean()
+    floored = get_preset({"base": "test", "sigma_min_edges": 1.0})
+    assert stage_sigma(0.05, 40.0, floored, [(v, f), (2 * v, f)]) == pytest.approx(2 * e)   # the coarser mesh
+    assert stage_sigma(0.5, 40.0, floored, [(v, f)]) == pytest.approx(20.0)                  # above the floor
+    assert stage_sigma(0.05, 40.0, get_preset("test"), [(v, f)]) == pytest.approx(2.0)       # no floor

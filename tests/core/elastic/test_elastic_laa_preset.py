@@ -48,14 +48,15 @@ def test_laa_preset_on_a_small_pair():
     assert match(a, c, preset="laa").distance > 1.3 * r_ab.distance
 
 
-@pytest.mark.xfail(strict=True, reason="open in issue 13: with the converging laa preset a rigid "
-                   "motion of one 121-vertex tube changes the distance by ~15 % (15.9 vs 13.9), a "
-                   "local optimum of the alignment; the old preset stayed within 10 %")
 def test_laa_preset_distance_is_invariant_to_a_rigid_motion():
+    # this tube's triangles (3.7 mm mean edge) are coarser than the last stage's kernel
+    # (0.05 x 43 mm): without the preset's floor on sigma (sigma_min_edges) the optimum depended
+    # on how the rotated target's faces interleave with the source's (15.1 vs 13.9, issue 13)
     v, f = tube(12, 10)
     a = TriMesh(v, f)
     b = TriMesh(v * np.array([1.0, 1.0, 1.25]), f)
     moved = TriMesh(b.verts @ _rotation().T + np.array([12.0, -7.0, 30.0]), f)
-    # the same distance within 10 % (alignment + relaxed matching)
+    # the same distance (alignment + relaxed matching): measured 13.61 vs 13.67 (0.4 %); 3 % leaves
+    # room for float32 round-off and catches the 15 % of a kernel below the mesh resolution
     assert match(a, moved, preset="laa").distance == pytest.approx(match(a, b, preset="laa").distance,
-                                                                    rel=0.10)
+                                                                    rel=0.03)
