@@ -110,9 +110,16 @@ class CohortPanel(Panel):
                                     "map (elastic distances to every patient, a background job) and say "
                                     "which each cluster lies nearest: a reference, not a diagnosis")
         self.references = None
+        self.centre_button = QtWidgets.QPushButton("Centre → medoids")
+        self.centre_button.setToolTip("Play the elastic path from the cohort's centre (its medoid: the patient "
+                                      "with the smallest sum of elastic distances to all others) to each "
+                                      "cluster's medoid, in the Geodesic tab (missing paths are computed in "
+                                      "the background and stored)")
         self.scanner_frame = QtWidgets.QCheckBox("Scanner frame")
-        self.scanner_frame.setToolTip("Draw the meshes as scanned; unchecked: each in its own frame, "
-                                      "ostium down and long axis up, so shapes compare by eye")
+        self.scanner_frame.setToolTip("Draw the meshes as scanned; unchecked (default): every mesh moved onto "
+                                      "the cohort's centre (its medoid) by the rigid alignment of the elastic "
+                                      "matching, the centre ostium down and long axis up, so shapes compare by "
+                                      "eye")
         for w in (self.auto_k, self.rule_box, self.k_spin, self.m_spin, QtWidgets.QLabel("Method:"),
                   self.method_box):
             bar.addWidget(w)
@@ -123,7 +130,7 @@ class CohortPanel(Panel):
         lay.addLayout(bar)
         bar2 = QtWidgets.QHBoxLayout()           # a second row keeps the tab narrow enough for a laptop
         for w in (self.save_button, self.dist_button, self.place_button, self.stability_button,
-                  self.refs_button, self.scanner_frame):
+                  self.refs_button, self.centre_button, self.scanner_frame):
             bar2.addWidget(w)
         bar2.addStretch(1)
         bar2.addWidget(self.info)
@@ -132,6 +139,7 @@ class CohortPanel(Panel):
         self.rule_box.currentIndexChanged.connect(lambda _i: self.rerun() if self.auto_k.isChecked() else None)
         self.stability_button.clicked.connect(self.run_stability)
         self.refs_button.clicked.connect(self.show_references)
+        self.centre_button.clicked.connect(self.show_centre_paths)
         self.scanner_frame.toggled.connect(lambda _on: self._draw_3d() if self.result is not None else None)
         self.k_spin.valueChanged.connect(lambda _v: self.rerun())
         self.m_spin.valueChanged.connect(lambda _v: self.rerun())
@@ -169,6 +177,7 @@ class CohortPanel(Panel):
     def set_project(self, project):
         self.result, self.D, self.ids, self.meshes, self.placed = None, None, [], {}, {}
         self.references = None
+        self._motions = None
         self._dirty_params = False
         self._restored_camera = None
         super().set_project(project)
@@ -185,6 +194,7 @@ class CohortPanel(Panel):
     def refresh(self):
         self.viewer.clear()
         self.actors = {}
+        self._motions = None                    # distances or meshes may have changed
         if self.project is None:
             self.result = None
             self.viewer.show_message("No project open.")
@@ -358,6 +368,55 @@ class CohortPanel(Panel):
         self.window_.jobs.submit(job)
         return job
 
+    def show_centre_paths(self):
+        """The paths from the cohort's centre to each cluster medoid in the Geodesic tab: read from
+        the project when stored, else computed as a background job (and stored under the key)."""
+        if self.result is None or self.project is None:
+            return None
+        from laa_core.analysis import centre_paths as cp
+
+        result, D, method = dict(self.result), self.D.copy(), self.method
+        with self.busy_and_report("Centre → medoids") as outcome:
+            plan = cp.plan(self.project, result, method=method, D=D)
+            if not plan["to_compute"]:          # every path is stored: read them here
+                rec = cp.centre_paths(self.project, result, method=method, D=D)
+        if not outcome.ok:
+            return None
+        if not plan["to_compute"]:
+            self._on_centre_paths(rec)
+            return None
+        from app.workers import ProcessJob
+
+        # the engine decimates with pymeshlab, which must not run in a thread beside the GUI: a process
+        job = ProcessJob(f"Centre → medoids ({len(plan['to_compute'])} path(s))",
+                         "laa_core.analysis.centre_paths:compute_in_project",
+                         args=(str(self.window_.project_dir), result), kwargs={"method": method, "D": D},
+                         kind="centre_paths")
+        job.finished.connect(lambda _summary, ref=self.result: self._read_centre_paths(ref))
+        self.window_.jobs.submit(job)
+        self.status(f"Computing {len(plan['to_compute'])} path(s) from the cohort centre {plan['centre']} "
+                    "to the cluster medoids (Jobs dock)")
+        return job
+
+    def _read_centre_paths(self, ref):
+        """The job stored the missing paths: read them all from the project and show them."""
+        if self.result is not ref or self.project is None:
+            return
+        from laa_core.analysis import centre_paths as cp
+
+        with self.busy_and_report("Centre → medoids") as outcome:
+            rec = cp.centre_paths(self.project, dict(self.result), method=self.method, D=self.D)
+        if outcome.ok:
+            self._on_centre_paths(rec)
+
+    def _on_centre_paths(self, rec):
+        if not rec:
+            return
+        panel = self.window_.panels["Geodesic"]
+        self.window_.show_tab("Geodesic")
+        panel.show_centre_paths(rec)
+        self.status(f"Cohort centre {rec['centre']} to the medoid of each cluster: Geodesic tab.")
+
     def _on_references(self, ref, rec):
         from laa_core.analysis.references import family_label, nearest
 
@@ -478,13 +537,14 @@ class CohortPanel(Panel):
                  for pid, m in self.meshes.items()}
         pos, scale = mds_layout(self.result, sizes)
         self.positions = pos
+        self._prepare_orientation()
         labels = self.labels()
         colours = self.covariates.colours(self.project, {p: cluster_colour(c - 1) for p, c in labels.items()})
         for pid, m in self.meshes.items():
             if pid not in pos:
                 continue
             pd = m.to_pyvista()
-            pd.points = self._oriented(m) + np.asarray(pos[pid])
+            pd.points = self._oriented(m, pid) + np.asarray(pos[pid])
             self.actors[pid] = v.add_mesh(pd, key=pid, color=colours[pid], specular=0.3)
         self.covariates.draw_legend(v)
         for pid, pl in self.placed.items():
@@ -494,7 +554,7 @@ class CohortPanel(Panel):
             x = list(pl["position"]) + [0.0]
             centre = np.array([x[0] * scale, x[1] * scale, 0.0])
             pd = m.to_pyvista()
-            pd.points = self._oriented(m) + centre
+            pd.points = self._oriented(m, pid) + centre
             self.actors[pid] = v.add_mesh(pd, key=pid, color=NEW_COLOUR, specular=0.3)
             v.plotter.add_point_labels([centre + [0, -0.6 * sizes.get(pid, 30), 0]],
                                        [f"NEW {pid}"], font_size=12, text_color="black",
@@ -516,16 +576,66 @@ class CohortPanel(Panel):
     #: centroid, the long axis) points up the map, so the ostium is at the bottom of each shape
     _MAP_FROM_FRAME = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
-    def _oriented(self, mesh) -> np.ndarray:
-        """Vertex positions (n, 3) mm centred at 0: in the scanner frame, or (default) in the
-        mesh's canonical frame (``laa_core.render.canonical_frame``) turned onto the map."""
+    def _prepare_orientation(self):
+        """The rigid motions onto the cohort's centre (``laa_core.analysis.orientation``) for the
+        common orientation: read from the stored pairs; those missing are computed once in the
+        background (drawn in their own canonical frame meanwhile)."""
+        if self.scanner_frame.isChecked() or self.project is None or self.D is None:
+            return
+        from laa_core.analysis import orientation as ori
+        from laa_core.analysis.centre_paths import cohort_centre
+
+        want = [p for p in self.meshes if p in self.positions] + [p for p in self.placed if p not in self.meshes]
+        centre = cohort_centre(self.D, self.ids)
+        if self._motions is None or self._motions["centre"] != centre:
+            from laa_core.render import canonical_frame
+
+            try:
+                mot = ori.stored_motions(self.project, self.key, centre, want)
+            except Exception:
+                LOG.exception("could not read the stored alignments")
+                mot = {}
+            self._motions = {"centre": centre, "motions": mot, "frame": canonical_frame(self.meshes[centre])}
+        missing = [p for p in want if p not in self._motions["motions"]]
+        if missing and not self.window_.jobs.active("map_alignment"):
+            self._start_alignment(centre, missing)
+
+    def _start_alignment(self, centre, missing):
+        from app.workers import ProcessJob
+
+        # the alignment decimates with pymeshlab, which must not run in a thread beside the GUI: a process
+        job = ProcessJob(f"Align {len(missing)} LAA(s) to the cohort centre",
+                         "laa_core.analysis.orientation:compute_in_project",
+                         args=(str(self.window_.project_dir), self.key, centre, list(missing)), kind="map_alignment")
+        job.finished.connect(lambda mot, c=centre: self._on_aligned(c, mot))
+        self.window_.jobs.submit(job)
+        return job
+
+    def _on_aligned(self, centre, mot):
+        if self._motions is None or self._motions["centre"] != centre or not mot:
+            return
+        self._motions["motions"].update(mot)
+        if self.result is not None and not self.scanner_frame.isChecked():
+            self._draw_3d()
+
+    def _oriented(self, mesh, pid=None) -> np.ndarray:
+        """Vertex positions (n, 3) mm centred at 0: in the scanner frame, or (default) moved onto
+        the cohort's centre by the engine's rigid alignment and turned with the centre's canonical
+        frame onto the map (ostium down); a mesh whose alignment is not there yet: its own frame."""
         if self.scanner_frame.isChecked():
             return mesh.verts - mesh.verts.mean(axis=0)
-        from laa_core.render import canonical_frame
+        mot = (self._motions or {}).get("motions", {}).get(pid)
+        if mot is not None:
+            from laa_core.analysis.orientation import map_vertices
 
-        c, R = canonical_frame(mesh)
-        local = (mesh.verts - c) @ R.T
-        return local @ self._MAP_FROM_FRAME.T - (local @ self._MAP_FROM_FRAME.T).mean(axis=0)
+            local = map_vertices(mesh, mot, self._motions["frame"])
+        else:
+            from laa_core.render import canonical_frame
+
+            c, R = canonical_frame(mesh)
+            local = (mesh.verts - c) @ R.T
+        out = local @ self._MAP_FROM_FRAME.T
+        return out - out.mean(axis=0)
 
     def _highlight(self):
         """The selected patient's mesh opaque and lit brighter; the others translucent."""

@@ -8,6 +8,10 @@ was matching, side by side, and the info line says how close the end got
 (``laa_core.elastic.result.describe_fit``). Play/pause, scrub, speed and loop; frames between
 stored time points are linearly interpolated for a smooth display. Export to
 GIF (Pillow) or MP4 (when imageio-ffmpeg is installed).
+
+"Centre to cluster medoid" plays, in the same player, the path from the cohort's centre (its
+medoid) to each cluster's medoid (:func:`laa_core.analysis.centre_paths.centre_paths`, started
+from the Cohort tab, which computes missing paths in the background and stores them).
 """
 from __future__ import annotations
 
@@ -60,6 +64,7 @@ class GeodesicPanel(Panel):
         self.t = 0.0
         self.playing = False
         self.moving = None
+        self.centre_rec = None        # the record of centre_paths (centre mode), or None
         self._last_tick = None
         self._build()
         self.timer = QtCore.QTimer(self)
@@ -75,10 +80,24 @@ class GeodesicPanel(Panel):
             b.setMinimumWidth(160)
             b.currentIndexChanged.connect(lambda _i: self.load_pair())
         self.info = QtWidgets.QLabel("")
-        top.addWidget(QtWidgets.QLabel("From:"))
-        top.addWidget(self.src_box)
-        top.addWidget(QtWidgets.QLabel("to:"))
-        top.addWidget(self.tgt_box)
+        self.info.setWordWrap(True)
+        self.mode_box = QtWidgets.QComboBox()
+        self.mode_box.addItems(["Two patients", "Cohort centre to cluster medoid"])
+        self.mode_box.setToolTip("Two patients: the stored path of a pair.\nCohort centre to cluster medoid: "
+                                 "from the cohort's medoid (the patient with the smallest sum of elastic "
+                                 "distances to all others) to each cluster's medoid (Cohort tab, "
+                                 "\"Centre → medoids\").")
+        self.mode_box.currentIndexChanged.connect(self._on_mode)
+        self.cluster_box = QtWidgets.QComboBox()
+        self.cluster_box.setMinimumWidth(220)
+        self.cluster_box.currentIndexChanged.connect(lambda _i: self.load_centre_path())
+        top.addWidget(self.mode_box)
+        self.pair_widgets = [QtWidgets.QLabel("From:"), self.src_box, QtWidgets.QLabel("to:"), self.tgt_box]
+        self.centre_widgets = [QtWidgets.QLabel("From the cohort centre to the medoid of:"), self.cluster_box]
+        for w in self.pair_widgets + self.centre_widgets:
+            top.addWidget(w)
+        for w in self.centre_widgets:
+            w.hide()
         top.addSpacing(12)
         top.addWidget(self.info, 1)
         lay.addLayout(top)
@@ -119,7 +138,90 @@ class GeodesicPanel(Panel):
         self.mp4_button.setEnabled(on and has_mp4())
 
     # ---- data -----------------------------------------------------------------------------
+    def set_project(self, project):
+        self.centre_rec = None
+        super().set_project(project)
+
+    def centre_mode(self) -> bool:
+        return self.mode_box.currentIndex() == 1
+
+    def _on_mode(self, index):
+        for w in self.pair_widgets:
+            w.setVisible(index == 0)
+        for w in self.centre_widgets:
+            w.setVisible(index == 1)
+        self.refresh()
+
+    def show_centre_paths(self, rec: dict, cluster: str | None = None) -> bool:
+        """Show the record of :func:`laa_core.analysis.centre_paths.centre_paths` (centre mode),
+        at ``cluster`` (default the first whose medoid is not the centre)."""
+        self.centre_rec = rec
+        self.cluster_box.blockSignals(True)
+        self.cluster_box.clear()
+        for c, v in rec["clusters"].items():
+            self.cluster_box.addItem(f"cluster {c} (medoid {v['medoid']})", c)
+        if cluster is None:
+            cluster = next((c for c, v in rec["clusters"].items() if v["source"] != "centre"),
+                           next(iter(rec["clusters"]), None))
+        j = self.cluster_box.findData(cluster)
+        self.cluster_box.setCurrentIndex(max(j, 0))
+        self.cluster_box.blockSignals(False)
+        self.mode_box.blockSignals(True)
+        self.mode_box.setCurrentIndex(1)
+        self.mode_box.blockSignals(False)
+        self._on_mode(1)
+        return self.path is not None
+
+    def load_centre_path(self) -> bool:
+        """Load the centre-to-medoid path of the cluster chosen in the cluster box."""
+        self.set_playing(False)
+        v = self.viewer
+        v.clear()
+        self.path, self.moving = None, None
+        self._set_controls(False)
+        rec, c = self.centre_rec, self.cluster_box.currentData()
+        if self.project is None or rec is None or c is None:
+            v.show_message("Open the Cohort tab and press \"Centre → medoids\" to compute the paths from the "
+                           "cohort's centre to each cluster's medoid.")
+            self.info.setText("")
+            return False
+        from laa_core.analysis.centre_paths import CENTRE_NOTE
+
+        cl = rec["clusters"][c]
+        centre, medoid = rec["centre"], cl["medoid"]
+        self.path = np.asarray(cl["path"], dtype=float)
+        self.faces = np.asarray(cl["faces"], dtype=np.int64)
+        self.reversed = cl["source"] == "stored, reversed"
+        if cl["source"] == "centre":
+            self._draw_centre_only(centre, c)
+            text = f"The centre {centre} is the medoid of cluster {c} itself: there is no path to show."
+        else:
+            self._draw(centre, medoid, self.reversed,
+                       title=f"Cohort centre {centre} to the medoid of cluster {c}, {medoid}")
+            how = {"stored": "stored path", "stored, reversed": f"stored path {medoid} → {centre}, played "
+                   "backwards", "computed": "computed now and stored"}[cl["source"]]
+            text = (f"centre {centre} → medoid {medoid} of cluster {c} · elastic distance {cl['distance']:.4g} · "
+                    f"{how} · {self.path.shape[0] - 1} time steps")
+            self._set_controls(True)
+        self.info.setText(f"{text}\n{CENTRE_NOTE}")
+        self.set_time(0.0)
+        return True
+
+    def _draw_centre_only(self, centre, c):
+        from app.io_helpers import polydata
+
+        v = self.viewer
+        v.show_message("")
+        self.moving = polydata(self.path[0].copy(), self.faces)
+        v.add_mesh(self.moving, color="#f2b447", specular=0.4, label=centre)
+        v.plotter.add_text(f"{centre}: the cohort's centre and the medoid of cluster {c}", font_size=10,
+                           color="#222222")
+        v.plotter.reset_camera()
+
     def refresh(self):
+        if self.centre_mode():
+            self.load_centre_path()
+            return
         self.set_playing(False)
         ids = self.window_.patient_ids() if self.project is not None else []
         try:
@@ -208,7 +310,7 @@ class GeodesicPanel(Panel):
             pass
         return text
 
-    def _draw(self, src, tgt, reverse=False):
+    def _draw(self, src, tgt, reverse=False, title=None):
         """Exact end shapes: the path's own end (aligned) or the stored mesh in the same frame."""
         from app.io_helpers import polydata
 
@@ -233,7 +335,7 @@ class GeodesicPanel(Panel):
         aim_mesh.points = np.asarray(aim_mesh.points) + 2 * shift
         v.add_mesh(self.end_mesh, color="#e8a33d", specular=0.4, label="end of the path")
         v.add_mesh(aim_mesh, color="#c44e52", specular=0.4, label="its target")
-        v.plotter.add_text(f"{src} to {tgt}", font_size=10, color="#222222")
+        v.plotter.add_text(title or f"{src} to {tgt}", font_size=10, color="#222222")
         tips = np.array([np.asarray(self.end_mesh.points).mean(0), np.asarray(aim_mesh.points).mean(0)])
         v.plotter.add_point_labels(tips, ["end of the path", "its target"], font_size=11, text_color="#222222",
                                    shape_opacity=0.6, show_points=False, always_visible=True)
@@ -296,7 +398,11 @@ class GeodesicPanel(Panel):
 
     # ---- export ---------------------------------------------------------------------------
     def export_dialog(self, fmt: str):
-        name = f"{self.src_box.currentText()}_to_{self.tgt_box.currentText()}.{fmt}"
+        if self.centre_mode() and self.centre_rec is not None:
+            c = self.cluster_box.currentData()
+            name = f"centre_{self.centre_rec['centre']}_to_cluster{c}_{self.centre_rec['clusters'][c]['medoid']}.{fmt}"
+        else:
+            name = f"{self.src_box.currentText()}_to_{self.tgt_box.currentText()}.{fmt}"
         path, _ = QtWidgets.QFileDialog.getSaveFileName(self, f"Export {fmt.upper()}", name,
                                                         f"{fmt.upper()} (*.{fmt})")
         if path:

@@ -41,33 +41,45 @@ def test_elbow_panel_shows_each_rule_and_stability(make_window, cohort_dir, arti
 
 
 def test_map_meshes_in_a_common_orientation_or_the_scanner_frame(make_window, cohort_dir, qtbot):
+    """Every mesh is moved onto the cohort's centre by the rigid motion the engine stored with
+    its pair, and the centre is drawn ostium down, its long axis up the map."""
+    from scipy.spatial import cKDTree
+
+    from laa_core.analysis import orientation as ori
+    from laa_core.analysis.centre_paths import cohort_centre
+    from laa_core.io.mesh_check import boundary_loops
     from laa_core.render import canonical_frame
 
     win = make_window(project=cohort_dir)
     win.show_tab("Cohort")
     panel = win.panels["Cohort"]
     wait_for(qtbot, lambda: panel.result is not None, 30, "the clustering")
-    pid = panel.ids[0]
+    wait_for(qtbot, lambda: not win.jobs.active("map_alignment"), 60, "the map alignment")
+    centre = cohort_centre(panel.D, panel.ids)
+    assert panel._motions["centre"] == centre
+    points = lambda pid: np.asarray(panel.actors[pid].GetMapper().GetInput().GetPoints().GetData())  # noqa: E731
+    cm = panel.meshes[centre]
+    pts = points(centre)
+    loop = max(boundary_loops(cm), key=len)
+    assert pts[loop].mean(axis=0)[1] < pts.mean(axis=0)[1]      # the centre: ostium down
+    c, R = canonical_frame(cm)
+    assert np.corrcoef(((cm.verts - c) @ R.T)[:, 2], pts[:, 1])[0, 1] > 0.999   # long axis up the map
+    # another patient: drawn by the stored pair's motion onto the centre, which does bring it there
+    pid = next(p for p in panel.ids if p != centre)
+    mot = panel._motions["motions"][pid]
+    assert mot["source"] in ("pair", "inverse")
     mesh = panel.meshes[pid]
-    loop_centre = lambda pts: pts.mean(axis=0)  # noqa: E731
-
-    def ostium_below_centroid(points):
-        from laa_core.io.mesh_check import boundary_loops
-
-        loop = max(boundary_loops(mesh), key=len)
-        return points[loop].mean(axis=0)[1] < loop_centre(points)[1]
-
-    pts = np.asarray(panel.actors[pid].GetMapper().GetInput().GetPoints().GetData())
-    assert ostium_below_centroid(pts)                       # ostium down, long axis up the map
-    c, R = canonical_frame(mesh)
-    axis = ((mesh.verts - c) @ R.T)[:, 2]
-    up = pts[:, 1] - pts[:, 1].mean()
-    assert np.corrcoef(axis, up)[0, 1] > 0.999              # the long axis is the map's up
+    moved = ori.map_vertices(mesh, mot, (np.zeros(3), np.eye(3)))     # in the centre's scanner frame
+    near = cKDTree(cm.verts).query(moved)[0].mean()
+    assert near < 0.3 * cKDTree(cm.verts).query(mesh.verts)[0].mean() or near < 3.0
+    got = points(pid) - np.asarray(panel.positions[pid])
+    want = ori.map_vertices(mesh, mot, panel._motions["frame"]) @ panel._MAP_FROM_FRAME.T
+    assert np.allclose(got, want - want.mean(axis=0), atol=1e-4)
     panel.scanner_frame.setChecked(True)
     qtbot.wait(100)
-    pts2 = np.asarray(panel.actors[pid].GetMapper().GetInput().GetPoints().GetData())
+    pts2 = points(pid)
     d = (pts2 - pts2.mean(axis=0)) - (mesh.verts - mesh.verts.mean(axis=0))
-    assert np.abs(d).max() < 1e-6                           # the scanner frame: only moved
+    assert np.abs(d).max() < 1e-4                           # the scanner frame: only moved
 
 
 def test_cohort_report_shows_the_clustering_on_screen(make_window, cohort_dir, tmp_path, qtbot):

@@ -128,3 +128,65 @@ def test_geodesic_shows_the_end_beside_its_target_and_the_fit(make_window, cohor
     assert_view_renders(panel.viewer, "geodesic fit", {"end of the path": (end, "#e8a33d"),
                                                        "its target": (aim, "#c44e52")})
     save_shot(win, artifacts, "gui_geodesic_fit")
+
+
+def test_centre_to_medoid_paths_play_in_the_player(make_window, cohort_dir, artifacts, qtbot, monkeypatch):
+    """Issue 15: "Centre → medoids" on the Cohort tab plays, in the Geodesic player, the path from
+    the cohort's centre (its medoid) to each cluster medoid; a path the project lacks is computed
+    in the background (stand-in matcher here) and stored, so the next request runs no job."""
+    from laa_core.analysis import centre_paths as cp
+    from laa_core.cohort.store import Project
+
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", "laa_core.cohort.standin:fake_match")
+    win = make_window(project=cohort_dir)
+    win.show_tab("Cohort")
+    cohort = win.panels["Cohort"]
+    wait_for(qtbot, lambda: cohort.result is not None, 30, "the clustering")
+    plan = cp.plan(win.project, cohort.result, D=cohort.D)
+    centre = plan["centre"]
+    assert centre == cohort.ids[int(np.argmin(cohort.D.sum(axis=1)))]
+    far = [c for c, v in plan["clusters"].items() if v["stored"] != "centre"]
+    assert far, plan
+    # drop the stored path of one centre-medoid pair (both directions): it must be computed
+    c0 = far[0]
+    m0 = plan["clusters"][c0]["medoid"]
+    with Project.open(cohort_dir) as p:
+        p.drop_paths([(centre, m0), (m0, centre)], plan["key"])
+    job = cohort.show_centre_paths()
+    assert job is not None and job.kind == "centre_paths"
+    geo = win.panels["Geodesic"]
+    wait_for(qtbot, lambda: geo.centre_rec is not None, 60, "the centre paths")
+    assert win.current_tab() == "Geodesic" and geo.centre_mode() and job.state == "done"
+    assert job.result["computed"] == [c0]                 # the worker process computed and stored it
+    j = geo.cluster_box.findData(c0)
+    geo.cluster_box.setCurrentIndex(j)
+    qtbot.wait(100)
+    assert "smallest sum of elastic distances" in geo.info.text() and centre in geo.info.text()
+    start = win.project.get_mesh(centre, "laa")
+    assert np.allclose(geo.path[0], start.verts, atol=1e-3)              # starts at the centre's LAA
+    assert geo.play_button.isEnabled()
+    deforming = actor_by_colour(geo.viewer, "#f2b447")
+    frames = []
+    for t in (0.0, 0.5, 1.0):                                           # the player renders its frames
+        geo.set_time(t)
+        assert_view_renders(geo.viewer, f"centre path t={t}", {"deforming shape": (deforming, "#f2b447")})
+        frames.append(np.asarray(geo.viewer.screenshot(), dtype=float))
+    assert np.abs(frames[0] - frames[-1]).mean() > 0.1                 # the shape moved
+    save_shot(win, artifacts, "gui_geodesic_centre_computed")
+    # a stored one (the demo keeps one direction: it may play backwards)
+    j = geo.cluster_box.findData(far[-1])
+    geo.cluster_box.setCurrentIndex(j)
+    qtbot.wait(100)
+    from scipy.spatial.distance import pdist
+
+    m1 = geo.centre_rec["clusters"][far[-1]]["medoid"]
+    if far[-1] != c0:
+        assert geo.centre_rec["clusters"][far[-1]]["source"].startswith("stored")
+        # played backwards it ends on the medoid's own LAA (rigidly moved), forwards it starts on the centre's
+        end, own = (geo.path[-1], win.project.get_mesh(m1, "laa")) if geo.reversed else (geo.path[0], start)
+        assert np.allclose(pdist(end[::7]), pdist(own.verts[::7]), atol=0.05)
+    save_shot(win, artifacts, "gui_geodesic_centre_stored")
+    # now stored in the project: the next request reads them, no job
+    win.show_tab("Cohort")
+    assert cohort.show_centre_paths() is None
+    assert geo.centre_rec["clusters"][c0]["source"] == "stored" and win.current_tab() == "Geodesic"
