@@ -343,27 +343,12 @@ class CohortPanel(Panel):
         if rec is not None:
             self._on_references(self.result, rec)
             return None
-        result = dict(self.result)
-        project_dir = str(self.window_.project_dir)
-        from laa_core.analysis.references import reference_meshes
+        from app.workers import ProcessJob
 
-        with self.busy_and_report("Reference morphologies") as outcome:
-            refs = reference_meshes()           # VTK + pymeshlab: on this thread, not the job's
-        if not outcome.ok:
-            return None
-
-        def work(progress, cancel):
-            from laa_core.analysis.references import compute_references
-            from laa_core.cohort import jobs
-            from laa_core.cohort.store import Project
-
-            with Project.open(project_dir) as pr:
-                return compute_references(pr, match_fn=jobs.default_match_fn(), progress=progress,
-                                          cancel=cancel, result=result, refs=refs)
-
-        from app.workers import ThreadJob
-
-        job = ThreadJob("Reference morphologies", work, kind="references")
+        # the engine (and the shape generator) use pymeshlab, which must not run in a thread beside
+        # the GUI: a worker process builds the shapes, matches them and stores the record
+        job = ProcessJob("Reference morphologies", "laa_core.analysis.references:compute_in_project",
+                         args=(str(self.window_.project_dir), dict(self.result)), kind="references")
         job.finished.connect(lambda rec, ref=self.result: self._on_references(ref, rec))
         self.window_.jobs.submit(job)
         return job
@@ -425,7 +410,7 @@ class CohortPanel(Panel):
         self.references = rec                   # the record: nearest() is redone for each clustering
         self._stale.add("MDS map")
         self._draw_current_plot()
-        near = nearest(self.result, rec)
+        near = nearest(self._shown(), rec)
         self.status("Nearest conventional morphology (a reference, not a diagnosis): " + "; ".join(
             f"cluster {c} {family_label(v['family'])}" for c, v in near["clusters"].items()))
 
@@ -437,7 +422,13 @@ class CohortPanel(Panel):
             return None
         from laa_core.analysis.references import nearest
 
-        return nearest(self.result, self.references)
+        return nearest(self._shown(), self.references)
+
+    def _shown(self) -> dict:
+        """The clustering on screen with the labels and medoids of the method shown."""
+        from laa_core.analysis.pipeline import use_method
+
+        return use_method(self.result, self.D, self.method)
 
     def _on_stability(self, ref, stab):
         if self.result is not ref or not stab:

@@ -66,23 +66,24 @@ def _matrix(project, result, key):
     return ids, D[np.ix_(sel, sel)]
 
 
-def preset_for_key(project, key: str):
-    """The engine preset whose results are stored under ``key`` (the project's recorded distance
-    run, else its ``preset`` setting when that preset's key is ``key``). Raises
-    :class:`AnalysisError` when the project does not record it (then nothing can be added under it)."""
+def preset_for_key(project, key: str, result: dict | None = None):
+    """The engine preset whose results are stored under ``key``: the project's recorded distance
+    run, else the clustering ``result``'s ``preset`` or the project's ``preset`` setting when that
+    preset's key is ``key``. Raises :class:`AnalysisError` when none is (then nothing can be
+    added under the key: its distances would not be comparable)."""
     from laa_core.elastic.presets import preset_key
 
     used = project.get_setting("distance_key")
     if isinstance(used, dict) and used.get("key") == key and used.get("preset"):
         return used["preset"]
-    preset = project.get_setting("preset", "laa") or "laa"
-    try:
-        if preset_key(preset) == key:
-            return preset
-    except (ValueError, TypeError):
-        pass
+    for preset in ((result or {}).get("preset"), project.get_setting("preset", "laa") or "laa"):
+        try:
+            if preset is not None and preset_key(preset) == key:
+                return preset
+        except (ValueError, TypeError):
+            pass
     raise AnalysisError(f"the distances of this clustering (key {key}) were made with a preset the project no "
-                        "longer records, so no path can be added under it; recompute the distances")
+                        "longer records, so nothing can be added under it; recompute the distances")
 
 
 def plan(project, result: dict, method: str = "kmeans", D=None) -> dict:
@@ -132,7 +133,7 @@ def centre_paths(project, result: dict, method: str = "kmeans", D=None, match_fn
     p = plan(project, result, method, D)
     key, centre = p["key"], p["centre"]
     todo = p["to_compute"]
-    preset = preset_for_key(project, key) if todo else None
+    preset = preset_for_key(project, key, result) if todo else None
     if todo and match_fn is None:
         from laa_core.elastic import match as match_fn
 

@@ -82,7 +82,9 @@ def compute_references(project, match_fn=None, n_per_family: int = REF_PER_FAMIL
         raise MissingStepError(f"the project at {getattr(project, 'root', '')} has no clustering; cluster "
                                "the cohort before placing the reference morphologies")
     key = result.get("key") or project.current_key()
-    preset = result.get("preset") or project.get_setting("preset", "laa") or "laa"
+    from .centre_paths import preset_for_key
+
+    preset = preset_for_key(project, key, result)   # the preset of the key's distances, not today's setting
     if match_fn is None:
         from laa_core.elastic import match as match_fn
     meshes = {}
@@ -98,6 +100,18 @@ def compute_references(project, match_fn=None, n_per_family: int = REF_PER_FAMIL
               "seed": REF_SEED, "preset": preset}
     project.set_setting(setting_key(key), record)
     return record
+
+
+def compute_in_project(project_dir, result: dict, progress=None, cancel=None) -> dict:
+    """:func:`compute_references` on the project at ``project_dir`` with the project's matcher
+    (:func:`laa_core.cohort.jobs.default_match_fn`), for a worker process (the generator and the
+    engine use pymeshlab, which must not run in a GUI's thread). Returns the stored record."""
+    from laa_core.cohort import jobs
+    from laa_core.cohort.store import Project
+
+    with Project.open(project_dir) as pr:
+        return compute_references(pr, match_fn=jobs.default_match_fn(), progress=progress, cancel=cancel,
+                                  result=result)
 
 
 def stored_references(project, result: dict) -> dict | None:

@@ -131,7 +131,7 @@ def test_unknown_preset_and_cancel(project):
     p, res, D, ids = project
     p.set_setting("distance_key", None)
     p.set_setting("preset", "laa")                      # another key than the stored distances'
-    with pytest.raises(AnalysisError, match="no\\s+longer records"):
+    with pytest.raises(AnalysisError, match="no longer records"):
         cp.centre_paths(p, res)
     p.set_setting("preset", _cheap_preset())
     with pytest.raises(cp.CentrePathsCancelled):

@@ -111,3 +111,33 @@ def test_nearest_reference_family_for_patients_and_clusters():
     ca = r["labels"]["b1"]
     assert out["clusters"][str(ca)]["family"] == "cactus" and out["clusters"][str(ca)]["mean_distance"] == 1.0
     assert set(out["positions"]) == {r_ for r_, _, _ in refs}
+
+
+def test_references_are_matched_with_the_preset_of_the_distances(tmp_path):
+    """The reference distances must be comparable with the cohort's: they use the preset whose key
+    the clustering's distances carry, not a preset chosen later in the project's settings."""
+    from types import SimpleNamespace
+
+    from laa_core.analysis.references import compute_references
+    from laa_core.cohort.store import Project
+    from laa_core.elastic.presets import preset_key
+    from laa_core.synthetic import make_laa
+
+    key = preset_key("test")
+    with Project.create(tmp_path / "p") as p:
+        for k, fam in enumerate(("windsock", "cactus", "cauliflower")):
+            p.add_patient(f"P{k}")
+            p.set_mesh(f"P{k}", "laa", make_laa(fam, seed=k, n_verts=300))
+        p.set_setting("distance_key", {"preset": "test", "key": key})
+        p.set_setting("preset", "laa")                  # changed after the distances were computed
+        r = analyse(np.array([[0, 1, 4], [1, 0, 4], [4, 4, 0.0]]), ["P0", "P1", "P2"], k=2, n_runs=5)
+        r["key"] = key
+        used = []
+
+        def match(a, b, preset=None, **kw):
+            used.append(preset)
+            return SimpleNamespace(distance=1.0)
+
+        refs = [("ref_w", "windsock", make_laa("windsock", seed=9, n_verts=300))]
+        rec = compute_references(p, match_fn=match, result=r, refs=refs)
+        assert set(used) == {"test"} and rec["preset"] == "test" and len(used) == 6
