@@ -587,8 +587,9 @@ class CohortPanel(Panel):
                 LOG.exception("could not read the stored alignments")
                 mot = {}
             self._motions = {"centre": centre, "motions": mot, "frame": canonical_frame(self.meshes[centre])}
-        missing = [p for p in want if p not in self._motions["motions"]]
+        missing = [p for p in want if p not in self._motions["motions"] and p not in self._motions.get("asked", ())]
         if missing and not self.window_.jobs.active("map_alignment"):
+            self._motions.setdefault("asked", set()).update(missing)   # once: a failed job is not retried per redraw
             self._start_alignment(centre, missing)
 
     def _start_alignment(self, centre, missing):

@@ -156,6 +156,15 @@ def test_new_patient_placed_is_marked_new(make_window, cohort_dir, artifacts, qt
     img = assert_view_renders(panel.viewer, "cohort map with new patient", {"NEW-1": (actor, None)})
     at = pixels_at(panel.viewer, img, actor_points(actor))
     assert (at.max(axis=1) < 110).mean() >= 0.5, f"NEW-1 is not drawn in {NEW_COLOUR}"
+    # no stored pair onto the cohort's centre: the engine's rigid alignment runs once (a worker
+    # process) and NEW-1, a scaled copy of its twin, is then drawn in its twin's orientation
+    wait_for(qtbot, lambda: panel._motions["motions"].get("NEW-1", {}).get("source") == "computed", 120,
+             "the alignment of NEW-1")
+    qtbot.wait(100)
+    pts = lambda pid: np.asarray(panel.actors[pid].GetMapper().GetInput().GetPoints().GetData())  # noqa: E731
+    a, b = pts("NEW-1"), 1.02 * pts(twin)
+    a, b = a - a.mean(axis=0), b - b.mean(axis=0)
+    assert np.abs(a - b).mean() < 0.03 * np.ptp(b, axis=0).max()
     save_shot(win, artifacts, "gui_cohort_new_patient")
 
 
