@@ -127,3 +127,10 @@ def test_remesh_falls_back_to_pymeshlab_and_keeps_the_cut_when_the_border_breaks
     kept = clip_mod.remesh_open(raw, 2.0, plane)
     np.testing.assert_array_equal(kept.faces, raw.faces)    # the un-remeshed cut is kept
     assert len(boundary_loops(kept)) == 1
+
+
+def test_a_plane_that_misses_says_on_which_side_and_how_far(tube):
+    with pytest.raises(ClipError, match=r"lies behind it, 2\.0 mm away"):
+        clip_laa(tube, Plane([0, 0, L + R + 2.0], [0, 0, 1]))       # beyond the tip, normal outward
+    with pytest.raises(ClipError, match=r"lies in front of it, 5\.0 mm away"):
+        clip_laa(tube, Plane([0, 0, -R - 5.0], [0, 0, 1]))          # below the bottom, normal inward
