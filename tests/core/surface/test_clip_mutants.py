@@ -134,3 +134,40 @@ def test_a_plane_that_misses_says_on_which_side_and_how_far(tube):
         clip_laa(tube, Plane([0, 0, L + R + 2.0], [0, 0, 1]))       # beyond the tip, normal outward
     with pytest.raises(ClipError, match=r"lies in front of it, 5\.0 mm away"):
         clip_laa(tube, Plane([0, 0, -R - 5.0], [0, 0, 1]))          # below the bottom, normal inward
+
+
+def _together(*meshes):
+    verts, faces, n = [], [], 0
+    for m in meshes:
+        verts.append(m.verts)
+        faces.append(m.faces + n)
+        n += m.n_verts
+    return TriMesh(np.vstack(verts), np.vstack(faces))
+
+
+def test_a_clean_neck_is_cut_along_its_contour_not_by_the_fallback(tube, caplog):
+    """The half-space fallback is for a surface with a handle; a plain tube never needs it."""
+    import logging
+
+    with caplog.at_level(logging.WARNING, logger="laa_core.surface.clip"):
+        clip_laa(tube, Plane([0, 0, 40.0], [0, 0, 1]), remesh=False)
+    assert not [r for r in caplog.records if "handle" in r.getMessage()]
+
+
+def test_the_contour_that_holds_the_origin_wins_and_the_smallest_of_them(tube):
+    """Two separate surfaces cut by one plane (a tube of radius 8 inside one of radius 20): the
+    smallest contour around the origin is cut; an origin outside the small one cuts the big one,
+    though the small one is nearer."""
+    big = capsule(20.0, L, n_theta=96)
+    inner = TriMesh(tube.verts + [0.0, 0.0, 0.0], tube.faces)
+    off = TriMesh(tube.verts + [10.0, 0.0, 0.0], tube.faces)
+    cut = clip_laa(_together(big, inner), Plane([0, 0, 40.0], [0, 0, 1]), remesh=False)
+    assert np.hypot(cut.verts[:, 0], cut.verts[:, 1]).max() < R + 0.1
+    cut = clip_laa(_together(big, off), Plane([0, 0, 40.0], [0, 0, 1]), remesh=False)
+    assert np.hypot(cut.verts[:, 0], cut.verts[:, 1]).max() > 19.5
+
+
+def test_an_origin_outside_every_contour_cuts_the_nearest(tube):
+    other = TriMesh(tube.verts + [40.0, 0.0, 0.0], tube.faces)
+    cut = clip_laa(_together(tube, other), Plane([30.0, 0, 40.0], [0, 0, 1]), remesh=False)
+    assert cut.verts[:, 0].min() > 40.0 - R - 0.1           # the tube 2 mm away, not the one 22 mm away
