@@ -661,18 +661,11 @@ class CohortPanel(Panel):
             return None
         if not self.project.latest_clustering():
             self.save_model()
-        project_dir = str(self.window_.project_dir)
+        from app.workers import ProcessJob
 
-        def work(progress, cancel):
-            from laa_core import analysis
-            from laa_core.cohort.store import Project
-
-            with Project.open(project_dir) as pr:
-                return analysis.place(pr, pr.get_mesh(pid, "laa"), progress=progress, cancel=cancel)
-
-        from app.workers import ThreadJob
-
-        job = ThreadJob(f"Place {pid}", work, kind="place")
+        # the engine must not run in a thread beside the GUI (pymeshlab + torch corrupted the heap)
+        job = ProcessJob(f"Place {pid}", "laa_core.analysis.placement:place_in_project",
+                         args=(str(self.window_.project_dir), pid), kind="place")
         job.finished.connect(lambda res, pid=pid: self._on_placed(pid, res))
         self.window_.jobs.submit(job)
         return job

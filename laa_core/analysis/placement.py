@@ -110,8 +110,9 @@ def place(project, mesh, preset: str | None = None, key: str | None = None,
 
     Runs ``laa_core.elastic.match`` in both directions against each landmark
     member's stored LAA (see module doc) and averages. ``preset``: the elastic
-    preset (default: the clustering's ``preset``, else the project setting
-    ``preset``, else "laa"). ``match_fn(source, target, preset=..., **kw)``
+    preset (default: the preset of the clustering's distance key,
+    :func:`laa_core.analysis.centre_paths.preset_for_key`; for a clustering without a key, its
+    ``preset``, else the project setting ``preset``, else "laa"). ``match_fn(source, target, preset=..., **kw)``
     replaces the elastic engine (tests). ``progress(fraction, message)``.
     The project is only read. Returns :func:`place_distances`'s dict plus
     ``landmarks``, ``preset`` and ``run_id`` of the clustering used.
@@ -120,7 +121,11 @@ def place(project, mesh, preset: str | None = None, key: str | None = None,
     if not result:
         raise MissingStepError(f"the project at {getattr(project, 'root', project)} has no clustering; "
                                "run `laa-studio cluster DIR` first")
-    if preset is None:
+    if preset is None and (key or result.get("key")):   # the preset of the clustering's distances
+        from .centre_paths import preset_for_key
+
+        preset = preset_for_key(project, key or result.get("key"), result)
+    elif preset is None:                # a clustering that names no key (older runs)
         preset = result.get("preset") or project.get_setting("preset", "laa") or "laa"
     if match_fn is None:
         from laa_core.elastic import match as match_fn
@@ -145,3 +150,17 @@ def place(project, mesh, preset: str | None = None, key: str | None = None,
     out["preset"] = preset
     out["run_id"] = result.get("run_id")
     return out
+
+
+def place_in_project(project_dir, pid: str, progress=None, cancel=None) -> dict:
+    """:func:`place` of patient ``pid``'s stored LAA in the project at ``project_dir`` with the
+    project's matcher (:func:`laa_core.cohort.jobs.default_match_fn`), for a worker process (the
+    engine must not run in a thread beside a GUI: pymeshlab and torch there corrupted the heap)."""
+    from laa_core.cohort import jobs
+    from laa_core.cohort.store import Project
+
+    with Project.open(project_dir) as pr:
+        mesh = pr.get_mesh(pid, "laa")
+        if mesh is None:
+            raise MissingStepError(f"patient {pid} has no LAA mesh; import or clip one first")
+        return place(pr, mesh, match_fn=jobs.default_match_fn(), progress=progress, cancel=cancel)

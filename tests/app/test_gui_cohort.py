@@ -95,12 +95,26 @@ def test_cohort_k_and_method_rerun_analysis(make_window, cohort_dir, artifacts, 
     assert win.project.latest_clustering()["k"] == k_user
 
 
-def test_new_patient_placed_is_marked_new(make_window, cohort_dir, artifacts, qtbot, monkeypatch):
+def _signature(mesh) -> str:
+    return f"{mesh.n_verts}:{float(np.asarray(mesh.verts, dtype=np.float64).sum()):.6e}"
+
+
+def twin_match(a, b, **_):
+    """Stand-in matcher of the placement test (run in the placement's worker process): NEW-1's
+    distance to a member is the twin's stored distance to it, read from ``$LAA_TEST_TWIN``."""
+    import json
+    import os
+    from types import SimpleNamespace
+
+    spec = json.loads(open(os.environ["LAA_TEST_TWIN"]).read())
+    other = b if _signature(a) == spec["new"] else a
+    return SimpleNamespace(distance=spec["row"][spec["members"][_signature(other)]])
+
+
+def test_new_patient_placed_is_marked_new(make_window, cohort_dir, artifacts, qtbot, monkeypatch, tmp_path):
     """A patient added after clustering is placed and drawn as new. Its matcher returns the stored
     distances of a cohort member (``twin``, the one nearest its own cluster's centre), so the
     new patient must land in the twin's cluster, next to it."""
-    from types import SimpleNamespace
-
     from laa_core.cohort.store import Project
 
     pr = Project.open(cohort_dir)
@@ -112,27 +126,22 @@ def test_new_patient_placed_is_marked_new(make_window, cohort_dir, artifacts, qt
     twin = min(members, key=lambda i: np.linalg.norm(np.asarray(model["mds"][i]) - cent[int(model["labels"][i])]))
     ids, D, _ = pr.distance_matrix()
     row = {pid: float(D[ids.index(twin), ids.index(pid)]) for pid in ids}
-    meshes = {pid: pr.get_mesh(pid, "laa") for pid in ids}
+    sigs = {_signature(pr.get_mesh(pid, "laa")): pid for pid in ids}
     mesh = pr.get_mesh(twin, "laa")
     mesh.verts = mesh.verts * 1.02 + 5.0
     pr.add_patient(patient_id="NEW-1")
     pr.set_mesh("NEW-1", "laa", mesh)
+    new_sig = _signature(pr.get_mesh("NEW-1", "laa"))       # as the worker process will read it
     pr.close()
 
-    def who(m):
-        return next((pid for pid, o in meshes.items() if o.n_verts == m.n_verts
-                     and np.array_equal(o.verts, m.verts)), "NEW-1")
+    # the placement runs in a worker process: its matcher is named by the environment and reads
+    # the twin's distances from a file
+    import json
 
-    def twin_match(a, b, **_):
-        pa, pb = who(a), who(b)
-        other = pb if pa == "NEW-1" else pa
-        return SimpleNamespace(distance=row[other])
-
-    from laa_core.analysis import placement
-
-    real_place = placement.place
-    monkeypatch.setattr("laa_core.analysis.place",
-                        lambda project, m, **kw: real_place(project, m, match_fn=twin_match, **kw))
+    twin_file = tmp_path / "twin.json"
+    twin_file.write_text(json.dumps({"new": new_sig, "members": sigs, "row": row}))
+    monkeypatch.setenv("LAA_TEST_TWIN", str(twin_file))
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", f"{__name__}:twin_match")
     win = make_window(project=cohort_dir)
     win.show_tab("Cohort")
     panel = win.panels["Cohort"]
