@@ -136,15 +136,16 @@ _LAA_V2_STAGES = (
 PRESETS: dict[str, Preset] = {
     # converged matching (issue 13), faster: as laa_v2, with the alignment in float32, the second
     # stage stopping at the same relative decrease as the others, no 2500-face stage, the
-    # full-resolution stage's varifold on a 2000-face copy of the endpoint (like the target), and
-    # kernels never narrower than the triangles (docs/ELASTIC.md §5, §7)
+    # 1000-face stage only for sources of 2500 faces or more (a 1k-vertex source goes from 500
+    # faces to itself), the full-resolution stage's varifold on a 2000-face copy of the endpoint
+    # (like the target), and kernels never narrower than the triangles (docs/ELASTIC.md §5, §7)
     "laa": Preset(
         name="laa",
         coeffs=_LAA_COEFFS,
         stages=(
             _LAA_V2_STAGES[0],
             Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200, rtol=1e-3),
-            _LAA_V2_STAGES[2],
+            Stage(max_faces=1000, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=2500),
             Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000,
                   source_max_faces=2000, rtol=2e-3),
         ),
