@@ -443,8 +443,8 @@ class CohortPanel(Panel):
     def save_model(self):
         if self.result is None or self.project is None:
             return
-        try:
-            run_id = self.project.save_clustering(dict(self.result))
+        try:  # saved with the labels and medoids of the method shown (placements and reports use them)
+            run_id = self.project.save_clustering(self._shown())
         except Exception as exc:
             self.window_.show_error("Save clustering", exc)
             return

@@ -168,13 +168,16 @@ def use_method(result: dict, D, method: str = "kmeans") -> dict:
 
     ``method``: "kmeans" (the default labels, unchanged) or "agglomerative"
     (the average-linkage labels become ``labels`` and the medoids are those of
-    the agglomerative clusters; the K-means labels are kept in ``kmeans_labels``).
+    the agglomerative clusters; the K-means labels are kept in ``kmeans_labels``; a result it
+    was already applied to is returned as it is).
     ``D``: the elastic matrix (n, n) in the order of ``result["ids"]``.
     """
     out = dict(result)
     out["method"] = method
     if method == "kmeans":
         return out
+    if method == "agglomerative" and "kmeans_labels" in result:
+        return out                      # already applied: the labels are the agglomerative ones
     if method != "agglomerative":
         raise AnalysisError(f"unknown clustering method {method!r}; use 'kmeans' or 'agglomerative'")
     D, ids = validate_matrix(D, result["ids"])

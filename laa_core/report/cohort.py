@@ -12,6 +12,7 @@ from scipy.spatial.distance import cdist
 
 import laa_core
 from laa_core import render
+from laa_core.analysis import use_method
 from laa_core.analysis.choose_k import RULE_LABELS, RULE_NAMES
 from laa_core.analysis.descriptors import DESCRIPTORS, describe
 from laa_core.analysis.references import family_label, nearest, stored_references
@@ -142,6 +143,8 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
     saved = result is None
     result = require_clustering(project) if saved else result
     D = cohort_matrix(project, result)
+    # a clustering on screen may name its method without its labels (the GUI's): use the method's
+    result = use_method(result, D, result.get("method") or "kmeans")
     ids = list(result.get("ids") or result["labels"])
     labels = {i: int(result["labels"][i]) for i in ids}
     X = np.array([result["mds"][i] for i in ids], dtype=float)

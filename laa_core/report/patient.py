@@ -11,7 +11,7 @@ from pathlib import Path
 
 import laa_core
 from laa_core import render
-from laa_core.analysis import assign
+from laa_core.analysis import assign, use_method
 from laa_core.analysis.references import NOTE as REFERENCE_NOTE
 from laa_core.analysis.references import family_label, nearest, stored_references
 from laa_core.analysis.stability import reliability
@@ -79,6 +79,8 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
         raise ReportError(f"patient {pid} has no LAA mesh; clip the LAA first (`laa-studio clip`)")
     saved = result is None
     result = require_clustering(project) if saved else result
+    if result.get("method") == "agglomerative":   # the method's labels and medoids (the GUI's dict names it only)
+        result = use_method(result, cohort_matrix(project, result), "agglomerative")
     asg = patient_assignment(project, pid, result, placement)
     meas = project.get_measurements(pid) or {}
     st = styles()

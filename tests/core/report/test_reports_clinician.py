@@ -71,6 +71,28 @@ def test_reports_name_the_model_on_screen_and_its_type(prj, tmp_path):
     assert "Nearest conventional morphology:" in text and "not a diagnosis" in text
 
 
+def test_reports_use_the_labels_of_the_method_they_name(prj, tmp_path):
+    """A clustering on screen names its method but keeps the K-means labels (the GUI's dict): the
+    reports use the agglomerative labels and medoids all the same."""
+    r = dict(prj.latest_clustering())
+    r.pop("run_id", None)
+    ids = list(r["ids"])
+    _, D, _ = prj.distance_matrix(r["key"])
+    agg = dict(r["agglomerative"]["labels"])
+    moved = next(i for i in ids if i not in r["medoids"].values())   # one patient joins another cluster
+    agg[moved] = next(c for c in sorted(set(agg.values())) if c != agg[moved])
+    r["agglomerative"] = {**r["agglomerative"], "labels": agg}
+    raw = dict(r, method="agglomerative")
+    applied = use_method(r, D, "agglomerative")
+    assert use_method(applied, D, "agglomerative")["labels"] == agg       # applying it twice changes nothing
+    texts = [pdftext(build_cohort_report(prj, tmp_path / f"{n}.pdf", result=res, date="2030-01-01"), 1, 1)
+             for n, res in (("raw", raw), ("applied", applied), ("km", r))]
+    assert texts[0] == texts[1] != texts[2]
+    p_raw = pdftext(build_patient_report(prj, moved, tmp_path / "p1.pdf", result=raw, date="2030-01-01"))
+    p_app = pdftext(build_patient_report(prj, moved, tmp_path / "p2.pdf", result=applied, date="2030-01-01"))
+    assert p_raw == p_app and f"Cluster {agg[moved]}" in p_raw
+
+
 def test_patient_report_shows_provenance_plane_on_atrium_and_ct(prj, tmp_path):
     import pyvista as pv
     import SimpleITK as sitk
