@@ -153,6 +153,11 @@ def build(out_dir, n_per_family: int = 4, n_verts: int = 1200, preset="laa", wor
         p.remove_orphan_files(min_age_s=0)
     _compact(work / DB_NAME)
     if out.exists():
+        # files shipped beside the project (the synthetic covariates CSV) are not rebuilt: keep them
+        for extra in out.iterdir():
+            if extra.is_file() and not extra.name.startswith(DB_NAME) and extra.name != "README.md" \
+                    and not (work / extra.name).exists():
+                shutil.copy2(extra, work / extra.name)
         shutil.rmtree(out)
     os.replace(work, out)
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
@@ -233,7 +238,7 @@ def write_readme(out, summary: dict) -> Path:
         f"- Distances: all {len(rows)} ordered pairs at the elastic preset `{name}` (key `{key}`; the",
         "  preset's parameters are frozen in the project's `preset` setting).",
         f"  {sum(r['status'] == 'ok' for r in rows)} ok, {sum(r['status'] == 'failed' for r in rows)} failed; "
-        f"{(sum(secs) / len(secs) if secs else 0):.0f} s per pair on average (one worker on a 2-core machine).",
+        f"{(sum(secs) / len(secs) if secs else 0):.0f} s per match on average (wall time of one match in its worker, one torch thread).",
         *_fit_lines(rows),
         "- The symmetric matrix is the mean of the two directions (docs/METHOD.md §4).",
         "- Geodesic paths (float32) are stored for one direction of each pair (source added before the",

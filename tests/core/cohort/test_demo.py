@@ -64,3 +64,19 @@ def test_build_and_copy_on_first_use(tmp_path, monkeypatch):
         assert len(p.patient_ids()) == 4
     with pytest.raises(ProjectError, match="not installed"):
         demo.demo_project_path(data_dir=tmp_path / "user", source=tmp_path / "none")
+
+
+def test_a_rebuild_keeps_the_files_shipped_beside_the_project(tmp_path, monkeypatch):
+    """The covariates CSV lives in the demo folder but is not made by the build: a rebuild that
+    replaces the folder must keep it (one rebuild once deleted it)."""
+    import laa_core.synthetic
+
+    monkeypatch.setattr(laa_core.synthetic, "make_cohort", _cup_cohort)
+    out = tmp_path / "demo"
+    demo.build(out, n_per_family=1, n_verts=None, preset="test", workers=1, match_fn=fake_match)
+    (out / "covariates_synthetic.csv").write_text("patient_id,age\nLAA-0001,70\n")
+    (out / "README.md").write_text("old readme")
+    demo.build(out, n_per_family=1, n_verts=None, preset="test", workers=1, match_fn=fake_match)
+    assert (out / "covariates_synthetic.csv").read_text() == "patient_id,age\nLAA-0001,70\n"
+    assert (out / "README.md").read_text() != "old readme"      # the README is the new build's
+    assert not (tmp_path / "demo.building").exists()
