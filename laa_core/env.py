@@ -19,6 +19,7 @@ DEID_SALT = "LAA_DEID_SALT"
 SHARED_DATA = "LAA_SHARED_DATA"
 MATCH_FN = "LAA_STUDIO_MATCH_FN"
 STANDIN_DELAY = "LAA_STUDIO_STANDIN_DELAY"
+TEST_TWIN = "LAA_TEST_TWIN"
 
 #: ``{name: what it does}``, in the order the README lists them.
 VARIABLES = {
@@ -34,6 +35,7 @@ VARIABLES = {
     SHARED_DATA: "the shared data folder of real atria and scans for tests and benchmarks (default ../shared/data)",
     MATCH_FN: "tests and benchmarks only: 'module:function' replacing the elastic matcher of distance runs",
     STANDIN_DELAY: "tests only: seconds each pair of the stand-in matcher takes",
+    TEST_TWIN: "tests only: the JSON file of distances the placement test's matcher reads in its worker process",
 }
 
 

@@ -103,10 +103,11 @@ def twin_match(a, b, **_):
     """Stand-in matcher of the placement test (run in the placement's worker process): NEW-1's
     distance to a member is the twin's stored distance to it, read from ``$LAA_TEST_TWIN``."""
     import json
-    import os
     from types import SimpleNamespace
 
-    spec = json.loads(open(os.environ["LAA_TEST_TWIN"]).read())
+    from laa_core import env
+
+    spec = json.loads(open(env.get(env.TEST_TWIN)).read())
     other = b if _signature(a) == spec["new"] else a
     return SimpleNamespace(distance=spec["row"][spec["members"][_signature(other)]])
 
