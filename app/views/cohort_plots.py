@@ -106,8 +106,11 @@ def draw_elbow(fig, result: dict):
     if rules.get("disagreement"):
         import textwrap
 
-        fig.text(0.01, 0.005, "\n".join(textwrap.wrap(rules["disagreement"], 95)), fontsize=7,
-                 color="#8B0000", va="bottom")
+        # inside the axes, right of the bend where inertia has flattened (a figure text under the
+        # plot overlaps the axis label in the constrained layout)
+        ax.text(0.98, 0.6, "\n".join(textwrap.wrap(rules["disagreement"], 48)), transform=ax.transAxes,
+                fontsize=7, color="#8B0000", ha="right", va="center",
+                bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8})
     ax.set_xticks(ks)
     ax.grid(alpha=0.25)
     _draw(fig)
