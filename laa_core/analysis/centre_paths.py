@@ -67,23 +67,15 @@ def _matrix(project, result, key):
 
 
 def preset_for_key(project, key: str, result: dict | None = None):
-    """The engine preset whose results are stored under ``key``: the project's recorded distance
-    run, else the clustering ``result``'s ``preset`` or the project's ``preset`` setting when that
-    preset's key is ``key``. Raises :class:`AnalysisError` when none is (then nothing can be
+    """The engine preset whose results are stored under ``key``
+    (:meth:`~laa_core.cohort.store.Project.preset_of_key`, with the clustering ``result``'s
+    ``preset`` as a candidate). Raises :class:`AnalysisError` when none is (then nothing can be
     added under the key: its distances would not be comparable)."""
-    from laa_core.elastic.presets import preset_key
-
-    used = project.get_setting("distance_key")
-    if isinstance(used, dict) and used.get("key") == key and used.get("preset"):
-        return used["preset"]
-    for preset in ((result or {}).get("preset"), project.get_setting("preset", "laa") or "laa"):
-        try:
-            if preset is not None and preset_key(preset) == key:
-                return preset
-        except (ValueError, TypeError):
-            pass
-    raise AnalysisError(f"the distances of this clustering (key {key}) were made with a preset the project no "
-                        "longer records, so nothing can be added under it; recompute the distances")
+    preset = project.preset_of_key(key, ((result or {}).get("preset"),))
+    if preset is None:
+        raise AnalysisError(f"the distances of this clustering (key {key}) were made with a preset the project no "
+                            "longer records, so nothing can be added under it; recompute the distances")
+    return preset
 
 
 def plan(project, result: dict, method: str = "kmeans", D=None) -> dict:

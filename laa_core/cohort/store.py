@@ -969,6 +969,22 @@ class Project:
             return max(counts, key=counts.get)
         return key
 
+    def preset_of_key(self, key: str, candidates=()):
+        """The engine preset whose results are stored under ``key``, or None: the preset the last
+        distance run recorded with that key (setting ``distance_key``), else the first of
+        ``candidates`` (preset names or parameter dicts) whose :func:`preset_key` is ``key``, else
+        the project's ``preset`` setting when its key is ``key`` (the inverse of :meth:`current_key`)."""
+        used = self.get_setting("distance_key")
+        if isinstance(used, dict) and used.get("key") == key and used.get("preset"):
+            return used["preset"]
+        for preset in (*candidates, self.get_setting("preset", "laa") or "laa"):
+            try:
+                if preset is not None and preset_key(preset) == key:
+                    return preset
+            except (ValueError, TypeError):  # a preset this version does not know
+                pass
+        return None
+
     def laa_ids(self) -> list[str]:
         """IDs of the patients that have an LAA mesh (order of addition)."""
         return [r[0] for r in self._q("SELECT p.id FROM patients p JOIN meshes m ON m.patient_id = p.id "
