@@ -31,6 +31,10 @@ class CancelGate:
         """True once a cancel was accepted: the work should stop (and store nothing)."""
         return self.requested.is_set()
 
+    def stopped(self) -> bool:
+        """True when a cancel was accepted before the work committed: it stored nothing."""
+        return self.requested.is_set() and not self.committed.is_set()
+
     def request(self) -> bool:
         """Ask the work to stop. False (and nothing changes) once the work has committed."""
         with self._lock:

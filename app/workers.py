@@ -169,12 +169,12 @@ class ThreadJob(Job):
     def _run(self):
         try:
             result = self.fn(self._report, self._gate)
-            if self._cancel.is_set() and not self.committed:
+            if self._gate.stopped():
                 self._relay.ended.emit("cancelled", None)
             else:
                 self._relay.ended.emit("done", result)
         except BaseException as exc:  # noqa: BLE001 - every failure is shown to the user
-            if isinstance(exc, Cancelled) or (self._cancel.is_set() and not self.committed):
+            if isinstance(exc, Cancelled) or self._gate.stopped():
                 self._relay.ended.emit("cancelled", None)
             else:
                 LOG.error("job %s failed:\n%s", self.name, traceback.format_exc())
@@ -194,16 +194,13 @@ def _child_main(target: str, args: tuple, kwargs: dict, q, gate: CancelGate):
     def progress(fraction, message="", eta=None):
         q.put(("progress", float(fraction), -1.0 if eta is None else float(eta), str(message)))
 
-    def stopped() -> bool:  # cancelled before the work committed: nothing was stored
-        return gate() and not gate.committed.is_set()
-
     try:
         module, func = target.split(":")
         fn = getattr(importlib.import_module(module), func)
         result = fn(*args, progress=progress, cancel=gate, **kwargs)
-        q.put(("cancelled",) if stopped() else ("done", result))
+        q.put(("cancelled",) if gate.stopped() else ("done", result))
     except BaseException as exc:  # noqa: BLE001
-        if isinstance(exc, Cancelled) or stopped():
+        if isinstance(exc, Cancelled) or gate.stopped():
             q.put(("cancelled",))
         else:
             msg = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
@@ -266,7 +263,7 @@ class ProcessJob(Job):
                 return
         if not self._proc.is_alive():
             code = self._proc.exitcode
-            stopped = self._cancel.is_set() and not self.committed
+            stopped = self._gate.stopped()
             self._end("cancelled" if stopped else "failed", None if stopped else
                       f"the worker process of '{self.name}' stopped unexpectedly (exit code {code}).")
         elif self._cancel_at is not None and time.monotonic() - self._cancel_at > CANCEL_GRACE_S:
