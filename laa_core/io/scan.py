@@ -128,7 +128,7 @@ def load_scan(path: str | Path, series_uid: str | None = None, salt: str | None 
 
 
 def _check_complete(path: Path, img: sitk.Image) -> None:
-    """Raise ScanError when an uncompressed volume file is shorter than its pixel data.
+    """Raise ScanError when an uncompressed volume file is shorter than its header and pixel data.
 
     (SimpleITK reads some truncated files without complaint and pads them.)
     """
@@ -138,18 +138,43 @@ def _check_complete(path: Path, img: sitk.Image) -> None:
         np.dtype(sitk.GetArrayViewFromImage(img).dtype).itemsize
     if head[:2] == b"\x1f\x8b":  # gzip (.nii.gz): SimpleITK zero-fills a truncated stream
         size = check_gzip_complete(path)
-        if size < need:
+        if _suffix(path) == ".nii.gz":
+            import gzip
+
+            with gzip.open(path, "rb") as fh:
+                offset = _nifti_data_offset(fh.read(544))
+        else:
+            offset = 0
+        if size < offset + need:
             raise ScanError(f"{path.name} is truncated: it unpacks to {size} bytes but its header describes "
-                            f"{need} bytes of pixels; copy the file again")
+                            f"{need} bytes of pixels{_after(offset)}; copy the file again")
         return
     text = head.decode("latin-1").lower()
     if _suffix(path) in (".nrrd", ".nhdr", ".mhd", ".mha") and (
             "encoding: gzip" in text or "encoding: gz" in text or "compresseddata = true" in text
-            or "datafile" in text and _suffix(path) in (".nhdr", ".mhd")):
-        return  # compressed or detached data: the reader checks those
-    if path.stat().st_size < need:
+            or ("datafile" in text or "data file" in text) and _suffix(path) in (".nhdr", ".mhd")):
+        return  # compressed or detached data (NRRD "data file:", MetaImage "ElementDataFile"): the reader checks those
+    offset = _nifti_data_offset(head) if _suffix(path) == ".nii" else 0
+    if path.stat().st_size < offset + need:
         raise ScanError(f"{path.name} is truncated: it holds {path.stat().st_size} bytes but its header "
-                        f"describes {need} bytes of pixels; copy the file again")
+                        f"describes {need} bytes of pixels{_after(offset)}; copy the file again")
+
+
+def _after(offset: int) -> str:
+    return f" after {offset} bytes of header" if offset else ""
+
+
+def _nifti_data_offset(head: bytes) -> int:
+    """Byte offset of the voxels in a NIfTI-1 or NIfTI-2 file (its ``vox_offset``), from the file's
+    first 544 bytes; 0 when ``head`` is not a NIfTI header."""
+    import struct
+
+    for order in "<>":
+        if len(head) >= 112 and struct.unpack(order + "i", head[:4])[0] == 348:
+            return max(0, int(struct.unpack(order + "f", head[108:112])[0]))
+        if len(head) >= 176 and struct.unpack(order + "i", head[:4])[0] == 540:
+            return max(0, int(struct.unpack(order + "q", head[168:176])[0]))
+    return 0
 
 
 def check_gzip_complete(path) -> int:
