@@ -42,10 +42,25 @@ SELECTIONS = {
     "io/deid.py": ["tests/core/test_scan_io.py", "tests/core/test_deid.py"],  # the end-to-end test: 1 min each
     "cohort/store.py": ["tests/core/cohort/test_store.py", "tests/core/cohort/test_store_writes.py",
                         "tests/core/cohort/test_store_properties.py", "tests/core/cohort/test_store_mutants.py"],
-    "analysis/clustering.py": ["tests/core/analysis/test_analysis.py"],
-    "cohort/jobs.py": ["tests/core/cohort/test_jobs.py"],
+    "analysis/clustering.py": ["tests/core/analysis/test_analysis.py", "tests/core/analysis/test_choose_k.py",
+                               "tests/core/analysis/test_clustering_mutants.py"],
+    "cohort/jobs.py": ["tests/core/cohort/test_jobs.py", "tests/core/cohort/test_jobs_mutants.py"],
     "surface/clip.py": ["tests/core/surface/test_clip_measure.py", "tests/core/surface/test_clip_mutants.py"],
-    "io/scan.py": ["tests/core/test_scan_io.py", "tests/core/test_scan_mutants.py"],
+    "io/scan.py": ["tests/core/test_scan_io.py", "tests/core/test_scan_mutants.py",
+                   "tests/core/test_bad_inputs.py::test_truncated_nii_gz_is_refused",
+                   "tests/core/test_bad_inputs.py::test_dicom_series_with_an_unreadable_edge_slice_is_refused"],
+}
+
+#: tests of a selection left out of the mutation runs, with the reason (node ids): a surviving mutant
+#: runs every test that reaches it, so one slow test multiplies the run's time
+DESELECT = {
+    "cohort/jobs.py": [
+        # 30 s: waits for the Dask client's connection timeout (test_jobs_mutants.py checks the same
+        # refusal with a client that fails at once)
+        "tests/core/cohort/test_jobs.py::test_an_unreachable_scheduler_is_one_clear_error_and_loses_nothing",
+        # 21 s: the real elastic engine in workers; it tests the engine's refusals, not the job logic
+        "tests/core/cohort/test_jobs.py::test_real_engine_test_preset_on_tiny_meshes",
+    ],
 }
 
 
@@ -80,9 +95,10 @@ def run(module: str, rev: str, tests_rev: str | None, max_children: int,
             export(tests_rev, tmp)
             shutil.move(str(tmp / "tests"), str(work / "tests"))
             shutil.rmtree(tmp)
-        tests = [t for t in SELECTIONS.get(module, []) if (work / t).exists()]
+        tests = [t for t in SELECTIONS.get(module, []) if (work / t.split("::")[0]).exists()]
         if not tests:
             raise SystemExit(f"no test selection for {module} in this revision")
+        tests += [a for t in DESELECT.get(module, []) for a in ("--deselect", t)]
         target = f"laa_core/{module}"
         def lst(items):  # a list value of setup.cfg: one item per continuation line
             return "".join(f"\n  {x}" for x in items)

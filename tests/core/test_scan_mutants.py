@@ -1,0 +1,292 @@
+"""Loading scans, the promises one at a time: which files load and which are refused, the pixel type
+of the HU volume, the de-identified meta, the slice checks' limits, the gzip check.
+
+Written against the surviving mutants of benchmarks/mutation_score.py (io/scan.py); each test
+states the behaviour, not the code's wording.
+"""
+from __future__ import annotations
+
+import gzip
+import shutil
+
+import numpy as np
+import pydicom
+import pytest
+import SimpleITK as sitk
+from tests.core.test_scan_io import _volume
+
+from laa_core.io import deid
+from laa_core.io.scan import (ScanError, check_gzip_complete, list_dicom_series, load_scan,
+                              write_dicom_series)
+
+
+def _ct(size=(12, 10, 6), lo=-1000, hi=1500, seed=0, dtype=np.int16):
+    arr = np.random.default_rng(seed).integers(lo, hi, size=size[::-1]).astype(dtype)
+    arr.flat[0], arr.flat[1] = lo, hi - 1                       # the range is reached exactly
+    img = sitk.GetImageFromArray(arr)
+    img.SetSpacing((0.8, 0.8, 1.0))
+    return img
+
+
+def _arr(scan):
+    return sitk.GetArrayFromImage(scan.image)
+
+
+# ------------------------------------------------------------------------------ volume files
+@pytest.mark.parametrize("name, compress", [("a.nii", False), ("a.nii.gz", True), ("a.nrrd", False),
+                                            ("a.nrrd", True), ("a.nhdr", False), ("a.nhdr", True),
+                                            ("a.mha", False), ("a.mha", True), ("a.mhd", False),
+                                            ("a.mhd", True)])
+def test_every_volume_format_loads_whole_raw_compressed_or_detached(tmp_path, name, compress):
+    """A complete file of each format loads with its voxels (an uncompressed detached .nhdr header
+    was refused as 'truncated' until this test: the size check read the header, not the data file)."""
+    img = _ct()
+    path = tmp_path / name
+    sitk.WriteImage(img, str(path), compress)
+    scan = load_scan(path)
+    np.testing.assert_array_equal(_arr(scan), sitk.GetArrayFromImage(img))
+    assert scan.meta["source_format"] == name.split(".", 1)[1]
+    assert scan.meta["modality"] is None and scan.meta["series_description"] is None
+    assert scan.meta["size"] == [12, 10, 6] and scan.meta["spacing_mm"] == [0.8, 0.8, 1.0]
+
+
+def test_upper_case_suffixes_are_recognised(tmp_path):
+    img = _ct()
+    sitk.WriteImage(img, str(tmp_path / "a.nii.gz"), True)
+    (tmp_path / "a.nii.gz").rename(tmp_path / "SCAN.NII.GZ")
+    scan = load_scan(tmp_path / "SCAN.NII.GZ")
+    assert scan.meta["source_format"] == "nii.gz"
+    # an upper-case name is still checked for truncation (the gzip stream read to its end)
+    data = (tmp_path / "SCAN.NII.GZ").read_bytes()
+    (tmp_path / "CUT.NII.GZ").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ScanError, match="CUT.NII.GZ is truncated"):
+        load_scan(tmp_path / "CUT.NII.GZ")
+
+
+@pytest.mark.parametrize("name", ["t.nrrd", "t.mha", "t.nii"])
+def test_an_uncompressed_file_one_byte_short_is_refused_and_a_whole_one_is_not(tmp_path, name):
+    """(The NRRD and MetaImage readers notice a short file themselves; the NIfTI reader pads it.)"""
+    img = _ct()
+    sitk.WriteImage(img, str(tmp_path / name), False)
+    load_scan(tmp_path / name)                                  # exactly its pixels: fine
+    data = (tmp_path / name).read_bytes()
+    (tmp_path / name).write_bytes(data[:-1])
+    with pytest.raises(ScanError, match=f"{name} is truncated|cannot read {name}: the file is damaged"):
+        load_scan(tmp_path / name)
+
+
+def test_a_damaged_volume_and_an_unknown_file_are_one_clear_error(tmp_path):
+    (tmp_path / "junk.nrrd").write_bytes(b"NRRD0004\ntype: banana\n\n")
+    with pytest.raises(ScanError, match="cannot read junk.nrrd: the file is damaged or not a .nrrd image"):
+        load_scan(tmp_path / "junk.nrrd")
+    (tmp_path / "notes.csv").write_text("a,b\n")
+    with pytest.raises(ScanError, match="notes.csv is not a scan LAA Studio can read"):
+        load_scan(tmp_path / "notes.csv")
+
+
+def test_the_pseudonym_of_a_file_comes_from_its_content_not_its_name(tmp_path):
+    sitk.WriteImage(_ct(seed=1), str(tmp_path / "Doe_Jane.nii.gz"), True)
+    shutil.copy(tmp_path / "Doe_Jane.nii.gz", tmp_path / "other.nii.gz")
+    sitk.WriteImage(_ct(seed=2), str(tmp_path / "third.nii.gz"), True)
+    a = load_scan(tmp_path / "Doe_Jane.nii.gz", salt="s")
+    assert a.meta["pseudonym"] == load_scan(tmp_path / "other.nii.gz", salt="s").meta["pseudonym"]
+    assert a.meta["pseudonym"] != load_scan(tmp_path / "third.nii.gz", salt="s").meta["pseudonym"]
+    assert a.meta["pseudonym"] != load_scan(tmp_path / "other.nii.gz", salt="t").meta["pseudonym"]
+    assert a.meta["pseudonym"].startswith("anon-") and "doe" not in str(a.meta).lower()
+
+
+# ------------------------------------------------------------------------------ HU volumes
+@pytest.mark.parametrize("dtype, lo, hi, want", [
+    (np.int16, -1000, 1500, sitk.sitkInt16),
+    (np.uint8, 0, 200, sitk.sitkInt16),
+    (np.uint16, 0, 32768, sitk.sitkInt16),                      # max 32767: fits int16
+    (np.uint16, 0, 32769, sitk.sitkFloat32),                    # max 32768: does not
+    (np.int32, -32768, 3000, sitk.sitkInt16),                   # min -32768: fits
+    (np.int32, -32769, 3000, sitk.sitkFloat32),                 # one below: does not
+    (np.float32, -1000, 1500, sitk.sitkFloat32),
+    (np.float64, -1000, 1500, sitk.sitkFloat32),
+])
+def test_the_hu_volume_is_int16_when_the_values_fit_else_float32_and_keeps_them(tmp_path, dtype, lo, hi, want):
+    img = _ct(lo=lo, hi=hi, dtype=dtype)
+    sitk.WriteImage(img, str(tmp_path / "v.nrrd"))
+    scan = load_scan(tmp_path / "v.nrrd")
+    assert scan.image.GetPixelID() == want
+    np.testing.assert_array_equal(_arr(scan).astype(np.float64), sitk.GetArrayFromImage(img).astype(np.float64))
+
+
+def test_images_that_are_not_one_3d_volume_are_refused(tmp_path):
+    rgb = sitk.Compose([_ct(), _ct(seed=1), _ct(seed=2)])
+    sitk.WriteImage(rgb, str(tmp_path / "rgb.nrrd"))
+    with pytest.raises(ScanError, match="colour/vector image"):
+        load_scan(tmp_path / "rgb.nrrd")
+    arr = np.random.default_rng(0).integers(-1000, 1500, size=(1, 6, 10, 12)).astype(np.int16)
+    for suffix in (".nii", ".nrrd"):
+        sitk.WriteImage(sitk.GetImageFromArray(arr, isVector=False), str(tmp_path / f"t1{suffix}"))  # one time point
+        one = load_scan(tmp_path / f"t1{suffix}")
+        assert one.image.GetSize() == (12, 10, 6)
+        np.testing.assert_array_equal(_arr(one), arr[0])
+        sitk.WriteImage(sitk.GetImageFromArray(np.concatenate([arr, arr]), isVector=False),
+                        str(tmp_path / f"t2{suffix}"))                                               # two
+        with pytest.raises(ScanError, match=f"t2{suffix} is a 4-D image"):
+            load_scan(tmp_path / f"t2{suffix}")
+    for size in ((12, 10, 1), (1, 10, 6), (12, 1, 6)):
+        sitk.WriteImage(_ct(size=size), str(tmp_path / "thin.nrrd"))
+        with pytest.raises(ScanError, match="single slice"):
+            load_scan(tmp_path / "thin.nrrd")
+    sitk.WriteImage(_ct(size=(2, 2, 2)), str(tmp_path / "tiny.nrrd"))           # 2 voxels a side: a volume
+    assert load_scan(tmp_path / "tiny.nrrd").image.GetSize() == (2, 2, 2)
+
+
+@pytest.mark.parametrize("lo, hi, warned", [(-1000, 1500, False), (-500, 151, False), (-499, 1500, True),
+                                            (-1000, 150, True), (0, 100, True)])
+def test_intensities_that_are_not_contrast_ct_hu_are_warned_about(tmp_path, lo, hi, warned):
+    """The limits: air (about -1000 HU) must be below -500 somewhere, and contrast blood (250-500 HU)
+    above 150; hi is exclusive (the largest value is hi - 1)."""
+    sitk.WriteImage(_ct(lo=lo, hi=hi), str(tmp_path / "w.nrrd"))
+    w = load_scan(tmp_path / "w.nrrd").meta["warnings"]
+    assert bool(w) == warned
+    if warned:
+        assert f"intensities {lo}..{hi - 1} do not look like a contrast CT" in w[0]
+
+
+# ------------------------------------------------------------------------------ gzip
+def test_check_gzip_complete_reads_every_member_and_refuses_a_cut_or_corrupt_stream(tmp_path):
+    rng = np.random.default_rng(0)
+    big = rng.bytes(1_500_000)                                  # spans two 1 MiB reads, incompressible
+    small = b"x" * 1000
+    p = tmp_path / "a.gz"
+    p.write_bytes(gzip.compress(big))
+    assert check_gzip_complete(p) == len(big)
+    p.write_bytes(gzip.compress(big) + gzip.compress(small))   # two members (e.g. a concatenated copy)
+    assert check_gzip_complete(p) == len(big) + len(small)
+    p.write_bytes(gzip.compress(small) + b"\0" * 512)            # zero padding after the stream
+    assert check_gzip_complete(p) == len(small)
+    for cut in (gzip.compress(big)[:-4], gzip.compress(small) + gzip.compress(big)[:700_000], b""):
+        p.write_bytes(cut)
+        with pytest.raises(ScanError, match="a.gz is truncated"):
+            check_gzip_complete(p)
+    data = bytearray(gzip.compress(small * 50))
+    data[20:40] = b"\xff" * 20
+    p.write_bytes(bytes(data))
+    with pytest.raises(ScanError, match="a.gz is damaged"):
+        check_gzip_complete(p)
+
+
+# ------------------------------------------------------------------------------ DICOM
+def test_list_dicom_series_finds_nested_series_largest_first(tmp_path):
+    write_dicom_series(_ct(size=(12, 10, 4)), tmp_path / "study" / "a", series_description="Calcium Doe")
+    write_dicom_series(_ct(size=(8, 6, 7)), tmp_path / "study" / "deeper" / "b", series_description="CTA",
+                       patient={"PatientName": "Doe^Jane"})
+    (tmp_path / "study" / "readme.txt").write_text("not DICOM")
+    series = list_dicom_series(tmp_path / "study")
+    assert [s.n_slices for s in series] == [7, 4]
+    b, a = series
+    assert b.size == (8, 6, 7) and b.modality == "CT" and b.description == "CTA"
+    assert b.folder == str(tmp_path / "study" / "deeper" / "b")
+    assert a.size == (12, 10, 4)
+    text = str(b)
+    assert b.uid in text and "CT" in text and "8x6x7" in text
+    assert list_dicom_series(tmp_path / "study" / "deeper" / "b")[0].uid == b.uid
+    (tmp_path / "empty").mkdir()
+    assert list_dicom_series(tmp_path / "empty") == []
+    with pytest.raises(ScanError, match="is not a folder"):
+        list_dicom_series(tmp_path / "study" / "readme.txt")
+
+
+def test_a_dicom_file_loads_its_own_series_from_a_shared_folder(tmp_path):
+    fa = write_dicom_series(_ct(size=(12, 10, 4)), tmp_path / "mixed", series_description="A")
+    for f in fa:
+        f.rename(f.with_name("a_" + f.name))
+    fb = write_dicom_series(_ct(size=(8, 6, 5), seed=3), tmp_path / "mixed", series_description="B")
+    scan = load_scan(fb[2])
+    assert scan.image.GetSize() == (8, 6, 5) and scan.meta["series_description"] == "B"
+    a_uid = pydicom.dcmread(tmp_path / "mixed" / ("a_" + fa[0].name)).SeriesInstanceUID
+    assert load_scan(tmp_path / "mixed", series_uid=a_uid).image.GetSize() == (12, 10, 4)
+
+
+def test_the_dicom_meta_holds_the_acquisition_and_no_identity(tmp_path):
+    patient = {"PatientName": "Doe^Jane", "PatientID": "MRN-1", "KVP": "120", "ConvolutionKernel": "B26f Doe"}
+    write_dicom_series(_ct(size=(8, 6, 5)), tmp_path / "d", series_description="CTA Doe 0.6", patient=patient)
+    uid = pydicom.dcmread(sorted((tmp_path / "d").iterdir())[0]).SeriesInstanceUID
+    m = load_scan(tmp_path / "d", salt="s").meta
+    assert m["source_format"] == "dicom" and m["modality"] == "CT" and m["n_slices"] == 5
+    assert m["kvp"] == 120.0 and m["slice_thickness_mm"] == 1.0
+    assert m["convolution_kernel"] == "B26f" and m["series_description"] == "CTA 0.6"
+    assert m["pseudonym"] == deid.pseudonym("MRN-1|Doe^Jane", "s")
+    assert m["series_pseudonym"] == deid.pseudonym(uid, "s", prefix="series-")
+    assert m["warnings"] == [] and uid not in str(m) and "doe" not in str(m).lower()
+    # absent or unreadable numbers are None, not an error
+    write_dicom_series(_ct(size=(8, 6, 5)), tmp_path / "e", patient={"KVP": ""})
+    m = load_scan(tmp_path / "e").meta
+    assert m["kvp"] is None and m["convolution_kernel"] is None
+
+
+def _move(f, dz=None, **fields):
+    ds = pydicom.dcmread(f)
+    if dz is not None:
+        p = [float(v) for v in ds.ImagePositionPatient]
+        ds.ImagePositionPatient = [f"{p[0]:.6f}", f"{p[1]:.6f}", f"{p[2] + dz:.6f}"]
+    for k, v in fields.items():
+        setattr(ds, k, v)
+    ds.save_as(f)
+
+
+@pytest.mark.parametrize("shift, refused", [(0.45, False), (0.55, True)])
+def test_a_gap_over_one_and_a_half_slices_is_refused(tmp_path, shift, refused):
+    """Slices 1 mm apart; the last one moved away: a gap of 1.45 mm is a loose series, 1.55 mm is a
+    missing slice's worth (the limit is 1.5 x the median spacing)."""
+    files = write_dicom_series(_ct(size=(8, 6, 6)), tmp_path / "g")
+    _move(files[-1], dz=shift)
+    if refused:
+        with pytest.raises(ScanError, match="unevenly spaced .gaps up to 1.55 mm, usually 1.00 mm"):
+            load_scan(tmp_path / "g")
+    else:
+        assert load_scan(tmp_path / "g").image.GetSize() == (8, 6, 6)
+
+
+def test_slice_checks_refuse_duplicates_mixed_sizes_and_mixed_orientations(tmp_path):
+    files = write_dicom_series(_ct(size=(8, 6, 3)), tmp_path / "dup")            # three slices, two at one place
+    _move(files[2], dz=-1.0)
+    with pytest.raises(ScanError, match="two slices at the same position"):
+        load_scan(tmp_path / "dup")
+    files = write_dicom_series(_ct(size=(8, 6, 6)), tmp_path / "ori")
+    _move(files[3], ImageOrientationPatient=["1", "0", "0", "0", "0.8", "0.6"])
+    with pytest.raises(ScanError, match="mixes slice orientations"):
+        load_scan(tmp_path / "ori")
+    files = write_dicom_series(_ct(size=(8, 6, 6)), tmp_path / "size")
+    uid = pydicom.dcmread(files[0]).SeriesInstanceUID
+    other = write_dicom_series(_ct(size=(9, 6, 1)), tmp_path / "tmp", series_uid=uid)[0]
+    _move(other, dz=6.0)
+    other.rename(tmp_path / "size" / "extra.dcm")
+    with pytest.raises(ScanError, match=r"mixes slice sizes \[\(6, 8\), \(6, 9\)\]"):
+        load_scan(tmp_path / "size")
+    one = write_dicom_series(_ct(size=(8, 6, 2)), tmp_path / "one")
+    one[1].unlink()
+    with pytest.raises(ScanError, match="single slice"):
+        load_scan(tmp_path / "one")
+
+
+def test_damaged_and_foreign_files_beside_a_series(tmp_path):
+    """A cut last slice is found (GDCM drops it and the volume stays evenly spaced); a text file, a
+    DICOMDIR and a non-image DICOM object beside the slices are not slices and do not stop the load."""
+    files = write_dicom_series(_ct(size=(8, 6, 6)), tmp_path / "s")
+    (tmp_path / "s" / "notes.txt").write_text("hello")
+    meta = pydicom.dataset.FileMetaDataset()
+    meta.MediaStorageSOPClassUID = pydicom.uid.MediaStorageDirectoryStorage
+    meta.MediaStorageSOPInstanceUID = pydicom.uid.generate_uid()
+    meta.TransferSyntaxUID = pydicom.uid.ExplicitVRLittleEndian
+    dicomdir = pydicom.dataset.FileDataset("DICOMDIR", {}, file_meta=meta, preamble=b"\0" * 128)
+    dicomdir.FileSetID = "STUDY"
+    dicomdir.save_as(tmp_path / "s" / "DICOMDIR", enforce_file_format=True)
+    sr = pydicom.dcmread(files[0])
+    sr.SOPClassUID = pydicom.uid.UID("1.2.840.10008.5.1.4.1.1.88.11")          # Basic Text SR
+    sr.file_meta.MediaStorageSOPClassUID = sr.SOPClassUID
+    sr.SeriesInstanceUID = pydicom.uid.generate_uid()
+    del sr.PixelData
+    sr.save_as(tmp_path / "s" / "report.dcm")
+    assert load_scan(tmp_path / "s", series_uid=pydicom.dcmread(files[0]).SeriesInstanceUID).image.GetSize() \
+        == (8, 6, 6)
+    data = files[-1].read_bytes()
+    files[-1].write_bytes(data[: int(0.6 * len(data))])
+    with pytest.raises(ScanError, match="1 DICOM file.* cannot be read .first: slice_0005.dcm"):
+        load_scan(tmp_path / "s", series_uid=pydicom.dcmread(files[0]).SeriesInstanceUID)
