@@ -433,8 +433,9 @@ def _run_dask(todo, task_args, store, scheduler, cancel, threads) -> bool:
             ok = client.run(_cuda_ok, device)
             bad = [w for w, good in ok.items() if not good]
             if not ok or bad:
-                raise ProjectError(f"--device {device}: {len(bad) if ok else 'no'} of the Dask cluster's "
-                                   f"{len(ok)} workers can use it; use --device cpu or workers with a GPU")
+                which = f"{len(bad)} of the Dask cluster's {len(ok)} workers cannot" if ok else \
+                    "the Dask cluster has no worker that can"
+                raise ProjectError(f"--device {device}: {which} use it; use --device cpu or workers with a GPU")
         remote = {}
         for pair in todo:
             for pid in pair:
