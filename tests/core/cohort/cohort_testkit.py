@@ -48,3 +48,19 @@ def stubborn_match(source, target, fast_target_n_verts=None, delay=1.5, **kw):
     if target.n_verts != fast_target_n_verts:
         time.sleep(delay)
     return fake_match(source, target, delay=0.0, **kw)
+
+
+def recording_match(source, target, folder=None, delay=0.3, **kw):
+    """The stand-in matcher that records, per pair, when it ran and the worker's thread setting:
+    a file ``<pid>-<t0>-<t1>`` in ``folder``, and ``params["omp"]`` (``$OMP_NUM_THREADS``)."""
+    import os
+    import time
+    from pathlib import Path
+
+    from laa_core.cohort.standin import fake_match
+
+    t0 = time.monotonic()
+    res = fake_match(source, target, delay=delay, **kw)
+    (Path(folder) / f"{os.getpid()}-{t0:.4f}-{time.monotonic():.4f}").touch()
+    res.params = {**(res.params or {}), "omp": os.environ.get("OMP_NUM_THREADS")}
+    return res
