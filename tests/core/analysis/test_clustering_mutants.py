@@ -175,6 +175,7 @@ def test_summary_drops_nones_and_gives_the_2_5_and_97_5_percentiles():
     skew = cl.summary([0.0, 0.0, 0.0, 0.0, 100.0])
     assert skew["mean"] == 20.0 and skew["median"] == 0.0 and skew["lo"] == 0.0
     assert skew["hi"] == pytest.approx(90.0)                     # linear between 0 (75 %) and 100
+    assert cl.summary([3.5]) == {"mean": 3.5, "median": 3.5, "lo": 3.5, "hi": 3.5}   # one run: all four are it
     assert cl.summary([None, None]) == {"mean": None, "median": None, "lo": None, "hi": None}
     assert cl.summary([]) == {"mean": None, "median": None, "lo": None, "hi": None}
 
