@@ -108,7 +108,7 @@ def load_scan(path: str | Path, series_uid: str | None = None, salt: str | None 
         return _load_dicom(path, series_uid, salt)
     if _suffix(path) in VOLUME_SUFFIXES:
         try:
-            img = sitk.ReadImage(str(path))
+            img = _read_volume(path)
         except RuntimeError as exc:
             raise ScanError(f"cannot read {path.name}: the file is damaged or not a {_suffix(path)} image "
                             f"({str(exc).strip().splitlines()[-1][:120]})") from None
@@ -127,6 +127,23 @@ def load_scan(path: str | Path, series_uid: str | None = None, salt: str | None 
                     f"{', '.join(VOLUME_SUFFIXES)} file")
 
 
+def _read_volume(path: Path) -> sitk.Image:
+    """``sitk.ReadImage(path)``, except for ``x.nii.gz`` beside an ``x.nii``: niftilib then reads
+    ``x.nii`` (another file) without a word, so the file is read through a link of its own."""
+    if _suffix(path) == ".nii.gz" and path.with_name(path.name[:-3]).exists():
+        import shutil
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="laa-scan-") as d:
+            link = Path(d) / "scan.nii.gz"
+            try:
+                link.symlink_to(path.resolve())
+            except OSError:  # no symlinks here (some Windows set-ups): a copy
+                shutil.copyfile(path, link)
+            return sitk.ReadImage(str(link))
+    return sitk.ReadImage(str(path))
+
+
 def _check_complete(path: Path, img: sitk.Image) -> None:
     """Raise ScanError when an uncompressed volume file is shorter than its header and pixel data.
 
@@ -142,7 +159,7 @@ def _check_complete(path: Path, img: sitk.Image) -> None:
             import gzip
 
             with gzip.open(path, "rb") as fh:
-                offset = _nifti_data_offset(fh.read(544))
+                offset = _nifti_data_offset(fh.read(348))
         else:
             offset = 0
         if size < offset + need:
@@ -165,15 +182,13 @@ def _after(offset: int) -> str:
 
 
 def _nifti_data_offset(head: bytes) -> int:
-    """Byte offset of the voxels in a NIfTI-1 or NIfTI-2 file (its ``vox_offset``), from the file's
-    first 544 bytes; 0 when ``head`` is not a NIfTI header."""
+    """Byte offset of the voxels in a NIfTI-1 file, either byte order (its ``vox_offset``), from the
+    file's first 348 bytes; 0 for any other header (then only the pixel bytes are counted)."""
     import struct
 
     for order in "<>":
         if len(head) >= 112 and struct.unpack(order + "i", head[:4])[0] == 348:
             return max(0, int(struct.unpack(order + "f", head[108:112])[0]))
-        if len(head) >= 176 and struct.unpack(order + "i", head[:4])[0] == 540:
-            return max(0, int(struct.unpack(order + "q", head[168:176])[0]))
     return 0
 
 
