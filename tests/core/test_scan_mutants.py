@@ -50,6 +50,17 @@ def test_every_volume_format_loads_whole_raw_compressed_or_detached(tmp_path, na
     assert scan.meta["size"] == [12, 10, 6] and scan.meta["spacing_mm"] == [0.8, 0.8, 1.0]
 
 
+def test_a_nii_gz_beside_a_nii_of_the_same_name_loads_its_own_voxels(tmp_path):
+    """niftilib, asked for x.nii.gz, reads x.nii when both are in the folder (an export and its
+    uncompressed copy, or two scans): the scan loaded must be the file that was named."""
+    gz, raw = _ct(seed=1), _ct(seed=2)
+    sitk.WriteImage(gz, str(tmp_path / "x.nii.gz"), True)
+    sitk.WriteImage(raw, str(tmp_path / "x.nii"), False)
+    np.testing.assert_array_equal(_arr(load_scan(tmp_path / "x.nii.gz")), sitk.GetArrayFromImage(gz))
+    np.testing.assert_array_equal(_arr(load_scan(tmp_path / "x.nii")), sitk.GetArrayFromImage(raw))
+    assert load_scan(tmp_path / "x.nii.gz").meta["source_format"] == "nii.gz"
+
+
 def test_upper_case_suffixes_are_recognised(tmp_path):
     img = _ct()
     sitk.WriteImage(img, str(tmp_path / "a.nii.gz"), True)
@@ -73,6 +84,41 @@ def test_an_uncompressed_file_one_byte_short_is_refused_and_a_whole_one_is_not(t
     (tmp_path / name).write_bytes(data[:-1])
     with pytest.raises(ScanError, match=f"{name} is truncated|cannot read {name}: the file is damaged"):
         load_scan(tmp_path / name)
+
+
+#: the NIfTI-1 header (348 bytes, nifti1.h): ... vox_offset is the 31st field (byte 108)
+_NIFTI1 = "i10s18sihcc8h3fhhhh8ffffhcc4f2i80s24shh6f4f4f4f16s4s"
+
+
+def _nifti1(arr, order="<", vox_offset=352):
+    """A NIfTI-1 file of int16 ``arr`` (z, y, x) with the given byte order and voxel offset, from
+    SimpleITK's own header (re-packed; the bytes between the header and the voxels are zero)."""
+    import struct
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as d:
+        sitk.WriteImage(sitk.GetImageFromArray(arr), str(Path(d) / "a.nii"))
+        raw = (Path(d) / "a.nii").read_bytes()
+    fields = list(struct.unpack("<" + _NIFTI1, raw[:348]))
+    fields[30] = float(vox_offset)
+    head = struct.pack(order + _NIFTI1, *fields)
+    return head + bytes(vox_offset - 348) + arr.astype(order + "i2").tobytes()
+
+
+@pytest.mark.parametrize("order, vox_offset", [("<", 352), (">", 352), ("<", 416), (">", 480)])
+def test_a_nifti_short_by_one_byte_is_refused_whatever_its_byte_order_and_header_size(tmp_path, order,
+                                                                                      vox_offset):
+    """The voxels start at the header's vox_offset (352 bytes or more): the size check counts it in
+    either byte order, for .nii and .nii.gz."""
+    arr = np.random.default_rng(0).integers(-1000, 1500, size=(6, 10, 12)).astype(np.int16)
+    data = _nifti1(arr, order, vox_offset)
+    for name, pack in (("v.nii", lambda b: b), ("w.nii.gz", gzip.compress)):   # (niftilib reads v.nii for v.nii.gz)
+        (tmp_path / name).write_bytes(pack(data))
+        np.testing.assert_array_equal(_arr(load_scan(tmp_path / name)), arr)
+        (tmp_path / name).write_bytes(pack(data[:-1]))
+        with pytest.raises(ScanError, match=f"{name} is truncated: .* after {vox_offset} bytes of header"):
+            load_scan(tmp_path / name)
 
 
 def test_a_damaged_volume_and_an_unknown_file_are_one_clear_error(tmp_path):
