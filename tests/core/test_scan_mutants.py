@@ -239,6 +239,28 @@ def test_list_dicom_series_finds_nested_series_largest_first(tmp_path):
         list_dicom_series(tmp_path / "study" / "readme.txt")
 
 
+def test_the_series_list_shows_descriptions_without_the_patients_name(tmp_path):
+    """The list a user chooses a series from (and the 'choose one' error, which reaches the log)
+    carries the description cleaned of the header's identities."""
+    for sub, desc in (("a", "CTA Marchetti Ottavia 0.6"), ("b", "Calcium MRN-55019873")):
+        write_dicom_series(_ct(size=(8, 6, 4 if sub == "a" else 3)), tmp_path / "study" / sub,
+                           series_description=desc,
+                           patient={"PatientName": "Marchetti^Ottavia", "PatientID": "MRN-55019873"})
+    series = list_dicom_series(tmp_path / "study")
+    assert [s.description for s in series] == ["CTA 0.6", "Calcium"]
+    with pytest.raises(ScanError, match="2 DICOM series") as ei:
+        load_scan(tmp_path / "study")
+    assert "Marchetti" not in str(ei.value) and "55019873" not in str(ei.value)
+
+
+def test_orientation_noise_below_a_thousandth_is_one_orientation(tmp_path):
+    """Direction cosines are rounded to 3 decimals before slices are compared: scanner round-off
+    (here 3e-4) is not a reformat mixed in."""
+    files = write_dicom_series(_ct(size=(8, 6, 5)), tmp_path / "n")
+    _move(files[2], ImageOrientationPatient=["0.9997", "0.0", "0.0", "0.0", "1.0", "0.0"])
+    assert load_scan(tmp_path / "n").image.GetSize() == (8, 6, 5)
+
+
 def test_a_dicom_file_loads_its_own_series_from_a_shared_folder(tmp_path):
     fa = write_dicom_series(_ct(size=(12, 10, 4)), tmp_path / "mixed", series_description="A")
     for f in fa:
