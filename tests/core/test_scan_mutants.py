@@ -39,8 +39,14 @@ def _arr(scan):
                                             ("a.mhd", True)])
 def test_every_volume_format_loads_whole_raw_compressed_or_detached(tmp_path, name, compress):
     """A complete file of each format loads with its voxels (an uncompressed detached .nhdr header
-    was refused as 'truncated' until this test: the size check read the header, not the data file)."""
-    img = _ct()
+    was refused as 'truncated' until this test: the size check read the header, not the data file).
+    The volume compresses well (air, tissue, a contrast-filled box), so a compressed file is much
+    smaller than its pixels and must not be taken for a truncated one."""
+    arr = np.full((6, 10, 12), -1000, np.int16)
+    arr[1:5, 2:8, 2:10] = 40
+    arr[2:4, 4:6, 4:8] = 350
+    img = sitk.GetImageFromArray(arr)
+    img.SetSpacing((0.8, 0.8, 1.0))
     path = tmp_path / name
     sitk.WriteImage(img, str(path), compress)
     scan = load_scan(path)
@@ -50,7 +56,7 @@ def test_every_volume_format_loads_whole_raw_compressed_or_detached(tmp_path, na
     assert scan.meta["size"] == [12, 10, 6] and scan.meta["spacing_mm"] == [0.8, 0.8, 1.0]
 
 
-def test_a_nii_gz_beside_a_nii_of_the_same_name_loads_its_own_voxels(tmp_path):
+def test_a_nii_gz_beside_a_nii_of_the_same_name_loads_its_own_voxels(tmp_path, monkeypatch):
     """niftilib, asked for x.nii.gz, reads x.nii when both are in the folder (an export and its
     uncompressed copy, or two scans): the scan loaded must be the file that was named."""
     gz, raw = _ct(seed=1), _ct(seed=2)
@@ -59,6 +65,14 @@ def test_a_nii_gz_beside_a_nii_of_the_same_name_loads_its_own_voxels(tmp_path):
     np.testing.assert_array_equal(_arr(load_scan(tmp_path / "x.nii.gz")), sitk.GetArrayFromImage(gz))
     np.testing.assert_array_equal(_arr(load_scan(tmp_path / "x.nii")), sitk.GetArrayFromImage(raw))
     assert load_scan(tmp_path / "x.nii.gz").meta["source_format"] == "nii.gz"
+    # where links cannot be made, a copy is read
+    import pathlib
+
+    def no_links(self, target):
+        raise OSError("symlinks not supported here")
+
+    monkeypatch.setattr(pathlib.Path, "symlink_to", no_links)
+    np.testing.assert_array_equal(_arr(load_scan(tmp_path / "x.nii.gz")), sitk.GetArrayFromImage(gz))
 
 
 def test_upper_case_suffixes_are_recognised(tmp_path):
@@ -266,8 +280,10 @@ def test_a_dicom_file_loads_its_own_series_from_a_shared_folder(tmp_path):
     for f in fa:
         f.rename(f.with_name("a_" + f.name))
     fb = write_dicom_series(_ct(size=(8, 6, 5), seed=3), tmp_path / "mixed", series_description="B")
-    scan = load_scan(fb[2])
+    scan = load_scan(fb[2], salt="s")
     assert scan.image.GetSize() == (8, 6, 5) and scan.meta["series_description"] == "B"
+    a_uid_b = pydicom.dcmread(fb[0]).SeriesInstanceUID          # the same pseudonyms as from the folder
+    assert scan.meta == load_scan(tmp_path / "mixed", series_uid=a_uid_b, salt="s").meta
     a_uid = pydicom.dcmread(tmp_path / "mixed" / ("a_" + fa[0].name)).SeriesInstanceUID
     assert load_scan(tmp_path / "mixed", series_uid=a_uid).image.GetSize() == (12, 10, 4)
 
