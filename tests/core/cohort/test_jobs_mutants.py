@@ -255,6 +255,8 @@ def test_cancelled_and_refused_results_are_discarded_and_a_run_that_stores_nothi
     monkeypatch.setattr(Project, "save_pair", refuse_some)
     s = run_distances(cohort_project, preset="test", match_fn=fake_match)
     assert (s["total"], s["computed"], s["ok"], s["discarded"], s["pending"]) == (6, 2, 2, 4, 4)
+    # a discarded result is not listed as a poor fit (the stand-in's residuals make every pair one)
+    assert {(x["source"], x["target"]) for x in s["poor_fit"]} == {("LAA-0002", "LAA-0001"), ("LAA-0003", "LAA-0001")}
 
 
 def test_cancel_is_reported_with_the_pairs_left(cohort_project, in_process):
