@@ -39,7 +39,7 @@ from laa_core.surface.errors import SurfaceError
 from laa_core.surface.plane import (Plane, iso_contours_faces, point_in_polygon_2d, polygon_area_2d,
                                     polygon_perimeter)
 from laa_core.io.mesh_check import boundary_loops
-from laa_core.surface.topology import cap_holes, edge_counts, vertex_graph
+from laa_core.surface.topology import cap_holes, edge_counts, signed_volume, vertex_graph
 
 log = logging.getLogger(__name__)
 
@@ -540,17 +540,42 @@ MAX_NECK_DEQ_MM = 36.0
 MAX_LAA_ML = 40.0
 
 
+#: A typical adult left atrium's enclosed volume (mL, with its appendage and vein stubs, the
+#: openings capped): the shape-model atria of ../shared (drawn from an adult population)
+#: enclose 83-95 mL. Atria larger than this (dilated, as in atrial fibrillation) have larger
+#: appendages, bodies and ostia (the LAA scales with the LA).
+REF_ATRIUM_ML = 90.0
+#: The size scale is clipped to this range: smaller atria keep the clinical limits (they
+#: hold for the whole adult population), and beyond x 1.35 (an atrium of ~220 mL) the limits
+#: stop growing.
+SIZE_SCALE_MAX = 1.35
+
+
+def size_scale(atrium: TriMesh) -> float:
+    """The atrium's linear size relative to a typical adult left atrium (dimensionless, 1 to
+    :data:`SIZE_SCALE_MAX`): ``(V / REF_ATRIUM_ML) ** (1/3)`` with ``V`` the volume (mL) the
+    closed surface ``atrium`` encloses. The limits that describe the body or the appendage
+    relative to it (the neck signs' disagreement, the widest typical neck section, the typical
+    LAA numbers, the widest automatic ostium) are multiplied by it (lengths) or by its cube (volumes); the
+    hard limits are not."""
+    vol = abs(signed_volume(atrium)) / 1000.0
+    return float(np.clip((vol / REF_ATRIUM_ML) ** (1.0 / 3.0), 1.0, SIZE_SCALE_MAX))
+
+
 def laa_score(feat: dict) -> float:
     """How appendage-like a branch is (see the module docstring); 0 for non-candidates.
 
     Zero when no opening into the body was found, the branch is shorter than 12 mm, its neck
     or most of its sections are body-sized (:data:`MAX_NECK_DEQ_MM`: a path through the
     atrial body itself), it holds more than :data:`MAX_LAA_ML`, or it is a squat bump
-    (length < 0.8 x neck diameter).
+    (length < 0.8 x neck diameter). The limits are absolute, not scaled with the atrium
+    (:func:`size_scale`): scaled, a x1.2 kit_la_mri's body bulge (a 37 mm neck) came to
+    score beside its appendage; a large atrium's appendage may then be refused, not missed.
     """
     neck_deq = 2.0 * np.sqrt(feat["neck_area_mm2"] / np.pi)
-    if (not feat["jump_found"] or feat["length_mm"] < 12.0 or neck_deq > MAX_NECK_DEQ_MM
-            or feat["length_mm"] < 0.8 * neck_deq or feat.get("body_deq_mm", 0.0) > MAX_NECK_DEQ_MM
+    body = MAX_NECK_DEQ_MM
+    if (not feat["jump_found"] or feat["length_mm"] < 12.0 or neck_deq > body
+            or feat["length_mm"] < 0.8 * neck_deq or feat.get("body_deq_mm", 0.0) > body
             or feat["volume_ml"] > MAX_LAA_ML):
         return 0.0
     return feat["volume_ml"] * feat["bulbousness"] ** 2 * (0.5 + min(feat["tortuosity"], 1.0))
@@ -826,7 +851,8 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
     for b in loops:
         openings[b] = True
     graph = vertex_graph(atrium)
-    meta: dict = {}
+    scale = size_scale(atrium)
+    meta: dict = {"size_scale": scale}
     if apex is None:
         tip, cands = find_apex(atrium, return_all=True, openings=openings)
         meta["candidates"] = [{"tip": atrium.verts[t].tolist(), "score": sc, **f} for t, f, sc, _, _ in cands]
@@ -846,6 +872,7 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
         prof = branch_profile(atrium, tip, graph)
         neck = find_ostium(prof)
         meta["apex_source"] = "given"
+    neck = _opening_at_waist(prof, neck, scale)
     if appendage_points is not None and len(appendage_points):
         neck = label_neck(atrium, prof, neck, np.asarray(appendage_points, dtype=np.float64))
     plane = plane_at_neck(atrium, prof, neck, max_tilt_deg)
@@ -868,8 +895,8 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
     })
     waist = _waist_ostium(prof)
     meta["waist_s_mm"] = float(prof["s"][waist["index"]]) if waist["found"] else None
-    meta["confidence"], meta["reason"] = _confidence(prof, neck, cands if apex is None else None, tip)
-    if meta["waist_s_mm"] is not None and abs(meta["waist_s_mm"] - meta["neck_s_mm"]) > DISAGREE_MM:
+    meta["confidence"], meta["reason"] = _confidence(prof, neck, cands if apex is None else None, tip, scale)
+    if meta["waist_s_mm"] is not None and abs(meta["waist_s_mm"] - meta["neck_s_mm"]) > DISAGREE_MM * scale:
         # Two independent signs of the neck (the junction's fold or widening, and the
         # narrowest section before the opening) far apart: one of them is on something else.
         meta["confidence"] = float(round(meta["confidence"] * 0.7, 3))
@@ -879,9 +906,29 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
     return plane
 
 
+def _opening_at_waist(prof: dict, neck: dict, scale: float = 1.0) -> dict:
+    """An opening found without a fold (rule "opening": the last section before the
+    sections become body-sized, :data:`MAX_NECK_DEQ_MM`) moved back to the branch's waist
+    (:func:`_waist_ostium`, the narrowest section before its opening) when that lies before
+    it and within :data:`DISAGREE_MM` x ``scale`` (the two signs of one neck). Without a fold
+    the neck is where the cross-section starts to open into the body; an appendage that
+    flares gradually reaches body size 5-12 mm later (phantoms 305, 400, 401, 403: the
+    waist within 4 mm of the true ostium, the body-size rule 6-12 mm into the body).
+    Rule "opening-waist" (same trust as "opening"); other necks are returned unchanged."""
+    if neck.get("rule") != "opening":
+        return neck
+    waist = _waist_ostium(prof)
+    if not waist["found"]:
+        return neck
+    s_w, s_n = float(prof["s"][waist["index"]]), float(prof["s"][neck["index"]])
+    if not (MIN_DEPTH_MM <= s_w < s_n and s_n - s_w <= DISAGREE_MM * scale):
+        return neck
+    return {**neck, "index": int(waist["index"]), "rule": "opening-waist", "first_index": int(waist["index"])}
+
+
 #: The neck (junction) and the branch's narrowest section before its opening
 #: (:func:`_waist_ostium`) farther apart than this (mm, about half a typical LAA depth):
-#: confidence x 0.7.
+#: confidence x 0.7. Times :func:`size_scale` (depths grow with the atrium).
 DISAGREE_MM = 15.0
 
 #: A branch whose section diameter varies less than this (std / mean over 30-90 % of its
@@ -889,22 +936,25 @@ DISAGREE_MM = 15.0
 VEIN_CV = 0.12
 
 #: Confidence of a neck found by each rule of :func:`find_neck` (before other checks).
-RULE_CONFIDENCE = {"label": 0.85, "notch": 0.9, "sharp": 0.85, "opening": 0.7, "funnel": 0.6, "knee": 0.5,
+RULE_CONFIDENCE = {"label": 0.85, "notch": 0.9, "sharp": 0.85, "opening": 0.7, "opening-waist": 0.7,
+                   "funnel": 0.6, "knee": 0.5,
                    "fallback": 0.2, "none": 0.1}
 _RULE_WORDS = {"label": "the CT segmentation's appendage label ends there",
                "notch": "the first notched section (the fold at the ridge) is the junction",
                "sharp": "the sections widen abruptly into the body there",
                "opening": "the sections widen into the body there, with no fold",
+               "opening-waist": "the narrowest section before the sections widen into the body, with no fold",
                "funnel": "the branch widens as a funnel there",
                "knee": "the widening speeds up there (a weak sign)",
                "fallback": "no clear junction with the body was found",
                "none": "the branch is body-sized from its tip"}
 
 
-def _confidence(prof: dict, neck: dict, cands, tip: int) -> tuple[float, str]:
+def _confidence(prof: dict, neck: dict, cands, tip: int, scale: float = 1.0) -> tuple[float, str]:
     """``(confidence in [0, 1], reason)`` for a proposal: the neck rule's trust, how clearly
     the chosen protrusion beats the others (automatic detection only), and whether the
-    neck's size and depth are those of an appendage."""
+    neck's size and depth are those of an appendage (the widest neck times ``scale``,
+    :func:`size_scale`)."""
     rule = neck.get("rule", "fallback")
     conf = RULE_CONFIDENCE.get(rule, 0.3)
     s_neck = float(prof["s"][neck["index"]])
@@ -933,16 +983,16 @@ def _confidence(prof: dict, neck: dict, cands, tip: int) -> tuple[float, str]:
         # looks like: an atrium whose appendage is missing offers only those.
         s_, a_ = prof["s"], prof["area"]
         mid = (s_ >= 0.3 * s_neck) & (s_ <= 0.9 * s_neck) & np.isfinite(a_)
-        if rule in ("sharp", "opening") and mid.sum() >= 5:
+        if rule in ("sharp", "opening", "opening-waist") and mid.sum() >= 5:
             dm = 2.0 * np.sqrt(a_[mid] / np.pi)
             cv = float(np.std(dm) / max(np.mean(dm), 1e-9))
             if cv < VEIN_CV:
                 conf *= 0.55
                 why.append(f"it is a tube of near-constant calibre (variation {100 * cv:.0f} %) joining the "
                            "body without a fold, as a pulmonary vein does")
-    if not (10.0 <= d_neck <= 35.0):
+    if not (10.0 <= d_neck <= 35.0 * scale):
         conf *= 0.6
-        why.append(f"its section there is {d_neck:.0f} mm across (appendage ostia: 10-35 mm)")
+        why.append(f"its section there is {d_neck:.0f} mm across (appendage ostia: 10-{35.0 * scale:.0f} mm)")
     if s_neck < 12.0:
         conf *= 0.6
         why.append(f"it is only {s_neck:.0f} mm deep")
@@ -999,14 +1049,17 @@ def snap_to_tip(mesh: TriMesh, vertex: int, graph=None, radius_mm: float = 30.0)
     return int(min(near)[1]) if near else int(vertex)
 
 
-#: Typical adult LAA numbers (CLINICAL.md): outside them a cut is doubted, outside the hard
-#: limits it is refused. (volume mL, ostium maximum diameter mm, depth mm)
+#: Typical adult LAA numbers (CLINICAL.md): outside them a cut is doubted (lengths times the
+#: atrium's size scale ``plane.meta["size_scale"]``, volumes times its cube: a dilated atrium
+#: has a larger appendage), outside the hard limits it is refused (absolute: no appendage is
+#: larger). (volume mL, ostium maximum diameter mm, depth mm)
 TYPICAL = {"volume_ml": (2.0, 15.0), "ostium_dmax_mm": (15.0, 35.0), "depth_mm": (15.0, 50.0)}
 HARD = {"volume_ml": (0.5, 40.0), "ostium_dmax_mm": (8.0, 50.0), "depth_mm": (8.0, 70.0)}
 _WHAT = {"volume_ml": ("volume", "mL"), "ostium_dmax_mm": ("ostium max diameter", "mm"),
          "depth_mm": ("depth", "mm")}
 #: An automatic cut is refused beyond these (a given tip only warns): an ostium wider than
-#: clinical ostia (CLINICAL.md: about 10-40 mm), or a notched outline (the plane runs through
+#: clinical ostia (CLINICAL.md: about 10-40 mm; times the atrium's size scale
+#: ``plane.meta["size_scale"]``, :func:`size_scale`, up to the hard 50 mm), or a notched outline (the plane runs through
 #: a fold of the wall instead of across the neck; a neck's outline is an oval, solidity ~1).
 AUTO_MAX_DMAX_MM = 40.0
 AUTO_MIN_OSTIUM_SOLIDITY = 0.97
@@ -1016,11 +1069,26 @@ REFUSE_BELOW = 0.5
 UNSURE_BELOW = 0.6
 
 
+#: A number outside its typical range lowers the confidence by up to x 0.7, reached this
+#: far (relative) beyond the range; just beyond it, less: moving the plane 1 mm changes the
+#: volume by 10-15 % (CLINICAL.md), so a volume 15 % over the range is one millimetre of
+#: reading, not a sign of a wrong cut (nor are 25 % over on a diameter or depth read +- 3 mm).
+ATYPICAL_RAMP = 0.25
+
+
+def _atypical_factor(v: float, lo: float, hi: float) -> float:
+    """Confidence factor for a value ``v`` outside ``[lo, hi]``: 1 at the bound, falling
+    linearly to 0.7 at :data:`ATYPICAL_RAMP` (relative) beyond it and 0.7 further out."""
+    excess = v / hi - 1.0 if v > hi else lo / max(v, 1e-9) - 1.0
+    return 1.0 - 0.3 * min(max(excess, 0.0) / ATYPICAL_RAMP, 1.0)
+
+
 def assess_cut(plane: Plane, measurements: dict) -> dict:
     """How far to trust a proposed plane once the LAA is cut and measured.
 
     Starts from ``plane.meta["confidence"]`` (:func:`propose_plane`); each of volume, ostium
-    maximum diameter and depth outside :data:`TYPICAL` multiplies it by 0.7. An automatic cut
+    maximum diameter and depth outside :data:`TYPICAL` (scaled with the atrium's size,
+    ``plane.meta["size_scale"]``) multiplies it by down to 0.7 (:func:`_atypical_factor`). An automatic cut
     whose ostium is wider than :data:`AUTO_MAX_DMAX_MM` or whose outline is notched
     (``ostium_solidity`` below :data:`AUTO_MIN_OSTIUM_SOLIDITY`) is refused (from a given tip:
     x 0.7 and said). Returns
@@ -1035,7 +1103,12 @@ def assess_cut(plane: Plane, measurements: dict) -> dict:
     conf = float(meta["confidence"])
     why = [meta.get("reason", "")]
     refused = False
+    k = float(meta.get("size_scale", 1.0))
     for key, (lo, hi) in TYPICAL.items():
+        if key == "volume_ml":
+            lo, hi = lo * k ** 3, hi * k ** 3
+        else:
+            lo, hi = lo * k, hi * k
         v = measurements.get(key)
         if v is None:
             continue
@@ -1046,13 +1119,16 @@ def assess_cut(plane: Plane, measurements: dict) -> dict:
             why.append(f"the cut's {name} would be {v:.1f} {unit}, impossible for an appendage "
                        f"({hlo:g}-{hhi:g} {unit})")
         elif not (lo <= v <= hi):
-            conf *= 0.7
-            why.append(f"its {name} is {v:.1f} {unit} (typical {lo:g}-{hi:g} {unit})")
+            conf *= _atypical_factor(v, lo, hi)
+            why.append(f"its {name} is {v:.1f} {unit} (typical {lo:.0f}-{hi:.0f} {unit}"
+                       + (f" for an atrium of this size)" if k > 1.0 else ")"))
     auto = meta.get("apex_source") == "auto"
     dmax, sol = measurements.get("ostium_dmax_mm"), measurements.get("ostium_solidity")
     outline = []
-    if dmax is not None and dmax > AUTO_MAX_DMAX_MM:
-        outline.append(f"its ostium would be {dmax:.0f} mm across (clinical ostia: up to {AUTO_MAX_DMAX_MM:g} mm)")
+    widest = min(AUTO_MAX_DMAX_MM * k, HARD["ostium_dmax_mm"][1])
+    if dmax is not None and dmax > widest:
+        outline.append(f"its ostium would be {dmax:.0f} mm across (clinical ostia: up to {widest:.0f} mm"
+                       + (" for an atrium of this size)" if k > 1.0 else ")"))
     if sol is not None and sol < AUTO_MIN_OSTIUM_SOLIDITY:
         outline.append(f"its outline is notched (solidity {sol:.2f}): the plane runs through a fold, "
                        "not across the neck")

@@ -58,10 +58,47 @@ def _loop_frame(mesh: TriMesh, loop: np.ndarray):
     return c, n, d, flat
 
 
+#: A cut vein's wall near its loop runs along the tube's axis (a tube cut across, flaring by
+#: up to ~20 deg): the RMS |cos| between the rim's face normals and the axis (the normals'
+#: principal direction nearest the loop's normal) is 0.13-0.35 on the 30 cut veins of the
+#: shared shape-model atria and their re-meshed and decimated copies. A hole punched in the
+#: face of a wall has the wall facing along its axis: |cos| -> 1 on a flat wall,
+#: sqrt(1 - (a/R)^2) for a hole of radius a in a wall of radius R (0.47-0.84 for 2.5-5 mm
+#: holes in the shared appendages). The limit: sin(25 deg), a wall tilted more than 65 deg from
+#: the loop's plane.
+MAX_RIM_ALIGNMENT = 0.42
+#: The rim: faces whose centroid lies within this of the loop (mm; one to three rings of
+#: triangles on meshes of 1-3 mm edges).
+RIM_MM = 3.0
+
+
+def rim_alignment(mesh: TriMesh, loop: np.ndarray, axis: np.ndarray, radius: float = RIM_MM) -> float:
+    """RMS ``|cos|`` (area-weighted) between the normals of the faces within ``radius`` mm of
+    the boundary ``loop`` (vertex indices) and the rim's axis: the principal direction of
+    those normals nearest the loop's unit normal ``axis`` (3,) (an obliquely cut tube's axis
+    is not its loop's normal). About 0 for a tube cut across, toward 1 for a hole in the face
+    of a wall."""
+    from scipy.spatial import cKDTree
+
+    f = mesh.faces
+    v = mesh.verts[f]
+    near = cKDTree(mesh.verts[loop]).query(v.mean(axis=1), distance_upper_bound=radius)[0] < radius
+    if not near.any():
+        return 0.0
+    cr = np.cross(v[near, 1] - v[near, 0], v[near, 2] - v[near, 0])
+    area = np.linalg.norm(cr, axis=1)
+    nrm = cr / np.maximum(area, 1e-12)[:, None]
+    cov = (nrm * area[:, None]).T @ nrm / max(np.sum(area), 1e-12)
+    w, vec = np.linalg.eigh(cov)
+    k = int(np.argmax(np.abs(vec.T @ axis)))
+    return float(np.sqrt(max(w[k], 0.0)))
+
+
 def classify_openings(mesh: TriMesh) -> list[Opening]:
     """Every boundary loop of ``mesh`` as "mitral" (the largest, if at least 15 mm across),
-    "vein" (a flat loop at the end of a tube or of a stub on the body) or "hole" (anything
-    else: a defect of the surface). Largest first."""
+    "vein" (a flat loop at the end of a tube or of a stub on the body, whose wall runs along
+    the loop's axis: :func:`rim_alignment`) or "hole" (anything else: a defect of the
+    surface, e.g. punched in an appendage's tip or side). Largest first."""
     from laa_core.surface.ostium import LocalSections
 
     loops = boundary_loops(mesh)
@@ -81,9 +118,19 @@ def classify_openings(mesh: TriMesh) -> list[Opening]:
         # around the point); a hole in a wall or at a tip has the wall's curve behind it.
         near = mesh.verts[np.linalg.norm(mesh.verts - c, axis=1) < max(d, 10.0)]
         side = np.sign(np.mean((near - c) @ n)) or 1.0
-        sec = sections.section(c + side * 3.0 * n, n)
-        ratio = np.inf if sec is None or d <= 0 else 2.0 * np.sqrt(sec[0] / np.pi) / d
-        tube = flat < 0.15 * d and d >= 2.0 and (0.6 <= ratio <= 1.6 or ratio >= 3.5)
+        def ratio(depth):
+            sec = sections.section(c + side * depth * n, n)
+            return np.inf if sec is None or d <= 0 else 2.0 * np.sqrt(sec[0] / np.pi) / d
+
+        r1, r3 = ratio(1.0), ratio(3.0)
+        # Even a stub cut at the body has a collar: 1 mm in, the section is the loop's size
+        # (0.90-1.11 on the shared atria's cut veins); a hole in a wall has the wall's
+        # lengthwise section there (4x) or none closed around the point.
+        collar = 0.6 <= r1 <= 1.6
+        # And its wall runs along the loop's axis (a tube cut across): a hole in the face of
+        # a wall (an appendage's tip or side, the body) has the wall facing along it.
+        along = rim_alignment(mesh, loop, n) < MAX_RIM_ALIGNMENT
+        tube = flat < 0.15 * d and d >= 2.0 and collar and (0.6 <= r3 <= 1.6 or r3 >= 3.5) and along
         out.append(Opening("vein" if tube else "hole", c, d, len(loop)))
     return out
 

@@ -83,3 +83,51 @@ def test_ostium_solidity_of_an_oval_and_of_a_notched_outline():
     # a deep fold (the outline's radius halves over a quarter of the turn): clearly below the 0.97 limit
     notched = measure_laa(fan(lambda p: 10.0 - 5.0 * np.exp(-((p - np.pi) / 0.4) ** 2)), plane)
     assert notched["ostium_solidity"] < O.AUTO_MIN_OSTIUM_SOLIDITY
+
+
+def _auto_plane(scale):
+    from laa_core.surface.plane import Plane
+
+    return Plane(np.zeros(3), np.array([0, 0, 1.0]),
+                 meta={"confidence": 0.9, "reason": "r", "apex_source": "auto", "size_scale": scale})
+
+
+def test_a_large_atrium_is_judged_by_its_own_size_but_not_past_the_hard_limits():
+    """An appendage of a dilated atrium (x 1.2) with a 39.5 mm ostium, 58 mm deep and 24 mL is
+    typical for its size (on a typical atrium each number is doubted and the cut refused);
+    a 52 mm ostium is refused whatever the size."""
+    from laa_core.surface.ostium import assess_cut
+
+    m = {"volume_ml": 24.0, "ostium_dmax_mm": 39.5, "depth_mm": 58.0, "ostium_solidity": 1.0}
+    big = assess_cut(_auto_plane(1.2), m)
+    assert not big["refused"] and not big["unsure"] and big["confidence"] == pytest.approx(0.9)
+    typical = assess_cut(_auto_plane(1.0), m)
+    assert typical["refused"] and typical["confidence"] < 0.5
+    assert all(w in typical["reason"] for w in ("volume", "max diameter", "depth"))
+    huge = assess_cut(_auto_plane(1.35), {**m, "ostium_dmax_mm": 52.0})
+    assert huge["refused"] and "impossible" in huge["reason"]
+
+
+def test_atypical_numbers_lower_the_confidence_by_how_far_out_they_are():
+    """Just past a typical bound: barely; a quarter beyond it or further: x 0.7; both sides."""
+    from laa_core.surface.ostium import _atypical_factor
+
+    assert _atypical_factor(15.0, 2.0, 15.0) == pytest.approx(1.0)
+    assert _atypical_factor(15.0 * 1.125, 2.0, 15.0) == pytest.approx(0.85)
+    assert _atypical_factor(30.0, 2.0, 15.0) == pytest.approx(0.7)
+    assert _atypical_factor(2.0 / 1.25, 2.0, 15.0) == pytest.approx(0.7)
+    assert 0.7 < _atypical_factor(1.9, 2.0, 15.0) < 1.0
+
+
+def test_size_scale_of_balls():
+    """(V / 90 mL)^(1/3), clipped to 1-1.35: a ball of 90 mL is 1, of 8 x 90 mL is at the cap,
+    a small one stays at 1 (the clinical limits hold for small atria)."""
+    from tests.core.surface.surface_shapes import capsule
+
+    from laa_core.surface.ostium import SIZE_SCALE_MAX, size_scale
+
+    r = (3 * 90e3 / (4 * np.pi)) ** (1 / 3)  # mm: a 90 mL ball
+    ball = capsule(r, 0.0, n_len=2)
+    for s, want in ((1.0, 1.0), (1.2, 1.2), (2.0, SIZE_SCALE_MAX), (0.7, 1.0)):
+        b = type(ball)(ball.verts * s, ball.faces)
+        assert size_scale(b) == pytest.approx(want, rel=0.01)

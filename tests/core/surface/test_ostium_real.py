@@ -137,3 +137,57 @@ def test_cone_shaped_appendage_of_the_shape_model(shared_data):
     _assert_near_reader(plane, "kit_ssm_la_05")
     m = measure_laa(clip_laa(atrium, plane), plane)
     assert 2.0 <= m["volume_ml"] <= 15.0 and 15.0 <= m["ostium_dmax_mm"] <= 35.0
+
+
+def _reader(case, scale=1.0):
+    ref = next(c for c in REFERENCE["cases"] if c["case"] == case)
+    return scale * np.asarray(ref["origin"]), np.asarray(ref["normal"])
+
+
+def _judge(atrium, origin, normal):
+    """The import's path (checks, closed holes, proposal, cut, verdict); the verdict and the
+    plane's origin error (mm) and normal angle (deg) against the reader's plane."""
+    from laa_core.surface.ostium import assess_cut
+    from laa_core.surface.plausibility import prepare_atrium
+
+    atrium, _ = prepare_atrium(atrium)
+    plane = propose_plane(atrium)
+    verdict = assess_cut(plane, measure_laa(clip_laa(atrium, plane), plane))
+    ang = float(np.degrees(np.arccos(np.clip(plane.normal @ normal, -1, 1))))
+    return verdict, float(np.linalg.norm(plane.origin - origin)), ang
+
+
+def test_a_hole_near_the_tip_of_a_shape_model_atrium_is_not_a_vein(shared_data):
+    """kit_ssm_la_06 with a 5 mm hole 6 mm from its appendage's tip (on the side wall): the
+    hole is closed, not read as a cut vein (which made the appendage a vein and the atrium
+    refused), and the cut is the reader's (within the 6 mm / 30 deg of the done-criterion)."""
+    from laa_core.io.mesh import TriMesh
+    from laa_core.surface.plausibility import classify_openings
+    from laa_core.surface.topology import compact
+
+    atrium = load_mesh(shared_data / "la_meshes" / "kit_ssm_la_06.vtk")
+    o, n = _reader("kit_ssm_la_06")
+    d = (atrium.verts - o) @ n
+    off = np.linalg.norm(np.cross(atrium.verts - o, n), axis=1)
+    tip = atrium.verts[np.argmax(np.where(off < 25.0, d, -np.inf))]
+    p = atrium.verts[np.argmin(np.linalg.norm(atrium.verts - (tip - 6.0 * n), axis=1))]
+    c = atrium.verts[atrium.faces].mean(axis=1)
+    holed = compact(TriMesh(atrium.verts, atrium.faces[np.linalg.norm(c - p, axis=1) > 5.0]))
+    kinds = [k.kind for k in classify_openings(holed)]
+    assert kinds.count("hole") == 1 and kinds.count("vein") == len(boundary_loops(atrium)) - 1
+    verdict, err, ang = _judge(holed, o, n)
+    assert not verdict["refused"], verdict["reason"]
+    assert err < 6.0 and ang < 30.0, (err, ang)
+
+
+def test_a_scaled_atrium_is_not_refused_for_its_size(shared_data):
+    """kit_ssm_la_07 scaled by 1.2 (a dilated atrium): its 39 mm ostium is typical for its
+    size; it was refused (0.44: a 39 mm ostium, the neck signs 23 mm apart, both over the
+    absolute limits). Cut within 6 mm / 30 deg of the scaled reader's plane."""
+    from laa_core.io.mesh import TriMesh
+
+    atrium = load_mesh(shared_data / "la_meshes" / "kit_ssm_la_07.vtk")
+    o, n = _reader("kit_ssm_la_07", 1.2)
+    verdict, err, ang = _judge(TriMesh(1.2 * atrium.verts, atrium.faces), o, n)
+    assert not verdict["refused"], verdict["reason"]
+    assert err < 6.0 and ang < 30.0, (err, ang)

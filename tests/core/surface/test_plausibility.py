@@ -119,3 +119,37 @@ def test_one_click_on_the_appendage_gives_the_automatic_plane(finger, tmp_path, 
     res = json.loads(capsys.readouterr().out)
     assert res["apex_source"] == "given"
     assert np.allclose(res["plane"]["origin"], plane.origin, atol=1e-6)
+
+
+def test_hole_in_the_side_of_the_appendage_is_a_hole_and_the_cut_is_unchanged(finger):
+    """A 4 mm hole punched in the finger's side wall 8 mm from its tip (as a segmentation
+    leaves one): its rim faces along the loop's axis, so it is a hole, not a cut vein (a cut
+    vein's wall runs along its loop's axis) - it is closed and the appendage is cut where it is
+    without the hole (read as a vein, the branch was dropped: "no protrusion")."""
+    from laa_core.surface.plausibility import MAX_RIM_ALIGNMENT, rim_alignment
+    from laa_core.surface.plausibility import _loop_frame
+
+    atrium, tip, axis = finger
+    side = np.cross(axis, [0.0, 0.0, 1.0])
+    p = tip - 8.0 * axis + 8.0 * side / np.linalg.norm(side)
+    holed = _punch(atrium, atrium.verts[np.argmin(np.linalg.norm(atrium.verts - p, axis=1))], 4.0)
+    (loop,) = boundary_loops(holed)
+    assert rim_alignment(holed, loop, _loop_frame(holed, loop)[1]) > MAX_RIM_ALIGNMENT
+    assert [o.kind for o in classify_openings(holed)] == ["hole"]
+    fixed, _ = prepare_atrium(holed)
+    ref, plane = propose_plane(atrium), propose_plane(fixed)
+    assert np.linalg.norm(plane.origin - ref.origin) < 3.0 and abs(plane.normal @ ref.normal) > np.cos(np.radians(10))
+
+
+def test_a_cut_tube_has_its_wall_along_the_loop_axis(finger):
+    """The finger cut across (a vein's end) has its rim along the loop's axis: well under the
+    limit that tells a hole in a wall, whose rim faces along it."""
+    from laa_core.surface.plausibility import MAX_RIM_ALIGNMENT, _loop_frame, rim_alignment
+
+    atrium, tip, axis = finger
+    c = atrium.verts[atrium.faces].mean(axis=1)
+    cut = compact(TriMesh(atrium.verts, atrium.faces[(c - tip) @ axis < -12.0]))
+    (loop,) = boundary_loops(cut)
+    n = _loop_frame(cut, loop)[1]
+    assert abs(n @ axis) > 0.95
+    assert rim_alignment(cut, loop, n) < 0.5 * MAX_RIM_ALIGNMENT
