@@ -781,6 +781,20 @@ def find_tips(mesh: TriMesh, spacing: float = 2.0, min_persistence: float = 8.0,
     return tips
 
 
+def _in_body(prof: dict, waist: dict, neck: dict) -> bool:
+    """The waist lies beyond the junction (``neck``, :func:`find_ostium`) and its section is
+    body-sized (> :data:`MAX_NECK_DEQ_MM`) while the junction's is not: a cone-shaped
+    appendage (its sections widen all the way) whose "narrowest section before the opening"
+    was found in the body; its junction bounds it (kit_ssm_la_06 x 1.2: the waist at 42 mm,
+    43 mm across, the fold at 33 mm, 35 mm across)."""
+    i, j = waist["index"], neck["index"]
+    if i <= j:
+        return False
+    a = prof["area"]
+    d = lambda k: 2.0 * np.sqrt(a[k] / np.pi) if np.isfinite(a[k]) else np.inf  # noqa: E731
+    return d(i) > MAX_NECK_DEQ_MM >= d(j)
+
+
 def find_apex(mesh: TriMesh, return_all: bool = False, openings: np.ndarray | None = None):
     """The LAA apex of a closed atrium (vertex index) by :func:`laa_score`; see the module doc.
 
@@ -803,7 +817,7 @@ def find_apex(mesh: TriMesh, return_all: bool = False, openings: np.ndarray | No
         # vein's tube) tell the appendage from the veins; its plane goes at the junction.
         neck = find_ostium(prof)
         waist = _waist_ostium(prof)
-        if not waist["found"] or prof["s"][waist["index"]] < 12.0:
+        if not waist["found"] or prof["s"][waist["index"]] < 12.0 or _in_body(prof, waist, neck):
             waist = neck  # a cone with no waist: its junction bounds it
         feat = branch_features(prof, waist)
         score = laa_score(feat)

@@ -180,14 +180,18 @@ def test_a_hole_near_the_tip_of_a_shape_model_atrium_is_not_a_vein(shared_data):
     assert err < 6.0 and ang < 30.0, (err, ang)
 
 
-def test_a_scaled_atrium_is_not_refused_for_its_size(shared_data):
-    """kit_ssm_la_07 scaled by 1.2 (a dilated atrium): its 39 mm ostium is typical for its
-    size; it was refused (0.44: a 39 mm ostium, the neck signs 23 mm apart, both over the
-    absolute limits). Cut within 6 mm / 30 deg of the scaled reader's plane."""
+@pytest.mark.parametrize("case", ["kit_ssm_la_07", "kit_ssm_la_06"])
+def test_a_scaled_atrium_is_not_refused_for_its_size(shared_data, case):
+    """Shape-model atria scaled by 1.2 (dilated atria). kit_ssm_la_07: its 39 mm ostium is
+    typical for its size; it was refused (0.44: a 39 mm ostium, the neck signs 23 mm apart,
+    both over the absolute limits). kit_ssm_la_06: a cone-shaped appendage whose narrowest
+    section before the opening lay in the body (42 mm from the tip, 43 mm across): the
+    appendage scored 0 ("no protrusion"); its junction bounds it now. Both cut within 6 mm /
+    30 deg of the scaled reader's plane."""
     from laa_core.io.mesh import TriMesh
 
-    atrium = load_mesh(shared_data / "la_meshes" / "kit_ssm_la_07.vtk")
-    o, n = _reader("kit_ssm_la_07", 1.2)
+    atrium = load_mesh(shared_data / "la_meshes" / f"{case}.vtk")
+    o, n = _reader(case, 1.2)
     verdict, err, ang = _judge(TriMesh(1.2 * atrium.verts, atrium.faces), o, n)
     assert not verdict["refused"], verdict["reason"]
     assert err < 6.0 and ang < 30.0, (err, ang)
