@@ -1,7 +1,7 @@
 """Per-face and per-vertex geometry of triangle meshes, in torch, batched over leading dims.
 
-All functions take vertex positions ``q`` of shape ``(..., n, 3)`` (mm) and a face
-index tensor ``faces`` of shape ``(f, 3)`` (int64), and are differentiable in ``q``.
+The functions take per-face quantities gathered at a face index tensor ``faces`` of shape
+``(f, 3)`` (int64), batched over leading dimensions, and are differentiable.
 
 Degenerate faces are guarded *relatively*: the squared double area ``det g`` of a
 face gets a floor proportional to the square of its own squared edge lengths
@@ -16,92 +16,55 @@ import torch
 EPS_REL = 1e-6
 
 
-def face_edges(q: torch.Tensor, faces: torch.Tensor):
-    """Return ``x0, e1, e2``: the first vertex and the two edge vectors (x1-x0, x2-x0), each (..., f, 3)."""
-    x0 = q[..., faces[:, 0], :]
-    return x0, q[..., faces[:, 1], :] - x0, q[..., faces[:, 2], :] - x0
+def safe_det(g11: torch.Tensor, g22: torch.Tensor, cross: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """det(g) = |e1 x e2|^2 with a relative floor (same shape as ``g11``), mm^4.
 
-
-def safe_det(g11: torch.Tensor, g22: torch.Tensor, cross: torch.Tensor) -> torch.Tensor:
-    """det(g) = |e1 x e2|^2 with a relative floor (same shape as ``g11``), mm^4."""
+    ``cross``: e1 x e2 with its 3 components along ``dim``; faces along the last axis of ``g11``."""
     tr = g11 + g22
-    det = (cross * cross).sum(-1)
+    det = (cross * cross).sum(dim)
     floor = EPS_REL * tr * tr + (EPS_REL * 1e-3) * (tr.mean(-1, keepdim=True) ** 2).detach()
     return det + floor
 
 
-def face_metric(q: torch.Tensor, faces: torch.Tensor):
-    """First fundamental form of each face.
-
-    Returns a dict with ``e1, e2`` (..., f, 3) edge vectors, ``g11, g12, g22`` (..., f) in mm^2,
-    ``det`` (..., f) guarded det(g) in mm^4, ``area`` (..., f) in mm^2 and ``normal`` (..., f, 3)
-    unit normals (right-hand rule on the face's vertex order).
-    """
-    _, e1, e2 = face_edges(q, faces)
-    g11 = (e1 * e1).sum(-1)
-    g12 = (e1 * e2).sum(-1)
-    g22 = (e2 * e2).sum(-1)
-    cross = torch.linalg.cross(e1, e2, dim=-1)
-    det = safe_det(g11, g22, cross)
-    sq = torch.sqrt(det)
-    return {"e1": e1, "e2": e2, "g11": g11, "g12": g12, "g22": g22, "det": det,
-            "area": 0.5 * sq, "normal": cross / sq.unsqueeze(-1)}
+_NEXT = [1, 2, 0]  # corner k+1 of corner k
+_PREV = [2, 0, 1]  # corner k+2 (= k-1)
 
 
-def cotangents(q: torch.Tensor, faces: torch.Tensor, det: torch.Tensor | None = None) -> torch.Tensor:
-    """Cotangent of each face's angle at each of its three corners, (..., f, 3), dimensionless."""
-    x = [q[..., faces[:, k], :] for k in range(3)]
-    if det is None:
-        det = face_metric(q, faces)["det"]
-    dbl_area = torch.sqrt(det)
-    cots = []
-    for k in range(3):
-        a = x[(k + 1) % 3] - x[k]
-        b = x[(k + 2) % 3] - x[k]
-        cots.append((a * b).sum(-1) / dbl_area)
-    return torch.stack(cots, dim=-1)
-
-
-def mixed_voronoi_areas(q: torch.Tensor, faces: torch.Tensor, cot: torch.Tensor, area: torch.Tensor) -> torch.Tensor:
+def mixed_voronoi_areas_from(corners: torch.Tensor, sq_edges: torch.Tensor, cot: torch.Tensor, area: torch.Tensor,
+                             n_verts: int) -> torch.Tensor:
     """Mixed Voronoi vertex areas (Meyer et al. 2003), (..., n), mm^2.
 
-    Non-obtuse faces give each corner its Voronoi part; an obtuse face gives half its
-    area to the obtuse corner and a quarter to the other two. Vertices in no face get
-    a small relative floor so that divisions stay finite.
+    corners (3 f,): the vertex of corner k of face j at k f + j (``faces.T.reshape(-1)``);
+    sq_edges (..., 3, f): squared length of edge k -> k+1 of each face (mm^2); cot (..., 3, f)
+    the cotangent at each corner; area (..., f) mm^2. Non-obtuse faces give each corner its
+    Voronoi part; an obtuse face gives half its area to the obtuse corner and a quarter to the
+    other two. Vertices in no face get a small relative floor so that divisions stay finite.
     """
-    x = [q[..., faces[:, k], :] for k in range(3)]
-    parts = []
-    for k in range(3):
-        i, j = (k + 1) % 3, (k + 2) % 3
-        lij = ((x[i] - x[k]) ** 2).sum(-1)  # edge k-i, opposite corner j
-        lik = ((x[j] - x[k]) ** 2).sum(-1)  # edge k-j, opposite corner i
-        parts.append((lij * cot[..., j] + lik * cot[..., i]) / 8.0)
-    vor = torch.stack(parts, dim=-1)
+    # corner k: |x_{k+1} - x_k|^2 cot_{k+2} + |x_{k+2} - x_k|^2 cot_{k+1}, over 8
+    vor = (sq_edges * cot[..., _PREV, :] + sq_edges[..., _PREV, :] * cot[..., _NEXT, :]) / 8.0
     obtuse = cot < 0
-    any_obtuse = obtuse.any(-1, keepdim=True)
-    a = area.unsqueeze(-1)
+    any_obtuse = obtuse.any(-2, keepdim=True)
+    a = area.unsqueeze(-2)
     mixed = torch.where(any_obtuse, torch.where(obtuse, a / 2, a / 4), vor)
-    n = q.shape[-2]
-    out = q.new_zeros(q.shape[:-1])
-    out = out.index_add(-1, faces.reshape(-1), mixed.reshape(*mixed.shape[:-2], -1))
+    out = area.new_zeros(area.shape[:-1] + (n_verts,))
+    out = out.index_add(-1, corners, mixed.flatten(-2))
     return out + 1e-9 * out.mean(-1, keepdim=True).detach()
 
 
-def cotan_laplacian_apply(h: torch.Tensor, faces: torch.Tensor, cot: torch.Tensor) -> torch.Tensor:
-    """Apply the symmetric cotangent Laplacian: (L h)_i = sum_j (cot a_ij + cot b_ij)/2 (h_j - h_i).
+def cotan_laplacian_from(corners: torch.Tensor, dh: torch.Tensor, cot: torch.Tensor, n_verts: int) -> torch.Tensor:
+    """The symmetric cotangent Laplacian of a field h: (L h)_i = sum_j (cot a_ij + cot b_ij)/2 (h_j - h_i).
 
-    ``h``: (..., n, 3); ``cot``: (..., f, 3) from :func:`cotangents`. Returns (..., n, 3) in
-    units of h·mm^0 (the weights are dimensionless); divide by vertex areas for Δh.
-    Both ends of every edge receive the weight (a symmetric operator).
+    corners (3 f,) as in :func:`mixed_voronoi_areas_from`; dh (3, ..., 3, f): the components
+    of h_{k+1} - h_k along edge k -> k+1 of each face; cot (..., 3, f) the cotangent at each
+    corner. Returns (3, ..., n) (components first) in units of h (the weights are
+    dimensionless); divide by vertex areas for Δh. Both ends of every edge receive the weight
+    (a symmetric operator): the edge opposite corner k, from x_{k+1} to x_{k+2}, adds
+    cot_k / 2 (h_{k+2} - h_{k+1}) at x_{k+1} and its negative at x_{k+2}.
     """
-    out = torch.zeros_like(h)
-    for k in range(3):
-        i, j = faces[:, (k + 1) % 3], faces[:, (k + 2) % 3]  # edge opposite corner k
-        w = 0.5 * cot[..., k].unsqueeze(-1)
-        diff = w * (h[..., j, :] - h[..., i, :])
-        out = out.index_add(-2, i, diff)
-        out = out.index_add(-2, j, -diff)
-    return out
+    diff = 0.5 * cot * dh[..., _NEXT, :]  # edge opposite corner k
+    contrib = diff[..., _PREV, :] - diff[..., _NEXT, :]  # what each corner receives
+    out = dh.new_zeros(dh.shape[:-2] + (n_verts,))
+    return out.index_add(-1, corners, contrib.flatten(-2))
 
 
 def interior_vertex_mask(faces: torch.Tensor, n_verts: int) -> torch.Tensor:
@@ -112,8 +75,10 @@ def interior_vertex_mask(faces: torch.Tensor, n_verts: int) -> torch.Tensor:
     over interior vertices only; their share of the area tends to 1 under refinement.
     """
     e = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).sort(1).values
-    uniq, counts = torch.unique(e, dim=0, return_counts=True)
-    bnd = uniq[counts == 1].flatten()
+    code = e[:, 0] * n_verts + e[:, 1]  # one integer per undirected edge (1-D unique is ~50x faster)
+    uniq, counts = torch.unique(code, return_counts=True)
+    once = uniq[counts == 1]
+    bnd = torch.cat([once // n_verts, once % n_verts])
     mask = torch.zeros(n_verts, dtype=torch.bool, device=faces.device)
     mask[faces.flatten()] = True
     mask[bnd] = False

@@ -26,8 +26,7 @@ import torch
 
 from .presets import H2Coefficients  # noqa: F401  (defined there: importable without torch)
 
-from .geometry import (cotan_laplacian_apply, cotangents, face_edges, face_metric, interior_vertex_mask,
-                       mixed_voronoi_areas)
+from .geometry import _NEXT, _PREV, cotan_laplacian_from, interior_vertex_mask, mixed_voronoi_areas_from, safe_det
 
 TERMS = ("a0", "a1", "b1", "c1", "d1", "a2")
 
@@ -44,16 +43,30 @@ def h2_terms(q: torch.Tensor, h: torch.Tensor, faces: torch.Tensor, interior: to
     where e.g. ``terms['b1']`` is the stretch integral ∫ |dh_+|_g^2 vol. Differentiable
     in q and h.
     """
-    geo = face_metric(q, faces)
-    e1, e2, g11, g12, g22, det, area, n = (geo[k] for k in ("e1", "e2", "g11", "g12", "g22", "det", "area", "normal"))
-    _, d1, d2 = face_edges(h, faces)
+    # components first, corners second, faces last: every per-face quantity below is a
+    # contiguous row of f values (the (..., f, 3) layout made most ops strided and ~2x slower)
+    fl = faces.T.reshape(-1)  # corner-major: corner k of face j at k * f + j
+    nf = faces.shape[0]
+    X = torch.index_select(q.movedim(-1, 0).contiguous(), -1, fl).unflatten(-1, (3, nf))  # (3, ..., 3, f)
+    H = torch.index_select(h.movedim(-1, 0).contiguous(), -1, fl).unflatten(-1, (3, nf))
+    ed = X[..., _NEXT, :] - X  # edge k -> k+1 of each face
+    e1, e2 = ed[..., 0, :], -ed[..., 2, :]  # x1 - x0, x2 - x0, (3, ..., f)
+    g11 = (e1 * e1).sum(0)
+    g12 = (e1 * e2).sum(0)
+    g22 = (e2 * e2).sum(0)
+    cross = torch.linalg.cross(e1, e2, dim=0)
+    det = safe_det(g11, g22, cross, dim=0)
+    sq = torch.sqrt(det)
+    area, n = 0.5 * sq, cross / sq
+    edh = H[..., _NEXT, :] - H
+    d1, d2 = edh[..., 0, :], -edh[..., 2, :]
     # inverse metric, closed form (2x2), guarded det
     i11, i12, i22 = g22 / det, -g12 / det, g11 / det
     # P = dq^T dh
-    p11 = (e1 * d1).sum(-1)
-    p12 = (e1 * d2).sum(-1)
-    p21 = (e2 * d1).sum(-1)
-    p22 = (e2 * d2).sum(-1)
+    p11 = (e1 * d1).sum(0)
+    p12 = (e1 * d2).sum(0)
+    p21 = (e2 * d1).sum(0)
+    p22 = (e2 * d2).sum(0)
     # S = P + P^T (= δg), A = g^-1 S
     s11, s12, s22 = 2 * p11, p12 + p21, 2 * p22
     a11 = i11 * s11 + i12 * s12
@@ -66,17 +79,17 @@ def h2_terms(q: torch.Tensor, h: torch.Tensor, faces: torch.Tensor, interior: to
     shear = tr_a2 / 4 - stretch
     s = p12 - p21
     rotation = s * s / (2 * det)
-    w1 = (n * d1).sum(-1)
-    w2 = (n * d2).sum(-1)
+    w1 = (n * d1).sum(0)
+    w2 = (n * d2).sum(0)
     bending = i11 * w1 * w1 + 2 * i12 * w1 * w2 + i22 * w2 * w2
-    hh = (h * h).sum(-1)
-    mass = (hh[..., faces[:, 0]] + hh[..., faces[:, 1]] + hh[..., faces[:, 2]]) / 3
-    cot = cotangents(q, faces, det)
-    vareas = mixed_voronoi_areas(q, faces, cot, area)
-    lap = cotan_laplacian_apply(h, faces, cot)
+    mass = (H * H).sum((0, -2)) / 3
+    # cotangent at corner k: (x_{k+1} - x_k) . (x_{k+2} - x_k) / |e1 x e2|, (..., 3, f)
+    cot = -(ed * ed[..., _PREV, :]).sum(0) / sq.unsqueeze(-2)
+    vareas = mixed_voronoi_areas_from(fl, (ed * ed).sum(0), cot, area, q.shape[-2])
+    lap = cotan_laplacian_from(fl, edh, cot, q.shape[-2])  # (3, ..., n)
     if interior is None:
         interior = interior_vertex_mask(faces, q.shape[-2])
-    lap_sq = torch.where(interior, (lap * lap).sum(-1) / vareas, torch.zeros_like(vareas))
+    lap_sq = torch.where(interior, (lap * lap).sum(0) / vareas, torch.zeros_like(vareas))
     return {
         "a0": (area * mass).sum(-1),
         "a1": (area * shear).sum(-1),

@@ -25,7 +25,7 @@ import torch
 #: Kernel values below exp(-CUTOFF^2) (~1e-7 for 4) are skipped, block pair by block pair.
 CUTOFF = 4.0
 #: Largest number of kernel entries held at once in one block computation.
-MAX_BLOCK_ENTRIES = 2_000_000
+MAX_BLOCK_ENTRIES = 500_000
 
 
 def _add_rows(acc, cols, val):
@@ -59,30 +59,32 @@ def face_features(q: torch.Tensor, faces: torch.Tensor, kind: str = "unoriented"
     return centres, feat
 
 
-def _morton_order(c: torch.Tensor) -> torch.Tensor:
-    """A permutation of the points c (m, 3) along a Z-order curve (10 bits per axis)."""
-    lo = c.min(0).values
-    span = (c.max(0).values - lo).max().clamp_min(1e-30)
-    ijk = ((c - lo) / span * 1023).long().clamp(0, 1023)
-    code = torch.zeros(c.shape[0], dtype=torch.long, device=c.device)
-    for bit in range(10):
-        for ax in range(3):
-            code |= ((ijk[:, ax] >> bit) & 1) << (3 * bit + ax)
-    return torch.argsort(code, stable=True)
+def _kd_order(c: torch.Tensor, size: int):
+    """Spatially compact blocks of the points c (m, 3): (perm (m,), list of slices of perm).
 
-
-def _blocks(c: torch.Tensor, size: int):
-    """Sort c along the Z-curve and cut into blocks: (perm, list of slices, bbox lo (b,3), hi (b,3))."""
-    perm = _morton_order(c)
-    cs = c[perm]
+    Recursive median split along the longest side of the bounding box until a part has at
+    most ``size`` points; every part but the last of a split holds a multiple of ``size``
+    points, so the blocks are full but for one. Compact blocks make the cutoff test skip
+    most far pairs (a Z-order block of a surface spans much more space).
+    """
     m = c.shape[0]
-    nb = (m + size - 1) // size
-    slices = [slice(s, min(s + size, m)) for s in range(0, m, size)]
-    pad = nb * size - m
-    if pad:
-        cs = torch.cat([cs, cs[-1:].expand(pad, 3)])
-    blk = cs.reshape(nb, size, 3)
-    return perm, slices, blk.min(1).values, blk.max(1).values
+    leaves, stack = [], [torch.arange(m, device=c.device)]
+    while stack:
+        i = stack.pop()
+        if i.numel() <= size:
+            leaves.append(i)
+            continue
+        p = c[i]
+        ax = int((p.max(0).values - p.min(0).values).argmax())
+        o = torch.argsort(p[:, ax])
+        h = ((i.numel() + size - 1) // size // 2) * size
+        stack += [i[o[h:]], i[o[:h]]]
+    perm = torch.cat(leaves)
+    slices, s = [], 0
+    for leaf in leaves:
+        slices.append(slice(s, s + leaf.numel()))
+        s += leaf.numel()
+    return perm, slices
 
 
 def _augment(xs: torch.Tensor, ys: torch.Tensor):
@@ -119,11 +121,50 @@ def _block_kernel(kind, xab, fxb, yac, fyc, sigma_n):
 
 
 #: Points per block (rows and columns) of the blocked kernel sum.
-BLOCK = 256
+BLOCK = 128
 #: When more than this fraction of block pairs interact, the sum is computed densely.
-DENSE_ABOVE = 0.4
+DENSE_ABOVE = 0.8
 #: Below this many kernel entries (N x M) the sum is one dense block.
 SMALL = 250_000
+
+
+def _near_blocks(xs: torch.Tensor, slices, ys: torch.Tensor, cutoff: float) -> torch.Tensor:
+    """(b, M) bool: the columns ys (M, 3) within ``cutoff`` of the bounding box of each block of
+    rows (``slices`` of xs (N, 3)); coordinates already divided by sigma."""
+    nb, size = len(slices), slices[0].stop - slices[0].start
+    pad = nb * size - xs.shape[0]
+    xp = torch.cat([xs, xs[-1:].expand(pad, 3)]) if pad else xs
+    blk = xp.reshape(nb, size, 3)
+    lo, hi = blk.min(1).values, blk.max(1).values
+    gap = torch.maximum(lo[:, None] - ys[None], ys[None] - hi[:, None]).clamp_min(0)  # (nb, M, 3)
+    return (gap * gap).sum(-1) <= cutoff * cutoff
+
+
+def _row_chunks(xs: torch.Tensor, slices, ys: torch.Tensor, cutoff: float, M: int):
+    """The work list of a blocked kernel sum: [(row slice, column indices or None (all))].
+
+    xs (N, 3): the rows, sorted into compact blocks (``slices``), ys (M, 3): the columns, both
+    already divided by sigma. A block keeps the columns within ``cutoff`` of its bounding box
+    (the others' kernel values are below exp(-cutoff^2)); a block that keeps more than
+    ``DENSE_ABOVE`` of them takes all, and consecutive such blocks are merged up to
+    ``MAX_BLOCK_ENTRIES`` entries. A block that keeps none is left out.
+    """
+    near = _near_blocks(xs, slices, ys, cutoff)
+    counts = near.sum(1).tolist()
+    chunks = []
+    for b, (s, cnt) in enumerate(zip(slices, counts)):
+        if cnt == 0:
+            continue
+        if cnt > DENSE_ABOVE * M:
+            prev = chunks[-1] if chunks else None
+            if prev is not None and prev[1] is None and prev[0].stop == s.start \
+                    and (s.stop - prev[0].start) * M <= MAX_BLOCK_ENTRIES:
+                chunks[-1] = (slice(prev[0].start, s.stop), None)
+            else:
+                chunks.append((s, None))
+        else:
+            chunks.append((s, torch.nonzero(near[b]).flatten()))
+    return chunks
 
 
 def kernel_sum(cx, fx, cy, fy, sigma: float, kind: str = "unoriented", sigma_n: float = 0.5,
@@ -144,22 +185,15 @@ class _KernelSum(torch.autograd.Function):
         need_y = (ctx.needs_input_grad[2] or ctx.needs_input_grad[3]) and not symmetric
         N, M = cx.shape[0], cy.shape[0]
         with torch.no_grad():
+            ys, fys = cy / sigma, fy
             if N * M <= SMALL:  # small problems: one dense block, no sorting
                 px = torch.arange(N, device=cx.device)
-                py = torch.arange(M, device=cy.device)
-                sx = [slice(0, N)]
-                keep = torch.ones(1, 1, dtype=torch.bool)
+                chunks = [(slice(0, N), None)]
             else:
-                px, sx, lox, hix = _blocks(cx, BLOCK)
-                py, sy, loy, hiy = _blocks(cy, BLOCK)
-                # block pairs whose bounding boxes are closer than cutoff * sigma
-                gap = (torch.maximum(lox[:, None] - hiy[None], loy[None] - hix[:, None])).clamp_min(0)
-                keep = ((gap * gap).sum(-1) <= (cutoff * sigma) ** 2).cpu()
-            # gathering the kept columns costs more than it saves unless most pairs are skipped
-            dense = bool(keep.float().mean() > DENSE_ABOVE)
-            xs, fxs, ys, fys = cx[px] / sigma, fx[px], cy[py] / sigma, fy[py]
+                px, sx = _kd_order(cx, BLOCK)
+                chunks = _row_chunks(cx[px] / sigma, sx, ys, cutoff, M)
+            xs, fxs = cx[px] / sigma, fx[px]
             xa, ya = _augment(xs, ys)
-            block_of = torch.arange(M, device=cy.device) // BLOCK
             row_sums = []
             gcx = torch.zeros_like(xs) if need_x else None
             gfx = torch.zeros_like(fxs) if need_x else None
@@ -169,30 +203,11 @@ class _KernelSum(torch.autograd.Function):
                 kf = fys.shape[1]
                 yfeat = torch.cat([fys, (fys.unsqueeze(2) * ys.unsqueeze(1)).reshape(M, 3 * kf)], 1)
                 xfeat = torch.cat([fxs, (fxs.unsqueeze(2) * xs.unsqueeze(1)).reshape(N, 3 * kf)], 1) if need_y else None
-            rows_per_chunk = max(1, MAX_BLOCK_ENTRIES // max(M, 1) // BLOCK) if dense else 1
-            if len(sx) == 1:
-                rows_per_chunk = 1
-            bi = 0
-            nb = len(sx)
-            while bi < nb:
-                if dense:  # large sigma: several row blocks against all columns at once
-                    b1 = min(nb, bi + rows_per_chunk)
-                    s = slice(sx[bi].start, sx[b1 - 1].stop)
-                    cols = None
-                else:
-                    b1 = bi + 1
-                    s = sx[bi]
-                    kb = keep[bi]
-                    if not kb.any():
-                        bi = b1
-                        continue
-                    cols = None if kb.all() else torch.nonzero(kb.to(cy.device)[block_of]).flatten()
-                bi = b1
+            for s, cols in chunks:
                 xb, xab, fxb = xs[s], xa[s], fxs[s]
-                if cols is None:
-                    yc, yac, fyc = ys, ya, fys
-                else:
-                    yc, yac, fyc = ys[cols], ya[cols], fys[cols]
+                yac = ya if cols is None else ya[cols]
+                if kind != "unoriented" or need_y:
+                    yc, fyc = (ys, fys) if cols is None else (ys[cols], fys[cols])
                 if kind == "unoriented":
                     # one matrix product gives value and gradient: the summand is
                     # K_ij <fx_i, fy_j>, so everything is a contraction of K @ [fy | fy (x) y]
@@ -235,9 +250,7 @@ class _KernelSum(torch.autograd.Function):
                 ix[px] = torch.arange(N, device=cx.device)
                 grads[0], grads[1] = (scale / sigma) * gcx[ix], scale * gfx[ix]
             if need_y:
-                iy = torch.empty_like(py)
-                iy[py] = torch.arange(M, device=cy.device)
-                grads[2], grads[3] = gcy[iy] / sigma, gfy[iy]
+                grads[2], grads[3] = gcy / sigma, gfy
         ctx.grads = grads
         return total.to(cx.dtype)
 

@@ -113,19 +113,36 @@ def test_path_energy_of_a_linear_path():
 
 @pytest.mark.parametrize("sigma", [1.0, 6.0, 60.0])
 def test_blocked_truncated_varifold_equals_dense(sigma, monkeypatch):
+    """The blocked sum drops only entries whose position kernel is below exp(-CUTOFF^2): its
+    error is at most that times the sum of |<fx_i, fy_j>| over all pairs; its gradients (both
+    meshes, and the symmetric self term) equal the dense sum's to the same order."""
     import laa_core.elastic.varifold as V
 
     monkeypatch.setattr(V, "MAX_BLOCK_ENTRIES", 20000)  # many small blocks
     monkeypatch.setattr(V, "BLOCK", 64)
     monkeypatch.setattr(V, "SMALL", 0)
-    monkeypatch.setattr(V, "DENSE_ABOVE", 1.0)
+    monkeypatch.setattr(V, "DENSE_ABOVE", 1.0)  # always gather the near columns
     v, f = tube(20, 30)
     v2, _ = tube(20, 30, bend=1.0)
     F = torch.as_tensor(f)
-    cx, fx = face_features(_t(v), F)
-    cy, fy = face_features(_t(v2), F)
+    x, y = _t(v).requires_grad_(), _t(v2).requires_grad_()
+    cx, fx = face_features(x, F)
+    cy, fy = face_features(y, F)
     dense = (torch.exp(-torch.cdist(cx, cy) ** 2 / sigma**2) * (fx @ fy.T)).sum()
-    assert float(kernel_sum(cx, fx, cy, fy, sigma)) == pytest.approx(float(dense), rel=1e-9)
+    bound = math.exp(-V.CUTOFF ** 2) * float((fx @ fy.T).abs().sum())
+    blocked = kernel_sum(cx, fx, cy, fy, sigma)
+    assert abs(float(blocked) - float(dense)) <= bound
+    gd = torch.autograd.grad(dense, (x, y), retain_graph=True)
+    gb = torch.autograd.grad(blocked, (x, y), retain_graph=True)
+    for a, b in zip(gb, gd):
+        assert float((a - b).norm()) <= 1e-6 * float(b.norm())
+    # the self term (symmetric=True computes one side and doubles it)
+    self_dense = (torch.exp(-torch.cdist(cx, cx) ** 2 / sigma**2) * (fx @ fx.T)).sum()
+    self_blocked = kernel_sum(cx, fx, cx, fx, sigma, symmetric=True)
+    assert abs(float(self_blocked) - float(self_dense)) <= math.exp(-V.CUTOFF ** 2) * float((fx @ fx.T).abs().sum())
+    g1, = torch.autograd.grad(self_dense, x, retain_graph=True)
+    g2, = torch.autograd.grad(self_blocked, x)
+    assert float((g1 - g2).norm()) <= 1e-6 * float(g1.norm())
 
 
 def test_varifold_zero_on_itself_and_positive_otherwise():
