@@ -11,10 +11,12 @@ exp(2 (n.u - 1) / sigma_n^2) ("oriented").
 
 The double sum is computed by a custom autograd function that evaluates the value
 *and* its gradient in the same blocked pass (one pass per objective evaluation).
-Faces are sorted along a Morton (Z-order) curve and cut into blocks; a pair of
-blocks whose bounding boxes are farther apart than ``cutoff * sigma`` is skipped
-(its kernel values are below exp(-cutoff^2)), so at small sigma the cost is close to
-linear in the number of faces. No matrix larger than ``block x M`` is ever built.
+The rows (faces of the first mesh) are cut into spatially compact blocks (a kd-tree:
+median splits along the longest side); each block is computed against the columns
+(faces of the second mesh) within ``cutoff * sigma`` of its bounding box only (the
+others' kernel values are below exp(-cutoff^2)), so at small sigma the cost is close to
+linear in the number of faces. No matrix larger than ``block x M`` (or
+``MAX_BLOCK_ENTRIES``) is ever built.
 """
 from __future__ import annotations
 
@@ -22,9 +24,9 @@ import math
 
 import torch
 
-#: Kernel values below exp(-CUTOFF^2) (~1e-7 for 4) are skipped, block pair by block pair.
+#: Kernel values below exp(-CUTOFF^2) (~1e-7 for 4) are skipped (a block of rows against the columns farther away).
 CUTOFF = 4.0
-#: Largest number of kernel entries held at once in one block computation.
+#: Consecutive row blocks that take all columns are merged up to this many kernel entries.
 MAX_BLOCK_ENTRIES = 500_000
 
 
@@ -120,9 +122,10 @@ def _block_kernel(kind, xab, fxb, yac, fyc, sigma_n):
     return KE * fxb[:, :1] * fyc[:, 0], K, KE
 
 
-#: Points per block (rows and columns) of the blocked kernel sum.
+#: Rows per block of the blocked kernel sum (128: a 2,000-face mesh at sigma = 5 % of its
+#: diameter keeps 30-50 % of the entries; 64-row blocks keep fewer but cost more in Python).
 BLOCK = 128
-#: When more than this fraction of block pairs interact, the sum is computed densely.
+#: A row block that keeps more than this fraction of the columns takes them all (no gather).
 DENSE_ABOVE = 0.8
 #: Below this many kernel entries (N x M) the sum is one dense block.
 SMALL = 250_000
