@@ -17,6 +17,9 @@ score then covers those functions alone and says so (``"only"`` in the output).
 are counted as "not checked"). ``--names FILE`` runs only the mutants named in FILE (one mutmut name a line, e.g. the survivors
 of an earlier run: new tests cannot let a killed mutant of unchanged code survive).
 
+``combine BEFORE.status.json ... --after ... --final ... --redo FUNC ...`` prints the per-function
+before/after table of the status files (see :func:`combine`).
+
 ``--tests-rev`` takes the tests from another revision (e.g. the commit before the tests were
 strengthened) with the code of ``--rev``: the "before" score of a test change. Install with
 ``pip install -r benchmarks/requirements-mutation.txt``.
@@ -160,7 +163,72 @@ def run(module: str, rev: str, tests_rev: str | None, max_children: int,
         shutil.rmtree(work, ignore_errors=True)
 
 
+def _function(mutant: str) -> str:
+    """The function (or ``Class.method``) a mutmut mutant name belongs to: mutmut names them
+    ``<module>.x_<function>__mutmut_<k>`` and ``<module>.xǁ<Class>ǁ<method>__mutmut_<k>``."""
+    rest = mutant.rsplit(".x", 1)[-1].rsplit("__mutmut_", 1)[0]
+    return rest[1:].replace("ǁ", ".") if rest.startswith("ǁ") else rest[1:]
+
+
+def combine(before: list[Path], after: list[Path], final: list[Path], redo: list[str]) -> str:
+    """Per-function table of killed/survived/no-tests and score, before and after, from status files.
+
+    before: the statuses of the "before" runs (later files override earlier ones). after: reruns of
+    before-mutants at a later revision (e.g. ``--names`` of the survivors), applied where the mutant
+    was scored before; a function named in ``redo`` changed (or is new), so its mutmut names mean other
+    mutants: its after-statuses come from ``final`` only (full runs of it at the final revision).
+    """
+    kill = {"killed", "timeout", "segfault"}
+    load = lambda files: [json.loads(Path(f).read_text()) for f in files]  # noqa: E731
+    b: dict[str, str] = {}
+    for st in load(before):
+        b.update(st)
+    a = {k: v for k, v in b.items() if _function(k) not in redo}
+    for st in load(after):
+        a.update({k: v for k, v in st.items() if k in a})
+    for st in load(final):
+        a.update({k: v for k, v in st.items() if _function(k) in redo})
+
+    def tally(st):
+        out: dict[str, dict[str, int]] = {}
+        for k, v in st.items():
+            c = out.setdefault(_function(k), {"killed": 0, "survived": 0, "no tests": 0, "other": 0})
+            c["killed" if v in kill else v if v in c else "other"] += 1
+        return out
+
+    def cell(c):
+        n = c["killed"] + c["survived"]
+        score = f"{c['killed'] / n:.3f}" if n else "-"
+        return f"{c['killed']:5d} {c['survived']:5d} {c['no tests']:4d} {score:>6s}"
+
+    tb, ta = tally(b), tally(a)
+    zero = {"killed": 0, "survived": 0, "no tests": 0, "other": 0}
+    lines = [f"{'function':26s} {'killed':>6s} {'surv':>5s} {'none':>4s} {'score':>6s} | "
+             f"{'killed':>6s} {'surv':>5s} {'none':>4s} {'score':>6s}   (before | after)"]
+    tot_b, tot_a = dict(zero), dict(zero)
+    for f in sorted(set(tb) | set(ta)):
+        cb, ca = tb.get(f, zero), ta.get(f, zero)
+        for t, c in ((tot_b, cb), (tot_a, ca)):
+            for k in t:
+                t[k] += c[k]
+        lines.append(f"{f:26s} {cell(cb)} | {cell(ca)}")
+    lines.append(f"{'TOTAL':26s} {cell(tot_b)} | {cell(tot_a)}")
+    if tot_b["other"] or tot_a["other"]:
+        lines.append(f"not scored (not checked etc.): before {tot_b['other']}, after {tot_a['other']}")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["combine"]:   # combine BEFORE.status.json ... [--after ...] [--final ...] [--redo FUNC ...]
+        cp = argparse.ArgumentParser(prog="mutation_score.py combine", description=combine.__doc__.splitlines()[0])
+        cp.add_argument("before", nargs="+", type=Path)
+        cp.add_argument("--after", nargs="*", type=Path, default=[])
+        cp.add_argument("--final", nargs="*", type=Path, default=[])
+        cp.add_argument("--redo", nargs="*", default=[])
+        c = cp.parse_args(argv[1:])
+        print(combine(c.before, c.after, c.final, c.redo))
+        return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("modules", nargs="+", help=f"modules under laa_core/ ({', '.join(SELECTIONS)})")
     ap.add_argument("--rev", default="HEAD", help="code revision (default HEAD)")
