@@ -345,6 +345,7 @@ def test_slice_checks_refuse_duplicates_mixed_sizes_and_mixed_orientations(tmp_p
     with pytest.raises(ScanError, match=r"mixes slice sizes \[\(6, 8\), \(6, 9\)\]"):
         load_scan(tmp_path / "size")
     one = write_dicom_series(_ct(size=(8, 6, 2)), tmp_path / "one")
+    assert load_scan(tmp_path / "one").image.GetSize() == (8, 6, 2)          # two slices: a volume
     one[1].unlink()
     with pytest.raises(ScanError, match="single slice"):
         load_scan(tmp_path / "one")
