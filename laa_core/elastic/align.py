@@ -64,15 +64,18 @@ def rigid_align(src_v, src_f, tgt_v, tgt_f, sigma_rel=0.25, n_iter=30, dtype=tor
     svt, tvt = T(sv - ms), T(tv)
 
     cy, fy = face_features(tvt, tF)
-    tts = {}
+    cs, fs = face_features(svt, sF)
+    tts, sss = {}, {}
 
     def residual(R, t, sigma):
         if sigma not in tts:
-            tts[sigma] = kernel_sum(cy, fy, cy, fy, sigma, symmetric=True)
-        tt = tts[sigma]
+            with torch.no_grad():
+                tts[sigma] = kernel_sum(cy, fy, cy, fy, sigma, symmetric=True)
+                # <S, S> does not change under a rigid motion (distances and normal angles are kept)
+                sss[sigma] = kernel_sum(cs, fs, cs, fs, sigma, symmetric=True)
+        tt, ss = tts[sigma], sss[sigma]
         x = svt @ R.T + t
         cx, fx = face_features(x, sF)
-        ss = kernel_sum(cx, fx, cx, fx, sigma, symmetric=True)
         return (ss - 2 * kernel_sum(cx, fx, cy, fy, sigma) + tt) / tt
 
     sig = sigma_rel * diam

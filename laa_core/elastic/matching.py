@@ -29,7 +29,7 @@ from .multires import (closest_barycentric, decimate, mean_edge_length, resample
 from .precondition import MAX_DENSE, StepBasis
 from .presets import get_preset, preset_key
 from .result import MatchResult, _json_safe  # noqa: F401  (torch-free, shared with the stand-in)
-from .varifold import face_features, kernel_sum
+from .varifold import face_features, kernel_sum, row_blocks
 
 log = logging.getLogger(__name__)
 
@@ -133,23 +133,28 @@ def _target_data(tv, tf, sigma, kind, sigma_n, dtype, dev):
     return cy, fy, tt
 
 
-def _objective(q0, F, interior, D, coeffs, target, sigma, lam, kind, sigma_n, fid=None):
+def _endpoint(path_end, F, kind, fid):
+    """Face centres and features of the mesh the varifold sees at the endpoint (see :func:`_objective`)."""
+    if fid is None:
+        return face_features(path_end, F, kind)
+    idx, w, cf = fid
+    return face_features((path_end[idx] * w).sum(-2), cf, kind)
+
+
+def _objective(q0, F, interior, D, coeffs, target, sigma, lam, kind, sigma_n, fid=None, blocks=None):
     """Returns (loss, energy, relative varifold) for displacements D (T, n, 3) of q0 (n, 3).
 
     fid: None (the varifold sees the endpoint's own faces) or (index (p, 3), weights (p, 3, 1),
     faces (g, 3)): a coarser copy of the source whose p vertices are interpolated from the
-    endpoint's (barycentric), on whose g faces the varifold is computed instead.
+    endpoint's (barycentric), on whose g faces the varifold is computed instead. blocks: the
+    kernel sums' row blocks of those faces (varifold.row_blocks), None: computed per call.
     """
     path = torch.cat([q0.unsqueeze(0), q0.unsqueeze(0) + D])
     e = path_energy(path, F, coeffs, interior)
     cy, fy, tt = target
-    if fid is None:
-        cx, fx = face_features(path[-1], F, kind)
-    else:
-        idx, w, cf = fid
-        cx, fx = face_features((path[-1][idx] * w).sum(-2), cf, kind)
-    ss = kernel_sum(cx, fx, cx, fx, sigma, kind, sigma_n, symmetric=True)
-    st = kernel_sum(cx, fx, cy, fy, sigma, kind, sigma_n)
+    cx, fx = _endpoint(path[-1], F, kind, fid)
+    ss = kernel_sum(cx, fx, cx, fx, sigma, kind, sigma_n, symmetric=True, blocks=blocks)
+    st = kernel_sum(cx, fx, cy, fy, sigma, kind, sigma_n, blocks=blocks)
     g = (ss - 2 * st + tt) / tt
     return e + lam * g, e, g
 
@@ -163,6 +168,8 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
     to_disp = basis.to_disp if basis is not None else (lambda X: X)
     D = (basis.from_disp(D0) if basis is not None else D0).clone().requires_grad_(True)
     curve, last = [], {}
+    with torch.no_grad():  # the endpoint moves little within a stage: its kernel blocks are kept
+        blocks = row_blocks(_endpoint(q0 + D0[-1], F, kind, fid)[0])
 
     def make_opt(lr=1.0):
         return torch.optim.LBFGS([D], lr=lr, max_iter=_CHUNK, history_size=preset.history_size,
@@ -171,7 +178,7 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
     def closure():
         check_cancel()
         opt.zero_grad()
-        loss, e, g = _objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn, fid)
+        loss, e, g = _objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn, fid, blocks)
         if not torch.isfinite(loss):
             raise _NonFinite()
         loss.backward()
@@ -185,7 +192,8 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
     iters, retries, converged, prev = 0, 0, False, None
     if stage.rtol is not None:  # judge the first chunk against the starting point too
         with torch.no_grad():
-            prev = float(_objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn, fid)[0])
+            prev = float(_objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn, fid,
+                                    blocks)[0])
     good = D.detach().clone()
     while iters < stage.max_iter:
         n = min(_CHUNK, stage.max_iter - iters)

@@ -171,19 +171,27 @@ def _row_chunks(xs: torch.Tensor, slices, ys: torch.Tensor, cutoff: float, M: in
 
 
 def kernel_sum(cx, fx, cy, fy, sigma: float, kind: str = "unoriented", sigma_n: float = 0.5,
-               cutoff: float = CUTOFF, symmetric: bool = False) -> torch.Tensor:
+               cutoff: float = CUTOFF, symmetric: bool = False, blocks=None) -> torch.Tensor:
     """<X, Y> = sum_ij exp(-|cx_i - cy_j|^2/sigma^2) k(fx_i, fy_j), a scalar, computed in blocks.
 
     cx (N, 3), fx (N, k), cy (M, 3), fy (M, k) from :func:`face_features`; sigma in mm.
     ``symmetric=True`` declares X is Y (the same tensors) and halves the work of the gradient.
-    Differentiable (first order) in all four tensors.
+    ``blocks``: the rows' blocks from :func:`row_blocks`, reused (e.g. computed once for a
+    mesh that moves little between calls; the sum is the same up to round-off, only its
+    speed depends on how compact the blocks are). Differentiable (first order) in all four tensors.
     """
-    return _KernelSum.apply(cx, fx, cy, fy, float(sigma), kind, float(sigma_n), float(cutoff), bool(symmetric))
+    return _KernelSum.apply(cx, fx, cy, fy, float(sigma), kind, float(sigma_n), float(cutoff), bool(symmetric),
+                            blocks)
+
+
+def row_blocks(cx: torch.Tensor, size: int | None = None):
+    """Compact blocks of the points cx (N, 3) for :func:`kernel_sum` (``blocks=``): (perm, slices)."""
+    return _kd_order(cx.detach(), size or BLOCK)
 
 
 class _KernelSum(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, cx, fx, cy, fy, sigma, kind, sigma_n, cutoff, symmetric):
+    def forward(ctx, cx, fx, cy, fy, sigma, kind, sigma_n, cutoff, symmetric, blocks):
         need_x = ctx.needs_input_grad[0] or ctx.needs_input_grad[1]
         need_y = (ctx.needs_input_grad[2] or ctx.needs_input_grad[3]) and not symmetric
         N, M = cx.shape[0], cy.shape[0]
@@ -193,7 +201,7 @@ class _KernelSum(torch.autograd.Function):
                 px = torch.arange(N, device=cx.device)
                 chunks = [(slice(0, N), None)]
             else:
-                px, sx = _kd_order(cx, BLOCK)
+                px, sx = blocks if blocks is not None else _kd_order(cx, BLOCK)
                 chunks = _row_chunks(cx[px] / sigma, sx, ys, cutoff, M)
             xs, fxs = cx[px] / sigma, fx[px]
             xa, ya = _augment(xs, ys)
@@ -260,7 +268,7 @@ class _KernelSum(torch.autograd.Function):
     @staticmethod
     def backward(ctx, go):
         out = [None if g is None else go * g for g in ctx.grads]
-        return (*out, None, None, None, None, None)
+        return (*out, None, None, None, None, None, None)
 
 
 def varifold_inner(qx, fx_faces, qy, fy_faces, sigma, kind="unoriented", sigma_n=0.5):

@@ -155,3 +155,31 @@ def test_varifold_zero_on_itself_and_positive_otherwise():
     v3, f3 = tube(24, 20)
     rel = varifold_distance(_t(v), F, _t(v3), torch.as_tensor(f3), 8.0) / varifold_distance(_t(v), F, _t(v2), F, 8.0)
     assert float(rel) < 0.05
+
+
+def test_self_term_is_rigid_invariant_and_blocks_can_be_reused(monkeypatch):
+    """<S, S> is unchanged by a rigid motion (the alignment computes it once), and a kernel sum
+    on row blocks computed for another pose of the mesh (``blocks=``, kept for a whole stage by
+    the matcher) equals the sum with its own blocks to the truncation bound."""
+    import laa_core.elastic.varifold as V
+
+    monkeypatch.setattr(V, "SMALL", 0)
+    monkeypatch.setattr(V, "BLOCK", 64)
+    v, f = tube(20, 30)
+    F = torch.as_tensor(f)
+    c, s = math.cos(0.7), math.sin(0.7)
+    R = _t([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    q = _t(v)
+    moved = q @ R.T + _t([5.0, -3.0, 2.0])
+    cx, fx = face_features(q, F)
+    cm, fm = face_features(moved, F)
+    sigma = 4.0
+    bound = math.exp(-V.CUTOFF ** 2) * float((fx @ fx.T).abs().sum())
+    a = kernel_sum(cx, fx, cx, fx, sigma, symmetric=True)
+    assert abs(float(kernel_sum(cm, fm, cm, fm, sigma, symmetric=True)) - float(a)) <= 2 * bound
+    bent, _ = tube(20, 30, bend=0.5)
+    cb, fb = face_features(_t(bent), F)
+    own = kernel_sum(cb, fb, cx, fx, sigma)
+    reused = kernel_sum(cb, fb, cx, fx, sigma, blocks=V.row_blocks(cx))  # blocks of the unbent pose
+    assert abs(float(reused) - float(own)) <= math.exp(-V.CUTOFF ** 2) * float((fb @ fx.T).abs().sum())
+    assert float(own) > 0.5 * float(a)  # the bend is a real change of pose, not a no-op
