@@ -26,6 +26,14 @@ LAA_REFUSE = (4.0, 400.0)
 LAA_MAX_ML = 40.0
 
 
+#: An atrium surface with this many holes (besides cut veins and the mitral opening) is
+#: refused: a segmentation's surface has a few defects (the shared atria: 0-2), a torn or
+#: partly deleted one has dozens (an atrium whose appendage was cut away by deleting faces:
+#: 30 loops of 1-9 mm), and closing them all makes up the shape where it matters (a patched
+#: stump was taken for an appendage).
+MAX_HOLES = 10
+
+
 class ImportCheckError(SurfaceError):
     """A mesh that must not enter the project (the message names the problem)."""
 
@@ -159,6 +167,11 @@ def check_atrium(mesh: TriMesh) -> list[Finding]:
     if any(f.level == "refuse" for f in out):
         return out
     holes = [o for o in classify_openings(mesh) if o.kind == "hole"]
+    if len(holes) >= MAX_HOLES:
+        out.append(Finding("refuse", f"the atrium surface has {len(holes)} holes that are neither cut veins nor "
+                                     "the mitral opening: it is broken (a torn or partly deleted surface), and "
+                                     "closing them would invent its shape; repair the segmentation or the mesh"))
+        return out
     if holes:
         big = max(holes, key=lambda o: o.diameter_mm)
         out.append(Finding("warn", f"the atrium surface has {len(holes)} hole(s) that are neither cut veins nor "

@@ -153,3 +153,27 @@ def test_a_cut_tube_has_its_wall_along_the_loop_axis(finger):
     n = _loop_frame(cut, loop)[1]
     assert abs(n @ axis) > 0.95
     assert rim_alignment(cut, loop, n) < 0.5 * MAX_RIM_ALIGNMENT
+
+
+def test_a_torn_atrium_with_many_holes_is_refused(finger):
+    """Twelve small holes punched over the ball (a torn surface): refused at import, naming
+    the count; two are only warned about and closed."""
+    from laa_core.surface.plausibility import MAX_HOLES
+
+    atrium, tip, axis = finger
+    k = np.arange(40) + 0.5  # a Fibonacci lattice: holes ~15 mm apart on the ball
+    z = 1 - 2 * k / 40
+    dirs = np.stack([np.sqrt(1 - z * z) * np.cos(np.pi * (3 - np.sqrt(5)) * k),
+                     np.sqrt(1 - z * z) * np.sin(np.pi * (3 - np.sqrt(5)) * k), z], axis=1)
+    dirs = dirs[dirs @ axis < -0.2][:12]
+    many = atrium
+    for d in dirs:
+        many = _punch(many, many.verts[np.argmax(many.verts @ d)], 2.5)
+    assert len(boundary_loops(many)) >= MAX_HOLES
+    with pytest.raises(ImportCheckError, match="holes .* broken"):
+        prepare_atrium(many)
+    two = atrium
+    for d in dirs[:2]:
+        two = _punch(two, two.verts[np.argmax(two.verts @ d)], 2.5)
+    fixed, notes = prepare_atrium(two)
+    assert not boundary_loops(fixed) and any("closed 2 hole" in n for n in notes)
