@@ -129,9 +129,9 @@ def test_blocked_truncated_varifold_equals_dense(sigma, monkeypatch):
     cx, fx = face_features(x, F)
     cy, fy = face_features(y, F)
     dense = (torch.exp(-torch.cdist(cx, cy) ** 2 / sigma**2) * (fx @ fy.T)).sum()
-    bound = math.exp(-V.CUTOFF ** 2) * float((fx @ fy.T).abs().sum())
+    bound = math.exp(-V.CUTOFF ** 2) * float((fx @ fy.T).detach().abs().sum())
     blocked = kernel_sum(cx, fx, cy, fy, sigma)
-    assert abs(float(blocked) - float(dense)) <= bound
+    assert abs(float(blocked.detach()) - float(dense.detach())) <= bound
     gd = torch.autograd.grad(dense, (x, y), retain_graph=True)
     gb = torch.autograd.grad(blocked, (x, y), retain_graph=True)
     for a, b in zip(gb, gd):
@@ -139,7 +139,7 @@ def test_blocked_truncated_varifold_equals_dense(sigma, monkeypatch):
     # the self term (symmetric=True computes one side and doubles it)
     self_dense = (torch.exp(-torch.cdist(cx, cx) ** 2 / sigma**2) * (fx @ fx.T)).sum()
     self_blocked = kernel_sum(cx, fx, cx, fx, sigma, symmetric=True)
-    assert abs(float(self_blocked) - float(self_dense)) <= math.exp(-V.CUTOFF ** 2) * float((fx @ fx.T).abs().sum())
+    assert abs(float(self_blocked.detach()) - float(self_dense.detach())) <= math.exp(-V.CUTOFF ** 2) * float((fx @ fx.T).detach().abs().sum())
     g1, = torch.autograd.grad(self_dense, x, retain_graph=True)
     g2, = torch.autograd.grad(self_blocked, x)
     assert float((g1 - g2).norm()) <= 1e-6 * float(g1.norm())
@@ -174,7 +174,7 @@ def test_self_term_is_rigid_invariant_and_blocks_can_be_reused(monkeypatch):
     cx, fx = face_features(q, F)
     cm, fm = face_features(moved, F)
     sigma = 4.0
-    bound = math.exp(-V.CUTOFF ** 2) * float((fx @ fx.T).abs().sum())
+    bound = math.exp(-V.CUTOFF ** 2) * float((fx @ fx.T).detach().abs().sum())
     a = kernel_sum(cx, fx, cx, fx, sigma, symmetric=True)
     assert abs(float(kernel_sum(cm, fm, cm, fm, sigma, symmetric=True)) - float(a)) <= 2 * bound
     bent, _ = tube(20, 30, bend=0.5)
