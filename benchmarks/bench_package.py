@@ -1,4 +1,4 @@
-"""Bundle build check (opt-in, slow: about 20 min and 2.1 GB): `make package`, then the bundle must start.
+"""Bundle build check (opt-in, slow: 5-20 min and 2.3 GB): `make package`, then the bundle must start.
 
     .venv/bin/python benchmarks/bench_package.py --build [--rev HEAD] [--venv .venv] [--keep]
     .venv/bin/python benchmarks/bench_package.py --check-only [--dist dist/laa-studio]
@@ -170,7 +170,7 @@ def build(rev: str, venv: Path, timeout: float, keep: bool) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     mode = ap.add_mutually_exclusive_group()
-    mode.add_argument("--build", action="store_true", help="build the bundle (about 20 min, 2.1 GB) and check it")
+    mode.add_argument("--build", action="store_true", help="build the bundle (5-20 min, 2.3 GB) and check it")
     mode.add_argument("--check-only", action="store_true", help="only check an existing bundle (--dist)")
     ap.add_argument("--rev", default="HEAD", help="revision to build (default HEAD)")
     ap.add_argument("--venv", type=Path, default=ROOT / ".venv", help="the venv that builds (default .venv)")
@@ -181,7 +181,7 @@ def main(argv=None) -> int:
     ap.add_argument("--keep", action="store_true", help="keep the exported tree and its bundle")
     args = ap.parse_args(argv)
     if not (args.build or args.check_only):
-        print("bench_package: opt-in (a build takes about 20 min and 2.1 GB): pass --build, or --check-only "
+        print("bench_package: opt-in (a build takes 5-20 min and 2.3 GB): pass --build, or --check-only "
               "for an existing bundle; nothing was run")
         return 0
     if args.check_only:
