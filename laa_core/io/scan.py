@@ -8,8 +8,13 @@ id (see ``laa_core.io.deid``); no name, ID, date, institution or UID reaches it.
 """
 from __future__ import annotations
 
+import gzip
 import hashlib
 import os
+import shutil
+import struct
+import tempfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -131,9 +136,6 @@ def _read_volume(path: Path) -> sitk.Image:
     """``sitk.ReadImage(path)``, except for ``x.nii.gz`` beside an ``x.nii``: niftilib then reads
     ``x.nii`` (another file) without a word, so the file is read through a link of its own."""
     if _suffix(path) == ".nii.gz" and path.with_name(path.name[:-3]).exists():
-        import shutil
-        import tempfile
-
         with tempfile.TemporaryDirectory(prefix="laa-scan-") as d:
             link = Path(d) / "scan.nii.gz"
             try:
@@ -156,8 +158,6 @@ def _check_complete(path: Path, img: sitk.Image) -> None:
     if head[:2] == b"\x1f\x8b":  # gzip (.nii.gz): SimpleITK zero-fills a truncated stream
         size = check_gzip_complete(path)
         if _suffix(path) == ".nii.gz":
-            import gzip
-
             with gzip.open(path, "rb") as fh:
                 offset = _nifti_data_offset(fh.read(348))
         else:
@@ -184,8 +184,6 @@ def _after(offset: int) -> str:
 def _nifti_data_offset(head: bytes) -> int:
     """Byte offset of the voxels in a NIfTI-1 file, either byte order (its ``vox_offset``), from the
     file's first 348 bytes; 0 for any other header (then only the pixel bytes are counted)."""
-    import struct
-
     for order in "<>":
         if len(head) >= 112 and struct.unpack(order + "i", head[:4])[0] == 348:
             return max(0, int(struct.unpack(order + "f", head[108:112])[0]))
@@ -198,8 +196,6 @@ def check_gzip_complete(path) -> int:
     Raises ScanError when the stream stops early (a truncated copy) or is corrupt (bad data
     or checksum). Memory stays small (1 MiB chunks); it costs about one decompression.
     """
-    import zlib
-
     path = Path(path)
     total, fed, members = 0, False, 0
     d = zlib.decompressobj(16 + zlib.MAX_WBITS)
