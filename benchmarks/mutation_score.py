@@ -14,7 +14,11 @@ are reported separately as "no tests"). The surviving mutants are written to
 promises), so that a module of a thousand lines is scored in minutes on a shared core; the
 score then covers those functions alone and says so (``"only"`` in the output).
 ``--budget-s S`` stops mutmut after S seconds and scores the mutants checked by then (the rest
-are counted as "not checked"). ``--names FILE`` runs only the mutants named in FILE (one mutmut name a line, e.g. the survivors
+are counted as "not checked"). ``--workdir DIR`` runs in DIR and keeps it: run again with the same
+DIR to go on where a stopped run left off (mutmut keeps each mutant's result there).
+``--timeout-multiplier M`` (mutmut's default 15): a mutant that hangs is stopped after
+(its tests' time + 1 s) x M wall seconds; a hanging mutant counts as killed either way, so a small
+M only saves time (the jobs tests poll in loops: a mutated loop condition hangs). ``--names FILE`` runs only the mutants named in FILE (one mutmut name a line, e.g. the survivors
 of an earlier run: new tests cannot let a killed mutant of unchanged code survive).
 
 ``combine BEFORE.status.json ... --after ... --final ... --redo FUNC ...`` prints the per-function
@@ -47,7 +51,12 @@ SELECTIONS = {
                         "tests/core/cohort/test_store_properties.py", "tests/core/cohort/test_store_mutants.py"],
     "analysis/clustering.py": ["tests/core/analysis/test_analysis.py", "tests/core/analysis/test_choose_k.py",
                                "tests/core/analysis/test_clustering_mutants.py"],
-    "cohort/jobs.py": ["tests/core/cohort/test_jobs.py", "tests/core/cohort/test_jobs_mutants.py"],
+    # the in-process tests only (pairs run in threads, Dask in-process): a mutant that reaches
+    # run_distances runs every test that calls it, and the tests that start process pools or a
+    # process-based Dask cluster (test_jobs.py, the pool test below) take 1-30 s each; they stay
+    # in the suite
+    "cohort/jobs.py": ["tests/core/cohort/test_jobs_mutants.py", "tests/core/cohort/test_jobs_inprocess.py",
+                       "tests/core/cohort/test_jobs.py::test_empty_and_single_patient_projects_and_bad_arguments"],
     "surface/clip.py": ["tests/core/surface/test_clip_measure.py", "tests/core/surface/test_clip_mutants.py"],
     "io/scan.py": ["tests/core/test_scan_io.py", "tests/core/test_scan_mutants.py",
                    "tests/core/test_bad_inputs.py::test_truncated_nii_gz_is_refused",
@@ -58,11 +67,9 @@ SELECTIONS = {
 #: runs every test that reaches it, so one slow test multiplies the run's time
 DESELECT = {
     "cohort/jobs.py": [
-        # 30 s: waits for the Dask client's connection timeout (test_jobs_mutants.py checks the same
-        # refusal with a client that fails at once)
-        "tests/core/cohort/test_jobs.py::test_an_unreachable_scheduler_is_one_clear_error_and_loses_nothing",
-        # 21 s: the real elastic engine in workers; it tests the engine's refusals, not the job logic
-        "tests/core/cohort/test_jobs.py::test_real_engine_test_preset_on_tiny_meshes",
+        # 2.4 s: a real spawn-context pool of two workers (test_jobs_inprocess.py checks the same
+        # limits on a thread pool in milliseconds)
+        "tests/core/cohort/test_jobs_mutants.py::test_the_pool_runs_at_most_workers_pairs_at_once_with_the_threads_it_was_given",
     ],
 }
 
@@ -88,11 +95,14 @@ def mutant_patterns(module: str, only: list[str] | None) -> list[str]:
 
 def run(module: str, rev: str, tests_rev: str | None, max_children: int,
         only: list[str] | None = None, tag: str | None = None, names: list[str] | None = None,
-        budget_s: float | None = None) -> dict:
-    work = Path(tempfile.mkdtemp(prefix="laa-mutation-"))
+        budget_s: float | None = None, workdir: Path | None = None,
+        timeout_multiplier: float | None = None) -> dict:
+    resume = workdir is not None and (Path(workdir) / "mutants").is_dir()
+    work = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="laa-mutation-"))
     try:
-        export(rev, work)
-        if tests_rev:
+        if not resume:
+            export(rev, work)
+        if tests_rev and not resume:
             shutil.rmtree(work / "tests")
             tmp = Path(tempfile.mkdtemp(prefix="laa-mutation-tests-"))
             export(tests_rev, tmp)
@@ -111,7 +121,8 @@ def run(module: str, rev: str, tests_rev: str | None, max_children: int,
             f"only_mutate={target}\n"
             f"pytest_add_cli_args_test_selection={lst(tests)}\n"
             # no Xvfb: these are core tests, and a killed mutant run must not leave X servers behind
-            f"pytest_add_cli_args={lst(['-q', '-p', 'no:cacheprovider', '-p', 'no:xvfb'])}\n")
+            f"pytest_add_cli_args={lst(['-q', '-p', 'no:cacheprovider', '-p', 'no:xvfb'])}\n"
+            + (f"timeout_multiplier={timeout_multiplier}\n" if timeout_multiplier else ""))
         env = {**os.environ, "PYTHONPATH": str(work), "OMP_NUM_THREADS": "1"}
         env.pop("LAA_STUDIO_HOME", None)
         mutmut = [str(Path(sys.executable).with_name("mutmut"))]
@@ -160,7 +171,8 @@ def run(module: str, rev: str, tests_rev: str | None, max_children: int,
             out["error"] = log[-2000:]
         return out
     finally:
-        shutil.rmtree(work, ignore_errors=True)
+        if workdir is None:
+            shutil.rmtree(work, ignore_errors=True)
 
 
 def _function(mutant: str) -> str:
@@ -240,11 +252,14 @@ def main(argv=None) -> int:
     ap.add_argument("--tag", default=None, help="suffix of the results file")
     ap.add_argument("--budget-s", type=float, default=None, help="stop mutmut after this many seconds")
     ap.add_argument("--max-children", type=int, default=1, help="parallel mutants (default 1: CPU is shared)")
+    ap.add_argument("--workdir", type=Path, default=None, help="run in this folder and keep it (resume)")
+    ap.add_argument("--timeout-multiplier", type=float, default=None,
+                    help="mutmut's timeout_multiplier (default 15)")
     args = ap.parse_args(argv)
     for m in args.modules:
         names = Path(args.names).read_text().split() if args.names else None
         print(json.dumps(run(m, args.rev, args.tests_rev, args.max_children, args.only, args.tag, names,
-                             args.budget_s)),
+                             args.budget_s, args.workdir, args.timeout_multiplier)),
               flush=True)
     return 0
 

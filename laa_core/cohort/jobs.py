@@ -346,6 +346,7 @@ def _run_local(todo, task_args, store, workers, threads, cancel) -> bool:
     queue = list(todo)
     running: dict = {}
     suspects: list = []  # pairs in flight during a worker crash: rerun alone to find the culprit
+    rerunning: set = set()  # the suspect now running: nothing runs beside it
     cancelled = False
     try:
         while queue or running or suspects:
@@ -354,7 +355,7 @@ def _run_local(todo, task_args, store, workers, threads, cancel) -> bool:
                 stop.set()
                 queue.clear()
                 suspects.clear()
-            limit = 1 if suspects else workers
+            limit = 1 if suspects or rerunning else workers
             broken = False
             while (suspects or queue) and len(running) < limit:
                 from_suspects = bool(suspects)
@@ -365,12 +366,15 @@ def _run_local(todo, task_args, store, workers, threads, cancel) -> bool:
                     (suspects if from_suspects else queue).insert(0, pair)
                     broken = True
                     break
+                if from_suspects:
+                    rerunning.add(pair)
             if not running and not broken:
                 break
             # (after a failed submit: only collect what has finished, the rest counts as lost)
             done, _ = wait(list(running), timeout=0.0 if broken else 0.2, return_when=FIRST_COMPLETED)
             for fut in done:
                 pair = running.pop(fut)
+                rerunning.discard(pair)
                 try:
                     out = fut.result()
                 except BrokenProcessPool:
@@ -383,6 +387,7 @@ def _run_local(todo, task_args, store, workers, threads, cancel) -> bool:
                 log.warning("a distance worker process died; restarting the workers")
                 lost = list(running.values())
                 running.clear()
+                rerunning.clear()
                 _shutdown(pool, stop, grace=2.0)
                 if len(lost) == 1 and not cancelled:
                     store(lost[0], {"error": "the worker process died while matching this pair (out of memory "

@@ -260,10 +260,18 @@ def test_a_pair_that_kills_its_worker_is_recorded_and_the_run_goes_on(cohort_pro
 
 
 def test_an_unreachable_scheduler_is_one_clear_error_and_loses_nothing(cohort_project, capsys, monkeypatch):
-    """A Dask address where nothing listens: one error line that names it, exit 2 (after the
-    30 s connection timeout); the results already stored stay, nothing is half-written."""
-    pytest.importorskip("distributed")
+    """A Dask address where nothing listens: one error line that names it, exit 2; the results
+    already stored stay, nothing is half-written. The real client's connection attempt, with a
+    timeout of 1 s instead of the run's 30 s (test_jobs_mutants.py checks that the run asks for 30)."""
+    distributed = pytest.importorskip("distributed")
     import socket
+
+    class QuickClient(distributed.Client):
+        def __init__(self, address, timeout=None, **kw):
+            assert timeout == 30
+            super().__init__(address, timeout=1, **kw)
+
+    monkeypatch.setattr(distributed, "Client", QuickClient)
 
     from laa_core.cli import main
 
