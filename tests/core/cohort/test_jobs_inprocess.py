@@ -62,6 +62,8 @@ class ThreadPool:
     def __init__(self, max_workers, mp_context=None, initializer=None, initargs=(), *, crash=(), made=None,
                  refuse_submits=None):
         self.max_workers, self.initargs, self.crash = max_workers, initargs, set(crash)
+        self.context = mp_context
+        self.threads_asked: set = set()   # compute_pair's last argument: the worker's torch threads
         self._ex = ThreadPoolExecutor(max_workers, initializer=initializer, initargs=initargs)
         self.broken = threading.Event()
         self.idle = threading.Event()
@@ -86,6 +88,7 @@ class ThreadPool:
         if self.broken.is_set():
             raise BrokenProcessPool("a process in the pool was terminated abruptly")
         pair = (args[0].n_verts, args[1].n_verts)
+        self.threads_asked.add(args[-1])
         self.crashing = self.crashing or pair in self.crash
         with self.lock:
             self.active += 1
@@ -167,6 +170,8 @@ def test_at_most_workers_pairs_run_at_once_and_each_worker_gets_its_threads_and_
     assert (s["computed"], s["ok"], s["pending"]) == (12, 12, 0)
     assert now["most"] == 2                                   # both workers used, never a third pair
     assert len(made) == 1 and made[0].max_workers == 2
+    assert made[0].context.get_start_method() == "spawn"     # never fork a process that holds torch threads
+    assert made[0].threads_asked == {3}                       # each pair sets its worker's torch threads
     threads, stop, parent = made[0].initargs
     assert threads == 3 and parent == os.getpid() and watched and set(watched) == {os.getpid()}
     assert not stop.is_set() and now["hooks"] == {stop.is_set}   # the engine's cancel hook is the stop event
@@ -208,7 +213,19 @@ def test_cancel_starts_no_new_pair_tells_the_workers_and_discards_the_results_in
     assert (s2["already"], s2["computed"], s2["pending"]) == (1, 11, 0)
 
 
-def test_a_pair_that_kills_its_worker_is_found_by_rerunning_the_pairs_in_flight_alone(cohort_project, pools):
+def test_cancel_is_noticed_while_every_worker_is_busy(cohort_project, pools):
+    """The cancel button pressed while both workers are in 3 s pairs (an engine that polls its
+    cancel hook): the run stops within a fraction of a second, not when a pair ends."""
+    stop = threading.Event()
+    threading.Timer(0.3, stop.set).start()
+    t0 = time.monotonic()
+    s = run_distances(cohort_project, workers=2, preset="test", match_fn=functools.partial(fake_match, delay=3.0),
+                      cancel=stop.is_set)
+    assert s["cancelled"] is True and (s["computed"], s["pending"]) == (0, 12)
+    assert time.monotonic() - t0 < 1.5
+
+
+def test_a_pair_that_kills_its_worker_is_found_by_rerunning_the_pairs_in_flight_alone(cohort_project, pools, caplog):
     """(1 -> 2) kills its worker while (1 -> 3) runs beside it: both are lost; the pool restarts,
     the two are rerun one at a time; (1 -> 2) kills the worker alone, so it is recorded as failed;
     (1 -> 3) and the rest are computed, two at a time again."""
@@ -216,7 +233,7 @@ def test_a_pair_that_kills_its_worker_is_found_by_rerunning_the_pairs_in_flight_
     nv = _nv(cohort_project)
     ids = list(nv)
     configure(crash={(nv[ids[0]], nv[ids[1]])})
-    s = run_distances(cohort_project, workers=2, preset="test", match_fn=fake_match)
+    s = run_distances(cohort_project, workers=2, preset="test", match_fn=functools.partial(fake_match, delay=0.02))
     assert (s["computed"], s["ok"], s["failed"], s["pending"]) == (12, 11, 1, 0)
     assert len(made) == 3, [[p for p, *_ in pool.spans] for pool in made]   # restarted after each crash
     culprit = (nv[ids[0]], nv[ids[1]])
@@ -227,6 +244,12 @@ def test_a_pair_that_kills_its_worker_is_found_by_rerunning_the_pairs_in_flight_
     spans = sorted(made[1].spans, key=lambda x: x[1])
     assert all(b[1] >= a[2] for a, b in zip(spans, spans[1:]))
     assert len(alone) + len(rest) == 12 and set(alone) | set(rest) == {(nv[a], nv[b]) for a in ids for b in ids if a != b}
+    spans = sorted(made[2].spans, key=lambda x: x[1])[2 - len(alone):]    # after the last suspect: two at once again
+    assert any(b[1] < a[2] for a, b in zip(spans, spans[1:]))
+    # a crashed pool's workers get 2 s to exit (not the 10 s of the end of a run)
+    assert all(p.joins[0] == pytest.approx(2.0, abs=0.1) for p in made[0]._processes.values())
+    assert sum("a distance worker process died; restarting the workers" in r.getMessage()
+               for r in caplog.records) == 2
     assert all(pool.shutdowns for pool in made)
     with Project.open(cohort_project) as p:
         failed = p.pair_results(KEY, status="failed")
@@ -339,6 +362,7 @@ def test_a_worker_starts_with_its_threads_its_stop_event_and_ignores_ctrl_c(monk
     assert os.environ["OMP_NUM_THREADS"] == "1"
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")   # the SystemExit below
 def test_a_worker_exits_when_its_parent_is_gone(monkeypatch):
     """The watch thread polls the parent's pid; once it changes (the run was killed), the worker exits."""
     parent = [4321]
