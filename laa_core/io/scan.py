@@ -288,7 +288,9 @@ def _damaged_files_of_series(folder: Path, uid: str, series: list) -> list[Path]
     ``series``: the :class:`SeriesInfo` list of the folder's parent search."""
     import pydicom
 
-    listed = {s.uid for s in series if Path(s.folder) == folder}
+    # GDCM lists slices that lost their series UID as a series of their own ('' UID): they are
+    # not "used" by any series, so a slice of the chosen series that lost its UID is found below
+    listed = {s.uid for s in series if Path(s.folder) == folder and s.uid}
     used = {Path(f).resolve() for u in listed for f in sitk.ImageSeriesReader.GetGDCMSeriesFileNames(str(folder), u)}
     bad = []
     for f in sorted(folder.iterdir()):

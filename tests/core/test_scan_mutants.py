@@ -375,3 +375,17 @@ def test_damaged_and_foreign_files_beside_a_series(tmp_path):
     files[-1].write_bytes(data[: int(0.6 * len(data))])
     with pytest.raises(ScanError, match="1 DICOM file.* cannot be read .first: slice_0005.dcm"):
         load_scan(tmp_path / "s", series_uid=pydicom.dcmread(files[0]).SeriesInstanceUID)
+
+
+def test_a_slice_that_lost_its_series_uid_is_not_left_out_silently(tmp_path):
+    """The last slice of six without its SeriesInstanceUID (a stripped copy): GDCM lists it as a
+    one-slice series of its own, and the chosen series loaded 5 of 6 slices, evenly spaced, without
+    a word. Now that slice counts as a damaged file of the series."""
+    files = write_dicom_series(_ct(size=(8, 6, 6)), tmp_path / "s")
+    uid = pydicom.dcmread(files[0]).SeriesInstanceUID
+    ds = pydicom.dcmread(files[-1])
+    del ds.SeriesInstanceUID
+    ds.save_as(files[-1])
+    assert sorted(x.n_slices for x in list_dicom_series(tmp_path / "s")) == [1, 5]
+    with pytest.raises(ScanError, match="1 DICOM file.* cannot be read .first: slice_0005.dcm"):
+        load_scan(tmp_path / "s", series_uid=uid)
