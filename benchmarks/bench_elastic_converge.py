@@ -131,6 +131,8 @@ def main():
     ap.add_argument("--n-verts", type=int, default=1000, help="vertices of the known pairs and the cohort")
     ap.add_argument("--pairs", nargs="*", default=None, help="only these known pairs (names)")
     ap.add_argument("--cohort", type=int, default=2, help="shapes per family of the cohort (0: skip)")
+    ap.add_argument("--cohort-seed", type=int, default=5,
+                    help="seed of the cohort (5: the benchmark's; another: a second cohort, against tuning to it)")
     ap.add_argument("--timing", nargs="*", type=int, default=[1000, 3000], help="timing sizes (none: skip)")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "elastic_converge.json"))
     args = ap.parse_args()
@@ -154,7 +156,7 @@ def main():
         if args.pairs is None or args.pairs:  # `--pairs` with no names: skip the known pairs
             r["known"] = known_rows(name, args.n_verts, args.pairs)
         if args.cohort:
-            r["cohort"] = cohort_rows(name, args.cohort, args.n_verts)
+            r["cohort"] = cohort_rows(name, args.cohort, args.n_verts, seed=args.cohort_seed)
         if args.timing:
             r["timing"] = timing_rows(name, args.timing)
     print(table(results))

@@ -28,6 +28,7 @@ from .multires import (closest_barycentric, decimate, mean_edge_length, resample
                        upsample_displacements)
 from .precondition import MAX_DENSE, StepBasis
 from .presets import get_preset, preset_key
+from .prolong import MetricProlongation
 from .result import MatchResult, _json_safe  # noqa: F401  (torch-free, shared with the stand-in)
 from .varifold import face_features, kernel_sum, row_blocks
 
@@ -185,6 +186,8 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
         if not torch.isfinite(D.grad).all():
             raise _NonFinite()
         curve.append(float(e.detach()))
+        if "start_energy" not in last:
+            last["start_energy"], last["start_varifold"] = float(e.detach()), float(g.detach())
         last.update(loss=float(loss.detach()), energy=float(e.detach()), varifold=float(g.detach()))
         return loss
 
@@ -221,6 +224,8 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
             converged = True
             break
         rtol = stage.rtol if stage.rtol is not None else preset.rtol
+        if stage.rtol_fitted is not None and last.get("varifold", 1.0) <= stage.fitted_residual:
+            rtol = max(rtol, stage.rtol_fitted)  # on the target: stop when the energy barely moves
         if prev is not None and (prev - cur) <= rtol * abs(cur) * done:
             converged = True
             break
@@ -234,7 +239,8 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
     info = {"iterations": iters, "evaluations": len(curve), "energy": last.get("energy", float("nan")),
             "varifold": last.get("varifold", float("nan")), "loss": last.get("loss", float("inf")),
             "converged": bool(converged and retries <= 2),
-            "retries": retries}
+            "retries": retries, "start_energy": last.get("start_energy", float("nan")),
+            "start_varifold": last.get("start_varifold", float("nan"))}
     return D.detach(), info, curve
 
 
@@ -356,8 +362,11 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
             else:
                 d = prev_path - prev_path[0]
                 if prev_mesh[0] is not qv:
-                    idx, w = transfer_matrix(qv, *prev_mesh)
-                    d = upsample_displacements(d, idx, w)
+                    if st.prolong_strength is not None:
+                        d = MetricProlongation(qv, qf, *prev_mesh, st.prolong_strength)(d)
+                    else:
+                        idx, w = transfer_matrix(qv, *prev_mesh)
+                        d = upsample_displacements(d, idx, w)
                 d = resample_time(d, st.time_steps)
                 disp = d[1:]
             sigma = stage_sigma(st.sigma, diam, p, [(qv, qf), (yv, yf)] + fid_mesh)

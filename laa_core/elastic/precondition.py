@@ -23,8 +23,14 @@ import torch
 MAX_DENSE = 6000
 
 
-def metric_operator(verts: np.ndarray, faces: np.ndarray, coeffs) -> sp.csr_matrix:
-    """The scalar approximation K (n, n) of the H2 metric at ``verts`` (see the module doc), sparse."""
+def cotan_parts(verts: np.ndarray, faces: np.ndarray):
+    """The scalar pieces of :func:`metric_operator`: (M, S, interior).
+
+    verts (n, 3) mm, faces (f, 3). M (n,): lumped vertex areas (mm², a third of the adjacent
+    faces' areas, floored at 1e-9 of the mean); S (n, n) sparse csr: the cotangent stiffness
+    matrix (dimensionless, positive semi-definite, S·1 = 0); interior (n,) bool: the vertices
+    not on a boundary edge (those over which the metric's Laplacian term is summed).
+    """
     v = np.asarray(verts, float)
     f = np.asarray(faces, np.int64)
     n = v.shape[0]
@@ -48,9 +54,20 @@ def metric_operator(verts: np.ndarray, faces: np.ndarray, coeffs) -> sp.csr_matr
     interior = np.zeros(n, bool)
     interior[f.ravel()] = True
     interior[uniq[cnt == 1].ravel()] = False
-    PS = sp.diags(interior / mass) @ S
+    return mass, S, interior
+
+
+def bilaplacian(mass: np.ndarray, S: sp.csr_matrix, interior: np.ndarray) -> sp.csr_matrix:
+    """Sᵀ P M⁻¹ P S (n, n) sparse, 1/mm²: the scalar form of the metric's Laplacian term (a2 = 1),
+    from :func:`cotan_parts`; P selects the interior vertices (the metric's boundary rule)."""
+    return (S.T @ (sp.diags(interior / mass) @ S)).tocsr()
+
+
+def metric_operator(verts: np.ndarray, faces: np.ndarray, coeffs) -> sp.csr_matrix:
+    """The scalar approximation K (n, n) of the H2 metric at ``verts`` (see the module doc), sparse."""
+    mass, S, interior = cotan_parts(verts, faces)
     kappa = (coeffs.a1 + coeffs.b1 + coeffs.c1 + coeffs.d1) / 4
-    return (coeffs.a0 * sp.diags(mass) + kappa * S + coeffs.a2 * (S.T @ PS)).tocsr()
+    return (coeffs.a0 * sp.diags(mass) + kappa * S + coeffs.a2 * bilaplacian(mass, S, interior)).tocsr()
 
 
 class StepBasis:

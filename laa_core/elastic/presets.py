@@ -80,6 +80,13 @@ class Stage:
     rtol: float | None = None  # this stage's relative-decrease tolerance (None: the preset's)
     skip_below: int | None = None  # skip this stage when the source has fewer faces than this
     source_max_faces: int | None = None  # see the class doc
+    #: prolong the previous stage's path onto this stage's (finer) mesh through the metric
+    #: filter of prolong.py with this relative strength (None: barycentric interpolation)
+    prolong_strength: float | None = None
+    #: once the relative residual is at most ``fitted_residual`` (the endpoint is on the target),
+    #: the stage stops on the looser relative decrease ``rtol_fitted`` (None: never)
+    fitted_residual: float | None = None
+    rtol_fitted: float | None = None
 
 
 @dataclass(frozen=True)
@@ -133,6 +140,12 @@ _LAA_V2_STAGES = (
     Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000, rtol=2e-3),
 )
 
+#: strength of the prolongation filter (prolong.py: a mode with Laplace eigenvalue μ is damped by
+#: 1 / (1 + s (μ ℓ²)²), ℓ the fine mesh's mean edge length); 0.13 damps the fine mesh's shortest
+#: waves (μ ℓ² ≈ 10-40, the kinks of the interpolant) 14-200-fold, a wave of 10 edges by 2 % and
+#: one of 20 edges by 0.1 %
+_PROLONG_STRENGTH = 0.13
+
 PRESETS: dict[str, Preset] = {
     # converged matching (issue 13), faster: as laa_v2, with the alignment in float32, the second
     # stage stopping at the same relative decrease as the others, no 2500-face stage, the
@@ -148,6 +161,37 @@ PRESETS: dict[str, Preset] = {
             Stage(max_faces=1000, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=2500),
             Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000,
                   source_max_faces=2000, rtol=2e-3),
+        ),
+        rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3, align_dtype="float32", sigma_min_edges=1.0,
+    ),
+    # as laa, the displacements prolonged onto each finer mesh through the metric low-pass filter
+    # of prolong.py (issue 13: the last stage starts nearer its optimum and needs fewer evaluations)
+    "laa_filter": Preset(
+        name="laa_filter",
+        coeffs=_LAA_COEFFS,
+        stages=(
+            _LAA_V2_STAGES[0],
+            Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200, rtol=1e-3),
+            Stage(max_faces=1000, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=2500,
+                  prolong_strength=_PROLONG_STRENGTH),
+            Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000,
+                  source_max_faces=2000, rtol=2e-3, prolong_strength=_PROLONG_STRENGTH),
+        ),
+        rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3, align_dtype="float32", sigma_min_edges=1.0,
+    ),
+    # as laa_filter, and the last stage stops on a relative decrease of 3e-3 once its residual is at
+    # most 0.01 (half the issue-13 target; above it, 2e-3 as before)
+    "laa_next": Preset(
+        name="laa_next",
+        coeffs=_LAA_COEFFS,
+        stages=(
+            _LAA_V2_STAGES[0],
+            Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200, rtol=1e-3),
+            Stage(max_faces=1000, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=2500,
+                  prolong_strength=_PROLONG_STRENGTH),
+            Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000,
+                  source_max_faces=2000, rtol=2e-3, prolong_strength=_PROLONG_STRENGTH,
+                  fitted_residual=0.01, rtol_fitted=3e-3),
         ),
         rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3, align_dtype="float32", sigma_min_edges=1.0,
     ),
