@@ -12,6 +12,9 @@ Presets:
   LAA families (benchmarks/bench_elastic_grid.py), a converging schedule (metric
   preconditioning, stages that stop on their relative decrease; docs/ELASTIC.md §7,
   benchmarks/bench_elastic_converge.py).
+- ``laa_next``: ``laa`` with the metric low-pass filter of the prolonged displacements
+  (prolong.py) and a looser stop once the endpoint is on the target; the candidate for the
+  next default (docs/ELASTIC.md §9, session 6).
 - ``laa_v2``: the first converging schedule (session 3), kept so that its results can be
   reproduced and compared.
 - ``laa_v1``: the production preset before the converging schedule (iteration caps), kept
@@ -22,7 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import MISSING, asdict, dataclass, fields
+from dataclasses import MISSING, asdict, dataclass, fields, replace
 
 
 @dataclass(frozen=True)
@@ -140,6 +143,15 @@ _LAA_V2_STAGES = (
     Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000, rtol=2e-3),
 )
 
+#: the stages of ``laa`` (key efc2c5bcc1e3)
+_LAA_STAGES = (
+    _LAA_V2_STAGES[0],
+    Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200, rtol=1e-3),
+    Stage(max_faces=1000, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=2500),
+    Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000,
+          source_max_faces=2000, rtol=2e-3),
+)
+
 #: strength of the prolongation filter (prolong.py: a mode with Laplace eigenvalue μ is damped by
 #: 1 / (1 + s (μ ℓ²)²), ℓ the fine mesh's mean edge length); 0.13 damps the fine mesh's shortest
 #: waves (μ ℓ² ≈ 10-40, the kinks of the interpolant) 14-200-fold, a wave of 10 edges by 2 % and
@@ -155,43 +167,19 @@ PRESETS: dict[str, Preset] = {
     "laa": Preset(
         name="laa",
         coeffs=_LAA_COEFFS,
-        stages=(
-            _LAA_V2_STAGES[0],
-            Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200, rtol=1e-3),
-            Stage(max_faces=1000, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=2500),
-            Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000,
-                  source_max_faces=2000, rtol=2e-3),
-        ),
+        stages=_LAA_STAGES,
         rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3, align_dtype="float32", sigma_min_edges=1.0,
     ),
-    # as laa, the displacements prolonged onto each finer mesh through the metric low-pass filter
-    # of prolong.py (issue 13: the last stage starts nearer its optimum and needs fewer evaluations)
-    "laa_filter": Preset(
-        name="laa_filter",
-        coeffs=_LAA_COEFFS,
-        stages=(
-            _LAA_V2_STAGES[0],
-            Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200, rtol=1e-3),
-            Stage(max_faces=1000, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=2500,
-                  prolong_strength=_PROLONG_STRENGTH),
-            Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000,
-                  source_max_faces=2000, rtol=2e-3, prolong_strength=_PROLONG_STRENGTH),
-        ),
-        rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3, align_dtype="float32", sigma_min_edges=1.0,
-    ),
-    # as laa_filter, and the last stage stops on a relative decrease of 3e-3 once its residual is at
-    # most 0.01 (half the issue-13 target; above it, 2e-3 as before)
+    # as laa, with the displacements prolonged onto each finer mesh through the metric low-pass
+    # filter of prolong.py, and the last stage stopping on a relative decrease of 3e-3 once its
+    # residual is at most 0.01 (half the issue-13 target; above it 2e-3, as laa). Not the default:
+    # 14-17 % faster at the same fit, but it meets no more of issue 13's targets (docs/ELASTIC.md §9)
     "laa_next": Preset(
         name="laa_next",
         coeffs=_LAA_COEFFS,
-        stages=(
-            _LAA_V2_STAGES[0],
-            Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200, rtol=1e-3),
-            Stage(max_faces=1000, sigma=0.05, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, skip_below=2500,
-                  prolong_strength=_PROLONG_STRENGTH),
-            Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000,
-                  source_max_faces=2000, rtol=2e-3, prolong_strength=_PROLONG_STRENGTH,
-                  fitted_residual=0.01, rtol_fitted=3e-3),
+        stages=_LAA_STAGES[:2] + (
+            replace(_LAA_STAGES[2], prolong_strength=_PROLONG_STRENGTH),
+            replace(_LAA_STAGES[3], prolong_strength=_PROLONG_STRENGTH, fitted_residual=0.01, rtol_fitted=3e-3),
         ),
         rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3, align_dtype="float32", sigma_min_edges=1.0,
     ),

@@ -61,11 +61,12 @@ def test_filtered_prolongation_starts_at_a_lower_energy(meshes):
 
 
 def test_filter_strength_is_part_of_the_key():
-    """The filter changes results: a preset with it has another key than one without."""
-    base = PRESETS["laa_v3"] if "laa_v3" in PRESETS else PRESETS["laa"]
-    stages = [dict(s.__dict__) for s in base.stages]
+    """The filter changes results: a preset with it has another key than the same one without, and
+    ``laa`` (no filter) keeps the key of its stored results (the store never mixes keys)."""
+    assert preset_key("laa") == "efc2c5bcc1e3"
+    stages = [dict(s.__dict__) for s in PRESETS["laa"].stages]
     stages[-1]["prolong_strength"] = 0.13
-    with_filter = get_preset({"base": base.name, "stages": stages})
-    assert preset_key(with_filter) != preset_key(base)
+    assert preset_key({"base": "laa", "stages": stages}) != preset_key("laa")
+    assert any(s.prolong_strength for s in get_preset("laa_next").stages)
     with pytest.raises(ValueError):
         MetricProlongation(np.eye(3), np.array([[0, 1, 2]]), np.eye(3), np.array([[0, 1, 2]]), -1.0)
