@@ -110,3 +110,24 @@ def test_kernel_width_has_a_floor_at_the_mesh_resolution():
     assert stage_sigma(0.05, 40.0, floored, [(v, f), (2 * v, f)]) == pytest.approx(2 * e)   # the coarser mesh
     assert stage_sigma(0.5, 40.0, floored, [(v, f)]) == pytest.approx(20.0)                  # above the floor
     assert stage_sigma(0.05, 40.0, get_preset("test"), [(v, f)]) == pytest.approx(2.0)       # no floor
+
+
+def test_fitted_stop_applies_only_once_the_endpoint_is_on_the_target():
+    """Stage.fitted_residual / rtol_fitted: the looser relative-decrease stop is used only while the
+    relative residual is at most fitted_residual; never reached, the stage runs as without it."""
+    from laa_core.elastic.shapes import bend_map, tube
+
+    v, f = tube(12, 10, radius=5.0, length=30.0)
+    target = (bend_map(v, np.pi / 3, 30.0), f)
+
+    def last_stage(fitted_residual, rtol_fitted):
+        st = dict(max_faces=None, sigma=0.1, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3,
+                  fitted_residual=fitted_residual, rtol_fitted=rtol_fitted)
+        r = match((v, f), target, preset={"base": "test", "stages": [st]}, align=False)
+        return r.params["stages"][-1]
+
+    plain = last_stage(None, None)
+    loose = last_stage(1.0, 0.5)       # always "fitted", a tolerance that any chunk meets
+    never = last_stage(1e-9, 0.5)      # never fitted: the stage's own rtol decides
+    assert loose["iterations"] < plain["iterations"]
+    assert never["iterations"] == plain["iterations"] and never["energy"] == pytest.approx(plain["energy"])
