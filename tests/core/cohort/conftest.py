@@ -23,3 +23,12 @@ def cohort_project(tmp_path):
         for m in cohort_meshes(4):
             p.set_mesh(p.add_patient(), "laa", m)
     return root
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    """An in-process Dask cluster of two single-thread workers, one per test module."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
+                                  silence_logs=50) as cluster:
+        yield cluster

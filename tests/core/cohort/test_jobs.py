@@ -121,34 +121,6 @@ def test_results_in_flight_at_cancel_are_discarded(cohort_project):
     assert (s["computed"], s["pending"]) == (1, 11)
 
 
-def test_a_mesh_replaced_during_the_run_discards_its_old_results(cohort_project):
-    """The user re-clips patient 4's LAA while distances run: results computed on the old mesh are
-    not stored; a rerun computes that patient's pairs on the new mesh."""
-    with Project.open(cohort_project) as p:
-        ids = p.laa_ids()
-    new_mesh = cup(radius=20, depth=30, n_around=14, n_rings=7, bend=6.0)
-    replaced = []
-
-    def progress(done, total, eta, msg):
-        if done >= 1 and not replaced:
-            with Project.open(cohort_project) as q:
-                q.set_mesh(ids[3], "laa", new_mesh)
-            replaced.append(done)
-
-    s = run_distances(cohort_project, workers=1, preset="test", match_fn=fake_match, progress=progress)
-    assert replaced and s["discarded"] == 6 and s["pending"] == 6
-    key = preset_key("test")
-    with Project.open(cohort_project) as p:
-        involved = [r for r in p.pair_results(key) if ids[3] in (r["source"], r["target"])]
-        assert involved == []
-        assert sorted(p.missing_pairs(key)) == sorted([(ids[3], i) for i in ids[:3]] + [(i, ids[3]) for i in ids[:3]])
-    s2 = run_distances(cohort_project, workers=1, preset="test", match_fn=fake_match)
-    assert s2["computed"] == 6 and s2["pending"] == 0
-    with Project.open(cohort_project) as p:
-        _, _, Dd = p.distance_matrix(key)
-        assert Dd[3, 0] == pytest.approx(fake_distance(new_mesh, p.get_mesh(ids[0], "laa")))
-
-
 def test_empty_and_single_patient_projects_and_bad_arguments(tmp_path):
     root = tmp_path / "empty"
     Project.create(root).close()

@@ -433,14 +433,6 @@ def test_a_mesh_replaced_mid_run_discards_the_results_of_the_old_mesh(cohort_pro
 
 
 # ------------------------------------------------------------------------------ Dask, in this process
-@pytest.fixture(scope="module")
-def dask_cluster():
-    distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
-                                  silence_logs=50) as cluster:
-        yield cluster
-
-
 def test_dask_a_failed_task_is_a_failed_pair_and_only_the_runs_own_client_is_closed(
         cohort_project, dask_cluster, monkeypatch):
     distributed = pytest.importorskip("distributed")

@@ -315,14 +315,6 @@ def test_the_pool_runs_at_most_workers_pairs_at_once_with_the_threads_it_was_giv
 
 
 # ------------------------------------------------------------------------------ Dask
-@pytest.fixture(scope="module")
-def dask_cluster():
-    distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
-                                  silence_logs=50) as cluster:
-        yield cluster
-
-
 def test_dask_cancel_stops_the_run_and_a_rerun_completes(cohort_project, dask_cluster):
     stored = []
 
