@@ -169,14 +169,15 @@ def test_dask_local_cluster_gives_the_same_matrix(cohort_project, tmp_path):
 @pytest.mark.skipif(not hasattr(importlib.import_module("laa_core.elastic"), "match"),
                     reason="the elastic engine's match() is not available yet")
 def test_real_engine_test_preset_on_tiny_meshes(tmp_path):
-    """The default matcher (laa_core.elastic.match) in worker processes; an unusable pair is recorded."""
+    """The default matcher (laa_core.elastic.match) in a worker process (one: each worker imports
+    torch and the engine; the pool itself is tested in test_jobs_inprocess.py); an unusable pair is recorded."""
     root = tmp_path / "real"
     a, b = cup(radius=8, depth=12, n_around=8, n_rings=4), cup(radius=9, depth=15, n_around=9, n_rings=4, bend=4)
     huge = TriMesh(a.verts * 100.0, a.faces)          # metres-vs-mm style mistake: the engine refuses it
     with Project.create(root) as p:
         for m in (a, b, huge):
             p.set_mesh(p.add_patient(), "laa", m)
-    s = run_distances(root, workers=2, preset="test")
+    s = run_distances(root, workers=1, preset="test")
     assert (s["computed"], s["ok"], s["failed"], s["pending"]) == (6, 2, 4, 0), s
     key = preset_key("test")
     with Project.open(root) as p:
