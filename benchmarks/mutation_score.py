@@ -182,15 +182,18 @@ def _function(mutant: str) -> str:
     return rest[1:].replace("ǁ", ".") if rest.startswith("ǁ") else rest[1:]
 
 
-def combine(before: list[Path], after: list[Path], final: list[Path], redo: list[str]) -> str:
+def combine(before: list[Path], after: list[Path], final: list[Path], redo: list[str],
+            timeouts_apart: bool = False) -> str:
     """Per-function table of killed/survived/no-tests and score, before and after, from status files.
 
     before: the statuses of the "before" runs (later files override earlier ones). after: reruns of
     before-mutants at a later revision (e.g. ``--names`` of the survivors), applied where the mutant
     was scored before; a function named in ``redo`` changed (or is new), so its mutmut names mean other
     mutants: its after-statuses come from ``final`` only (full runs of it at the final revision).
+    ``timeouts_apart``: timeouts are a column of their own ("hang") and left out of the score (a run
+    with a small --timeout-multiplier on a loaded machine stops slow mutants too, not only hangs).
     """
-    kill = {"killed", "timeout", "segfault"}
+    kill = {"killed", "segfault"} if timeouts_apart else {"killed", "timeout", "segfault"}
     load = lambda files: [json.loads(Path(f).read_text()) for f in files]  # noqa: E731
     b: dict[str, str] = {}
     for st in load(before):
@@ -204,19 +207,21 @@ def combine(before: list[Path], after: list[Path], final: list[Path], redo: list
     def tally(st):
         out: dict[str, dict[str, int]] = {}
         for k, v in st.items():
-            c = out.setdefault(_function(k), {"killed": 0, "survived": 0, "no tests": 0, "other": 0})
-            c["killed" if v in kill else v if v in c else "other"] += 1
+            c = out.setdefault(_function(k), {"killed": 0, "survived": 0, "no tests": 0, "timeout": 0, "other": 0})
+            c["killed" if v in kill else v if v in c and (v != "timeout" or timeouts_apart) else "other"] += 1
         return out
 
     def cell(c):
         n = c["killed"] + c["survived"]
         score = f"{c['killed'] / n:.3f}" if n else "-"
-        return f"{c['killed']:5d} {c['survived']:5d} {c['no tests']:4d} {score:>6s}"
+        hang = f" {c['timeout']:4d}" if timeouts_apart else ""
+        return f"{c['killed']:5d} {c['survived']:5d} {c['no tests']:4d}{hang} {score:>6s}"
 
     tb, ta = tally(b), tally(a)
-    zero = {"killed": 0, "survived": 0, "no tests": 0, "other": 0}
-    lines = [f"{'function':26s} {'killed':>6s} {'surv':>5s} {'none':>4s} {'score':>6s} | "
-             f"{'killed':>6s} {'surv':>5s} {'none':>4s} {'score':>6s}   (before | after)"]
+    zero = {"killed": 0, "survived": 0, "no tests": 0, "timeout": 0, "other": 0}
+    hang = f" {'hang':>4s}" if timeouts_apart else ""
+    lines = [f"{'function':26s} {'killed':>6s} {'surv':>5s} {'none':>4s}{hang} {'score':>6s} | "
+             f"{'killed':>6s} {'surv':>5s} {'none':>4s}{hang} {'score':>6s}   (before | after)"]
     tot_b, tot_a = dict(zero), dict(zero)
     for f in sorted(set(tb) | set(ta)):
         cb, ca = tb.get(f, zero), ta.get(f, zero)
@@ -238,8 +243,9 @@ def main(argv=None) -> int:
         cp.add_argument("--after", nargs="*", type=Path, default=[])
         cp.add_argument("--final", nargs="*", type=Path, default=[])
         cp.add_argument("--redo", nargs="*", default=[])
+        cp.add_argument("--timeouts-apart", action="store_true", help="timeouts in a column of their own, not scored")
         c = cp.parse_args(argv[1:])
-        print(combine(c.before, c.after, c.final, c.redo))
+        print(combine(c.before, c.after, c.final, c.redo, c.timeouts_apart))
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("modules", nargs="+", help=f"modules under laa_core/ ({', '.join(SELECTIONS)})")

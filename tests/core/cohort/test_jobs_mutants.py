@@ -160,6 +160,8 @@ def test_check_device_names_what_is_wrong(monkeypatch):
     with pytest.raises(ProjectError, match=r"--device cuda:2: this machine has 2 CUDA GPU\(s\) \(cuda:0..cuda:1\)"):
         check_device("cuda:2")
     assert jobs._cuda_ok("cuda:1") is True and jobs._cuda_ok("cuda:2") is False
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    assert check_device("cuda") == "cuda"                            # plain "cuda" is GPU 0
 
 
 # ------------------------------------------------------------------------------ the run's bookkeeping
