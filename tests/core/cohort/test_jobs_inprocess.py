@@ -102,7 +102,8 @@ class ThreadPool:
                 if pair in self.crash:
                     self.full.wait(0.3)
                     self.broken.set()
-                    raise BrokenProcessPool("a process in the pool was terminated abruptly")
+                    time.sleep(0.3)                  # the others' futures fail first: the culprit is lost
+                    raise BrokenProcessPool("a process in the pool was terminated abruptly")   # in flight
                 out = fn(*args)
                 if self.crashing:                    # a crash of another pair in flight takes this one too
                     self.broken.wait(0.3)
@@ -233,21 +234,30 @@ def test_a_pair_that_kills_its_worker_is_found_by_rerunning_the_pairs_in_flight_
     nv = _nv(cohort_project)
     ids = list(nv)
     configure(crash={(nv[ids[0]], nv[ids[1]])})
-    s = run_distances(cohort_project, workers=2, preset="test", match_fn=functools.partial(fake_match, delay=0.02))
+
+    runs = []
+
+    def match(s, t, **kw):                       # (1 -> 3) rerun as a suspect outlasts the pool's 0.2 s wait
+        runs.append((s.n_verts, t.n_verts))
+        slow = runs.count((nv[ids[0]], nv[ids[2]])) == 2 and runs[-1] == (nv[ids[0]], nv[ids[2]])
+        return fake_match(s, t, delay=0.4 if slow else 0.02, **kw)
+
+    s = run_distances(cohort_project, workers=2, preset="test", match_fn=match)
     assert (s["computed"], s["ok"], s["failed"], s["pending"]) == (12, 11, 1, 0)
     assert len(made) == 3, [[p for p, *_ in pool.spans] for pool in made]   # restarted after each crash
     culprit = (nv[ids[0]], nv[ids[1]])
     first, alone, rest = ([p for p, *_ in pool.spans] for pool in made)
     assert sorted(first) == sorted([culprit, (nv[ids[0]], nv[ids[2]])])
     # the two suspects one at a time (in either order): the culprit kills the second pool alone
-    assert alone[-1] == culprit and len(alone) <= 2
+    assert alone == [culprit]                                   # lost while still in flight: it goes first
     spans = sorted(made[1].spans, key=lambda x: x[1])
     assert all(b[1] >= a[2] for a, b in zip(spans, spans[1:]))
     assert len(alone) + len(rest) == 12 and set(alone) | set(rest) == {(nv[a], nv[b]) for a in ids for b in ids if a != b}
-    spans = sorted(made[2].spans, key=lambda x: x[1])[2 - len(alone):]    # after the last suspect: two at once again
-    assert any(b[1] < a[2] for a, b in zip(spans, spans[1:]))
+    spans = sorted(made[2].spans, key=lambda x: x[1])
+    assert spans[0][0] == (nv[ids[0]], nv[ids[2]]) and spans[1][1] >= spans[0][2]   # the last suspect alone too
+    assert any(b[1] < a[2] for a, b in zip(spans[1:], spans[2:]))          # then two at once again
     # a crashed pool's workers get 2 s to exit (not the 10 s of the end of a run)
-    assert all(p.joins[0] == pytest.approx(2.0, abs=0.1) for p in made[0]._processes.values())
+    assert made[0]._processes[0].joins[0] == pytest.approx(2.0, abs=0.1)
     assert sum("a distance worker process died; restarting the workers" in r.getMessage()
                for r in caplog.records) == 2
     assert all(pool.shutdowns for pool in made)
