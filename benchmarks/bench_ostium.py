@@ -127,8 +127,11 @@ def _without_appendage(mesh, ref):
     return cap_holes(body)[0] if n_before == 0 else body
 
 
-def evaluate(name, mesh, ref, apex=None, appendage_points=None, has_laa=True, out_dir=None, render=True):
-    """One case: propose, clip, measure, judge as the import does; returns a row dict."""
+def evaluate(name, mesh, ref, apex=None, appendage_points=None, has_laa=True, out_dir=None, render=True,
+             render_if=None):
+    """One case: propose, clip, measure, judge as the import does; returns a row dict.
+
+    ``render_if``: a predicate of the row; with it only the cuts it accepts are rendered."""
     from laa_core.surface import clip_laa, measure_laa, propose_plane
     from laa_core.surface.errors import SurfaceError
     from laa_core.surface.ostium import assess_cut
@@ -163,7 +166,7 @@ def evaluate(name, mesh, ref, apex=None, appendage_points=None, has_laa=True, ou
     else:
         good = row.get("err_mm", 99) <= OK_MM and row.get("ang_deg", 99) <= OK_DEG
         row["result"] = ("ok" if good else "WRONG") + (" (unsure)" if verdict["unsure"] else "")
-    if render and out_dir is not None:
+    if render and out_dir is not None and (render_if is None or render_if(row)):
         render_case(mesh, laa, plane, ref, out_dir / f"{name}_{row['mode']}.png", f"{name} ({row['mode']}) {row['result']}")
     return row
 
