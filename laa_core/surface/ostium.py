@@ -12,10 +12,10 @@ The method, in three steps (all distances in mm):
    centreline. A plane through each centreline point, normal to the centreline,
    cuts a cross-section (the contour containing the point); its area ``A(s)`` grows
    slowly along an appendage or vein and jumps when the plane starts cutting the
-   atrial body. The **ostium** is the narrowest section just before that jump (the
-   neck), refined by tilting the plane up to ~25 degrees to the smallest section area
-   (the cut that follows the neck and Coumadin ridge); the normal follows the
-   centreline toward the tip (the appendage's initial protrusion).
+   atrial body. The **ostium** plane goes through the centreline point of the neck
+   (:func:`find_neck`), orthogonal to the long axis there (the appendage's initial
+   protrusion), leaning or sliding a little only when that section runs through the fold
+   (:func:`plane_at_neck`); the normal points toward the tip.
 3. **Which protrusion is the LAA** (:func:`find_apex`): the pulmonary veins are tubes
    of roughly constant calibre that widen into the body (an antrum) and are straight;
    the appendage is a pouch: the largest volume beyond its neck, a body wider than its
@@ -610,49 +610,78 @@ def neck_axis(profile: dict, i0: int) -> np.ndarray:
     return profile["tangent"][i0] if n < 1e-6 else d / n
 
 
+#: Before tilting the plane by the second (larger) step, the neck may slide this far (mm)
+#: toward the tip to a centreline point whose section normal to the long axis is clean
+#: (issue 12, session 6): readers put the plane orthogonal to the long axis (CLINICAL.md);
+#: a 15 deg lean to dodge the fold put the normal 24-30 deg off the reader's on the dev
+#: sets (phantom_306, asc2018 squashed), while a section a few millimetres distal is clean.
+#: 3 mm is the reading uncertainty along the axis (about +-3 mm).
+SLIDE_MM = 3.0
+
+
 def plane_at_neck(mesh: TriMesh, profile: dict, neck: dict, max_tilt_deg: float = 15.0) -> Plane:
     """The ostium plane at the neck: orthogonal to the long axis, tilted only if needed.
 
     The plane goes through the neck's centreline point, normal to the appendage's long
-    axis there (:func:`neck_axis`), as readers place it. If that section is not convex
-    (solidity < :data:`SOLID_MIN`: it already cuts into the fold at the ridge), the plane
-    is tilted by the least angle (steps of ``max_tilt_deg / 2``, up to ``max_tilt_deg``)
-    that gives a convex section no larger than 1.5x the untilted one, the most proximal
-    such one when several tie. The origin is the section contour's centroid; the normal
-    points toward the tip.
+    axis there (:func:`neck_axis`), as readers place it. If that section's outline is not
+    clean (solidity < :data:`AUTO_MIN_OSTIUM_SOLIDITY`: it already cuts into the fold at the
+    ridge), in this order: the plane tilted by ``max_tilt_deg / 2`` to a convex section
+    (solidity >= :data:`SOLID_MIN`, no larger than 1.5x the untilted one, the most proximal
+    such one when several tie); the neck slid up to :data:`SLIDE_MM` toward the tip to the
+    first centreline point whose section normal to the axis is clean; the plane tilted by
+    ``max_tilt_deg``; else the untilted plane (whose notched outline the verdict refuses).
+    The origin is the centreline point (the centre a reader takes; the section contour's
+    vertex mean is pulled toward the body by a wide or oblique section: kit_ssm_la_02 x 1.2,
+    7.8 mm from the reader's origin, 2.3 mm for the centreline point); the normal points
+    toward the tip. ``plane.meta["neck_index"]``: the profile index the plane went through.
     """
     i0 = neck["index"]
-    axis = neck_axis(profile, i0)
-    c = profile["center"][i0]
     sections = LocalSections(mesh)
-    ref = sections.section(c, axis)
-    chosen = None
-    if ref is not None and ref[2] >= SOLID_MIN:
-        chosen = (ref[1], axis)
-    elif ref is not None:
+
+    def convex_tilt(i, ring, ref):
+        c, axis = profile["center"][i], neck_axis(profile, i)
+        best = None
+        for d in ring:
+            sec = sections.section(c, d)
+            if sec is None or sec[0] > 1.5 * ref[0] or sec[2] < SOLID_MIN:
+                continue
+            proximal = float((c - sec[1].mean(axis=0)) @ axis)
+            if best is None or proximal > best[0]:
+                best = (proximal, d)
+        return None if best is None else best[1]
+
+    axis = neck_axis(profile, i0)
+    ref = sections.section(profile["center"][i0], axis)
+    chosen = (i0, axis)
+    if ref is not None and ref[2] < AUTO_MIN_OSTIUM_SOLIDITY:
         dirs = _tilt_directions(axis, max_tilt_deg)
-        for ring in (dirs[1:9], dirs[9:17]):
-            best = None
-            for d in ring:
-                sec = sections.section(c, d)
-                if sec is None or sec[0] > 1.5 * ref[0] or sec[2] < SOLID_MIN:
-                    continue
-                proximal = float((c - sec[1].mean(axis=0)) @ axis)
-                if best is None or proximal > best[0]:
-                    best = (proximal, sec[1], d)
-            if best is not None:
-                chosen = (best[1], best[2])
-                break
-        if chosen is None:
-            chosen = (ref[1], axis)
-    if chosen is None:
-        return Plane(c, axis, "auto")
-    loop, d = chosen
-    origin = loop.mean(axis=0)
+        d = convex_tilt(i0, dirs[1:9], ref)
+        if d is not None:
+            chosen = (i0, d)
+        else:
+            s = profile["s"]
+            slid = None
+            for i in range(i0 - 1, -1, -1):
+                if s[i0] - s[i] > SLIDE_MM + 1e-9 or s[i] < MIN_DEPTH_MM:
+                    break
+                sec = sections.section(profile["center"][i], neck_axis(profile, i))
+                if sec is not None and sec[2] >= AUTO_MIN_OSTIUM_SOLIDITY:
+                    slid = i
+                    break
+            if slid is not None:
+                chosen = (slid, neck_axis(profile, slid))
+            else:
+                d = convex_tilt(i0, dirs[9:17], ref)
+                if d is not None:
+                    chosen = (i0, d)
+    i, d = chosen
+    origin = profile["center"][i]
     # The normal must point toward the tip (into the LAA).
     if (profile["tip_point"] - origin) @ d < 0:
         d = -d
-    return Plane(origin, d, "auto")
+    plane = Plane(origin, d, "auto")
+    plane.meta = {"neck_index": int(i)}
+    return plane
 
 
 # ---------------------------------------------------------------- step 1: candidate tips
@@ -844,7 +873,7 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
 
     ``apex``: a point (3,) mm on or near the LAA tip (a landmark or a click); without
     it the appendage is found automatically (:func:`find_apex`). Returns a
-    :class:`Plane` with ``origin`` at the centre of the neck section and ``normal``
+    :class:`Plane` with ``origin`` at the neck's centreline point and ``normal``
     pointing into the LAA; ``plane.meta`` holds the apex, centreline, section-area
     profile and, for automatic detection, every candidate's features.
     ``appendage_points`` (k, 3) mm: voxel centres a segmentation labelled as appendage
@@ -898,7 +927,15 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
         if sec is None or sec[2] < AUTO_MIN_OSTIUM_SOLIDITY:
             neck = {**neck, "index": int(first), "jump": int(first) + 1}
             plane = plane_at_neck(atrium, prof, neck, max_tilt_deg)
+    if plane.meta.get("neck_index", neck["index"]) != neck["index"]:
+        # The neck slid toward the tip to a clean section (plane_at_neck).
+        neck = {**neck, "index": int(plane.meta["neck_index"]), "slid_mm": float(
+            prof["s"][neck["index"]] - prof["s"][plane.meta["neck_index"]])}
+    axis = neck_axis(prof, neck["index"])
     meta.update({
+        "neck_point": prof["center"][neck["index"]].tolist(),
+        "neck_axis": axis.tolist(),
+        "tilt_deg": float(np.degrees(np.arccos(np.clip(abs(float(axis @ plane.normal)), 0.0, 1.0)))),
         "apex": atrium.verts[tip].tolist(),
         "neck_s_mm": float(prof["s"][neck["index"]]),
         "rule": neck.get("rule", ""),
@@ -910,6 +947,17 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
     waist = _waist_ostium(prof)
     meta["waist_s_mm"] = float(prof["s"][waist["index"]]) if waist["found"] else None
     meta["confidence"], meta["reason"] = _confidence(prof, neck, cands if apex is None else None, tip, scale)
+    if meta["tilt_deg"] > 0.5 * max_tilt_deg + 1.0:
+        # Only the larger lean gave a clean outline: the fold crosses the section orthogonal
+        # to the long axis at the neck, at half the lean and up to SLIDE_MM toward the tip, so
+        # the junction is not where the plane orthogonal to the axis (the readers' plane)
+        # meets it cleanly; the lean itself is half the 30 deg a reader's normal may differ.
+        # On the dev sets 2 of the 3 such cuts were wrong (phantom_306 30.4 deg, asc2018
+        # squashed 24 deg / 6.2 mm; kit_ssm_la_02 bent 17 deg was right): x 0.55 as for the
+        # other ambiguities (a second protrusion, a vein-like tube), i.e. refused.
+        meta["confidence"] = float(round(meta["confidence"] * TILT_FACTOR, 3))
+        meta["reason"] += (f"; the plane had to lean {meta['tilt_deg']:.0f} deg off the appendage's long axis "
+                           "to avoid the fold (the junction is oblique or unclear there)")
     if meta["waist_s_mm"] is not None and abs(meta["waist_s_mm"] - meta["neck_s_mm"]) > DISAGREE_MM * scale:
         # Two independent signs of the neck (the junction's fold or widening, and the
         # narrowest section before the opening) far apart: one of them is on something else.
@@ -948,6 +996,9 @@ DISAGREE_MM = 15.0
 #: A branch whose section diameter varies less than this (std / mean over 30-90 % of its
 #: length) and that joins the body without a fold is vein-like (automatic detection only).
 VEIN_CV = 0.12
+
+#: Confidence factor when only the larger tilt of :func:`plane_at_neck` gave a clean outline.
+TILT_FACTOR = 0.55
 
 #: Confidence of a neck found by each rule of :func:`find_neck` (before other checks).
 RULE_CONFIDENCE = {"label": 0.85, "notch": 0.9, "sharp": 0.85, "opening": 0.7, "opening-waist": 0.7,

@@ -195,3 +195,66 @@ def test_a_scaled_atrium_is_not_refused_for_its_size(shared_data, case):
     verdict, err, ang = _judge(TriMesh(1.2 * atrium.verts, atrium.faces), o, n)
     assert not verdict["refused"], verdict["reason"]
     assert err < 6.0 and ang < 30.0, (err, ang)
+
+
+def test_the_origin_is_the_neck_centreline_point(shared_data):
+    """The plane's origin is the appendage's centreline point at the neck (the centre a reader
+    takes), not the section contour's vertex mean, which a wide or oblique neck section pulls
+    toward the body (issue 12, session 6). kit_ssm_la_02 scaled by 1.2: the cut was at the
+    reader's neck (plane 2.1 mm / 9 deg from it) but its origin 7.8 mm away, a wrong cut by the
+    done-criterion's 6 mm; now within the reader's own uncertainty (+-3 mm along the axis).
+    The origin lies on the plane, inside the ostium the cut leaves."""
+    from laa_core.io.mesh import TriMesh
+
+    from laa_core.surface.ostium import assess_cut
+    from laa_core.surface.plausibility import prepare_atrium
+
+    atrium = load_mesh(shared_data / "la_meshes" / "kit_ssm_la_02.vtk")
+    atrium, _ = prepare_atrium(TriMesh(1.2 * atrium.verts, atrium.faces))
+    o, n = _reader("kit_ssm_la_02", 1.2)
+    plane = propose_plane(atrium)
+    verdict = assess_cut(plane, measure_laa(clip_laa(atrium, plane), plane))
+    assert not verdict["refused"], verdict["reason"]
+    err = float(np.linalg.norm(plane.origin - o))
+    ang = float(np.degrees(np.arccos(np.clip(plane.normal @ n, -1, 1))))
+    assert err < 3.0 and ang < 30.0, (err, ang)
+    assert np.allclose(plane.origin, plane.meta["neck_point"])
+    assert abs(plane.signed_distance(plane.origin[None])[0]) < 1e-9
+
+
+def test_a_plane_that_must_lean_far_off_the_long_axis_is_refused(monkeypatch):
+    """When only the larger lean (15 deg) of the plane gives a clean outline, the junction is
+    oblique or unclear where the readers' plane (orthogonal to the long axis) meets it: the
+    proposal's confidence is x 0.55 and says so, and the automatic cut is refused (on the dev
+    sets 2 of the 3 such cuts were wrong). The finger on a ball needs no lean (its neck is a
+    clean circle); the lean is forced here to test the rule."""
+    from tests.core.surface.surface_shapes import ball_with_finger
+
+    from laa_core.surface import mask_to_mesh
+    from laa_core.surface import ostium as O
+    from laa_core.surface.plane import Plane
+
+    img, _, axis = ball_with_finger(spacing=1.5)
+    atrium = mask_to_mesh(img)
+    real = O.plane_at_neck
+
+    def leaning(mesh, profile, neck, max_tilt_deg=15.0):
+        p = real(mesh, profile, neck, max_tilt_deg)
+        side = np.cross(p.normal, [0.0, 0.0, 1.0])
+        side /= np.linalg.norm(side)
+        t = np.radians(max_tilt_deg)
+        out = Plane(p.origin, np.cos(t) * p.normal + np.sin(t) * side, "auto")
+        out.meta = dict(p.meta)
+        return out
+
+    straight = propose_plane(atrium)
+    assert straight.meta["tilt_deg"] < 1.0 and "lean" not in straight.meta["reason"]
+    monkeypatch.setattr(O, "plane_at_neck", leaning)
+    plane = propose_plane(atrium)
+    assert abs(plane.meta["tilt_deg"] - 15.0) < 0.5
+    assert plane.meta["confidence"] == pytest.approx(straight.meta["confidence"] * O.TILT_FACTOR, abs=2e-3)
+    assert "lean 15 deg off the appendage's long axis" in plane.meta["reason"]
+    from laa_core.surface.ostium import assess_cut
+
+    assert not assess_cut(straight, measure_laa(clip_laa(atrium, straight), straight))["refused"]
+    assert assess_cut(plane, measure_laa(clip_laa(atrium, plane), plane))["refused"]
