@@ -239,6 +239,30 @@ def cases():
         yield f"{name}~bend-no_laa", _apply(body, w), None, False
 
 
+def write_frozen(data: dict, key: str, about: str, variants) -> None:
+    """Store the reference planes of ``variants`` ((name, mesh, ref or None, has_laa)) under
+    ``data[key]`` and write ``data`` to :data:`REF_PATH` (once, before the method runs on them)."""
+    data[key] = {"about": about, "cases": [
+        {"case": nm, "has_laa": has,
+         "origin": None if r is None else [round(float(x), 3) for x in r["origin"]],
+         "normal": None if r is None else [round(float(x), 4) for x in r["normal"]],
+         "n_faces": int(m.n_faces)} for nm, m, r, has in variants]}
+    REF_PATH.write_text(json.dumps(data, indent=1) + "\n")
+    print(f"wrote {len(data[key]['cases'])} reference planes to {REF_PATH}")
+
+
+def frozen_reference(data: dict, key: str, name: str, mesh, ref, check_faces: bool = True):
+    """The stored (frozen) reference plane of variant ``name`` of ``data[key]``, after checking
+    that the recomputed ``ref`` (and, with ``check_faces``, the mesh's size) still match it."""
+    fz = next(c for c in data[key]["cases"] if c["case"] == name)
+    if check_faces:
+        assert fz["n_faces"] == mesh.n_faces, name
+    if ref is None:
+        return None
+    assert np.allclose(fz["origin"], ref["origin"], atol=0.01) and np.allclose(fz["normal"], ref["normal"], atol=1e-3), name
+    return {"origin": fz["origin"], "normal": fz["normal"]}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
@@ -251,26 +275,14 @@ def main():
     torch.set_num_threads(1)
     data = json.loads(REF_PATH.read_text())
     if args.write_reference:
-        data["heldout2"] = {
-            "about": "Frozen held-out set 2 (benchmarks/bench_ostium_heldout2.py): the reader planes of the base "
+        write_frozen(data, "heldout2",
+                     "Frozen held-out set 2 (benchmarks/bench_ostium_heldout2.py): the reader planes of the base "
                      "atria carried through each variant's warp (origin f(o), normal J^-T n); written before the "
-                     "method was run on these variants.",
-            "cases": [{"case": nm, "has_laa": has,
-                       "origin": None if r is None else [round(float(x), 3) for x in r["origin"]],
-                       "normal": None if r is None else [round(float(x), 4) for x in r["normal"]],
-                       "n_faces": int(m.n_faces)}
-                      for nm, m, r, has in cases()],
-        }
-        REF_PATH.write_text(json.dumps(data, indent=1) + "\n")
-        print(f"wrote {len(data['heldout2']['cases'])} reference planes to {REF_PATH}")
+                     "method was run on these variants.", cases())
         return
-    frozen = {c["case"]: c for c in data["heldout2"]["cases"]}
     rows = []
     for nm, m, r, has in cases():
-        fz = frozen[nm]
-        if r is not None:
-            assert np.allclose(fz["origin"], r["origin"], atol=0.01) and np.allclose(fz["normal"], r["normal"], atol=1e-3), nm
-            r = {"origin": fz["origin"], "normal": fz["normal"]}
+        r = frozen_reference(data, "heldout2", nm, m, r, check_faces=False)
         row = B.evaluate(nm, m, r, has_laa=has, out_dir=args.out / "ostium" / "heldout2", render=not args.no_render)
         rows.append(row)
         print(json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)

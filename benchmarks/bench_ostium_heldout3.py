@@ -99,13 +99,19 @@ def shear(center, rng):
     return lambda p: center + (p - center) @ A.T
 
 
-def _vtk(mesh, make):
+def _vtk(mesh, name, **calls):
+    """``mesh`` through the VTK filter ``vtk.<name>`` configured by ``calls`` (method name ->
+    argument, or None for a method without one), triangulated and cleaned, its largest
+    component."""
     import pyvista as pv
+    import vtk
 
     from laa_core.io.mesh import TriMesh
     from laa_core.surface.topology import largest_component
 
-    f = make()
+    f = getattr(vtk, name)()
+    for method, arg in calls.items():
+        getattr(f, method)() if arg is None else getattr(f, method)(arg)
     f.SetInputData(mesh.to_pyvista())
     f.Update()
     out = pv.wrap(f.GetOutput()).triangulate().clean()
@@ -113,30 +119,13 @@ def _vtk(mesh, make):
 
 
 def decimate_pro(mesh, reduction):
-    import vtk
-
-    def make():
-        d = vtk.vtkDecimatePro()
-        d.SetTargetReduction(reduction)
-        d.PreserveTopologyOn()
-        d.BoundaryVertexDeletionOff()
-        d.SplittingOff()
-        return d
-    return _vtk(mesh, make)
+    return _vtk(mesh, "vtkDecimatePro", SetTargetReduction=reduction, PreserveTopologyOn=None,
+                BoundaryVertexDeletionOff=None, SplittingOff=None)
 
 
 def sinc_smooth(mesh, passband):
-    import vtk
-
-    def make():
-        d = vtk.vtkWindowedSincPolyDataFilter()
-        d.SetNumberOfIterations(15)
-        d.SetPassBand(passband)
-        d.BoundarySmoothingOff()
-        d.NonManifoldSmoothingOn()
-        d.NormalizeCoordinatesOn()
-        return d
-    return _vtk(mesh, make)
+    return _vtk(mesh, "vtkWindowedSincPolyDataFilter", SetNumberOfIterations=15, SetPassBand=passband,
+                BoundarySmoothingOff=None, NonManifoldSmoothingOn=None, NormalizeCoordinatesOn=None)
 
 
 def _clean(mesh):
@@ -316,28 +305,15 @@ def main():
     if args.write_reference:
         if "heldout3" in data:
             raise SystemExit("heldout3 is frozen: its reference planes are already stored")
-        data["heldout3"] = {
-            "about": "Frozen held-out set 3 (benchmarks/bench_ostium_heldout3.py, issue 12 session 6): the reader "
-                     "planes of the base atria (and the phantoms' true ostia) carried through each variant's warp "
-                     "(origin f(o), normal J^-T n); written before the method was run on these variants.",
-            "cases": [{"case": nm, "has_laa": has,
-                       "origin": None if r is None else [round(float(x), 3) for x in r["origin"]],
-                       "normal": None if r is None else [round(float(x), 4) for x in r["normal"]],
-                       "n_faces": int(m.n_faces)}
-                      for nm, m, r, has in cases()],
-        }
-        REF_PATH.write_text(json.dumps(data, indent=1) + "\n")
-        print(f"wrote {len(data['heldout3']['cases'])} reference planes to {REF_PATH}")
+        H2.write_frozen(data, "heldout3",
+                        "Frozen held-out set 3 (benchmarks/bench_ostium_heldout3.py, issue 12 session 6): the reader "
+                        "planes of the base atria (and the phantoms' true ostia) carried through each variant's warp "
+                        "(origin f(o), normal J^-T n); written before the method was run on these variants.", cases())
         return
-    frozen = {c["case"]: c for c in data["heldout3"]["cases"]}
     rows = []
     out_dir = args.out / "ostium" / "heldout3"
     for nm, m, r, has in cases():
-        fz = frozen[nm]
-        assert fz["n_faces"] == m.n_faces, nm
-        if r is not None:
-            assert np.allclose(fz["origin"], r["origin"], atol=0.01) and np.allclose(fz["normal"], r["normal"], atol=1e-3), nm
-            r = {"origin": fz["origin"], "normal": fz["normal"]}
+        r = H2.frozen_reference(data, "heldout3", nm, m, r)
         row = B.evaluate(nm, m, r, has_laa=has, out_dir=out_dir, render=args.render != "none",
                          render_if=None if args.render == "all" else (lambda row: not row["result"].startswith("ok")))
         rows.append(row)
