@@ -160,6 +160,8 @@ def test_check_device_names_what_is_wrong(monkeypatch):
     with pytest.raises(ProjectError, match=r"--device cuda:2: this machine has 2 CUDA GPU\(s\) \(cuda:0..cuda:1\)"):
         check_device("cuda:2")
     assert jobs._cuda_ok("cuda:1") is True and jobs._cuda_ok("cuda:2") is False
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    assert check_device("cuda") == "cuda"                            # plain "cuda" is GPU 0
 
 
 # ------------------------------------------------------------------------------ the run's bookkeeping
@@ -315,14 +317,6 @@ def test_the_pool_runs_at_most_workers_pairs_at_once_with_the_threads_it_was_giv
 
 
 # ------------------------------------------------------------------------------ Dask
-@pytest.fixture(scope="module")
-def dask_cluster():
-    distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
-                                  silence_logs=50) as cluster:
-        yield cluster
-
-
 def test_dask_cancel_stops_the_run_and_a_rerun_completes(cohort_project, dask_cluster):
     stored = []
 
