@@ -19,6 +19,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
+import numpy as np
 import pytest
 from tests.core.cohort.cohort_testkit import cup
 
@@ -440,6 +441,27 @@ def test_a_mesh_replaced_mid_run_discards_the_results_of_the_old_mesh(cohort_pro
         _, _, Dd = p.distance_matrix(KEY)
         assert Dd[3, 0] == pytest.approx(fake_distance(new_mesh, p.get_mesh(ids[0], "laa")))
         assert Dd[0, 3] == pytest.approx(fake_distance(p.get_mesh(ids[0], "laa"), new_mesh))
+
+
+def test_a_frozen_preset_keeps_the_key_its_results_were_stored_under(cohort_project, pools):
+    """An engine update that changes preset_key must not orphan a project's results (the demo)."""
+    from laa_core.elastic.presets import get_preset
+
+    frozen = get_preset("test").to_dict()
+    run_distances(cohort_project, workers=1, preset=frozen, match_fn=fake_match)
+    with Project.open(cohort_project) as p:
+        assert p.get_setting("distance_key")["key"] == p.current_key() == preset_key(frozen)
+        # pretend the results were stored by an older engine whose key function differed
+        p._conn.execute("UPDATE pairs SET key = 'OLDKEY'")  # noqa: SLF001
+        p.set_setting("distance_key", {"preset": p.get_setting("preset"), "key": "OLDKEY"})
+        assert p.current_key() == "OLDKEY"
+        assert np.all(np.isfinite(p.distance_matrix()[1]))
+        setting = p.get_setting("preset")
+    assert run_distances(cohort_project, workers=1, preset=setting, match_fn=fake_match)["computed"] == 0
+    s = run_distances(cohort_project, workers=1, preset="test", match_fn=fake_match)  # a name: today's key
+    assert s["computed"] == 12 and s["key"] == preset_key("test")
+    with Project.open(cohort_project) as p:
+        assert p.current_key() == preset_key("test") and p.pair_keys() == {"OLDKEY": 12, s["key"]: 12}
 
 
 # ------------------------------------------------------------------------------ Dask, in this process

@@ -63,6 +63,8 @@ def test_compute_pair_takes_a_dict_or_a_record_and_fills_what_is_missing():
     assert out["distance"] == 2.0 and "extra" not in out
     assert out["seconds"] is not None and 0 <= out["seconds"] < 5          # measured when the matcher gives none
     assert np.array_equal(out["faces"], a.faces) and out["faces"].dtype == np.int32   # the source's faces
+    out = compute_pair(a, b, "test", "cpu", lambda s, t, **kw: {"distance": 2.0, "path": path, "faces": b.faces[:3]})
+    assert np.array_equal(out["faces"], b.faces[:3])                  # a dict's own faces, when it has them
     out = compute_pair(a, b, "test", "cpu", lambda s, t, **kw: {"distance": 2.0, "seconds": 7.5})
     assert out["seconds"] == 7.5 and "path" not in out and "faces" not in out
     rec = FakeResult(distance=1.0, energy=1.0, varifold=0.0, iterations=1, seconds=0.5, device="cpu",
