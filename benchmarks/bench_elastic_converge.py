@@ -1,6 +1,6 @@
 """Does relaxed matching converge? Known-correspondence pairs, cohort asymmetry, CPU time.
 
-For each preset (default: ``laa_v1``, ``laa_v2`` and today's ``laa``), one table:
+For each preset (default: ``laa_v1`` (the preset when issue 13 was filed), ``laa_v3`` (the default of sessions 4-5) and today's ``laa``), one table:
 
 - known pairs (laa_core.elastic.known_pairs: capsule bends 30/90/120°, twist 60°, stretch,
   growing lobe; synthetic LAAs under smooth known maps; the source re-meshed): endpoint to
@@ -13,7 +13,7 @@ For each preset (default: ``laa_v1``, ``laa_v2`` and today's ``laa``), one table
 
 The machine is shared (2 cores, several engineers): CPU time, not wall time, is reported.
 
-    .venv/bin/python benchmarks/bench_elastic_converge.py --presets laa_v1 laa_v2 laa --cohort 1
+    .venv/bin/python benchmarks/bench_elastic_converge.py --presets laa_v1 laa_v3 laa --cohort 1
 
 ``--merge`` keeps the rows of an earlier run (same ``--out``) that this run does not measure
 again and reuses its reference energies (the parametrised geodesics do not depend on the
@@ -126,7 +126,7 @@ def table(results) -> str:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--presets", nargs="+", default=["laa_v1", "laa_v2", "laa"])
+    ap.add_argument("--presets", nargs="+", default=["laa_v1", "laa_v3", "laa"])
     ap.add_argument("--merge", action="store_true", help="keep the other presets' rows of --out, reuse its references")
     ap.add_argument("--n-verts", type=int, default=1000, help="vertices of the known pairs and the cohort")
     ap.add_argument("--pairs", nargs="*", default=None, help="only these known pairs (names)")

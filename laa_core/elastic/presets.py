@@ -11,10 +11,11 @@ Presets:
 - ``laa``: the production preset: the coefficients of a small grid search on the synthetic
   LAA families (benchmarks/bench_elastic_grid.py), a converging schedule (metric
   preconditioning, stages that stop on their relative decrease; docs/ELASTIC.md §7,
-  benchmarks/bench_elastic_converge.py).
-- ``laa_next``: ``laa`` with the metric low-pass filter of the prolonged displacements
-  (prolong.py) and a looser stop once the endpoint is on the target; the candidate for the
-  next default (docs/ELASTIC.md §9, session 6).
+  benchmarks/bench_elastic_converge.py), the displacements prolonged onto each finer mesh
+  through the metric low-pass filter (prolong.py) and a looser stop once the endpoint is on
+  the target (session 6, docs/ELASTIC.md §9).
+- ``laa_v3``: the default of sessions 4-5 (key efc2c5bcc1e3): ``laa`` without the filter and
+  the looser stop, kept so that its results can be reproduced and compared.
 - ``laa_v2``: the first converging schedule (session 3), kept so that its results can be
   reproduced and compared.
 - ``laa_v1``: the production preset before the converging schedule (iteration caps), kept
@@ -143,7 +144,7 @@ _LAA_V2_STAGES = (
     Stage(max_faces=None, sigma=0.05, lam=1e5, time_steps=3, max_iter=100, target_max_faces=2000, rtol=2e-3),
 )
 
-#: the stages of ``laa`` (key efc2c5bcc1e3)
+#: the stages of ``laa_v3`` (key efc2c5bcc1e3), the default of sessions 4-5
 _LAA_STAGES = (
     _LAA_V2_STAGES[0],
     Stage(max_faces=500, sigma=0.10, lam=1e5, time_steps=3, max_iter=200, rtol=1e-3),
@@ -159,28 +160,29 @@ _LAA_STAGES = (
 _PROLONG_STRENGTH = 0.13
 
 PRESETS: dict[str, Preset] = {
-    # converged matching (issue 13), faster: as laa_v2, with the alignment in float32, the second
-    # stage stopping at the same relative decrease as the others, no 2500-face stage, the
-    # 1000-face stage only for sources of 2500 faces or more (a 1k-vertex source goes from 500
-    # faces to itself), the full-resolution stage's varifold on a 2000-face copy of the endpoint
-    # (like the target), and kernels never narrower than the triangles (docs/ELASTIC.md §5, §7)
+    # the default since session 6 (key aec9a1b2576e): laa_v3 with the displacements prolonged onto each
+    # finer mesh through the metric low-pass filter of prolong.py, and the last stage stopping on a
+    # relative decrease of 3e-3 once its residual is at most 0.01 (half the issue-13 target; above it
+    # 2e-3, as laa_v3): 20-30 % faster at the same fit (docs/ELASTIC.md §9)
     "laa": Preset(
         name="laa",
-        coeffs=_LAA_COEFFS,
-        stages=_LAA_STAGES,
-        rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3, align_dtype="float32", sigma_min_edges=1.0,
-    ),
-    # as laa, with the displacements prolonged onto each finer mesh through the metric low-pass
-    # filter of prolong.py, and the last stage stopping on a relative decrease of 3e-3 once its
-    # residual is at most 0.01 (half the issue-13 target; above it 2e-3, as laa). Not the default:
-    # 14-17 % faster at the same fit, but it meets no more of issue 13's targets (docs/ELASTIC.md §9)
-    "laa_next": Preset(
-        name="laa_next",
         coeffs=_LAA_COEFFS,
         stages=_LAA_STAGES[:2] + (
             replace(_LAA_STAGES[2], prolong_strength=_PROLONG_STRENGTH),
             replace(_LAA_STAGES[3], prolong_strength=_PROLONG_STRENGTH, fitted_residual=0.01, rtol_fitted=3e-3),
         ),
+        rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3, align_dtype="float32", sigma_min_edges=1.0,
+    ),
+    # converged matching (issue 13), faster: as laa_v2, with the alignment in float32, the second
+    # stage stopping at the same relative decrease as the others, no 2500-face stage, the
+    # 1000-face stage only for sources of 2500 faces or more (a 1k-vertex source goes from 500
+    # faces to itself), the full-resolution stage's varifold on a 2000-face copy of the endpoint
+    # (like the target), and kernels never narrower than the triangles (docs/ELASTIC.md §5, §7);
+    # the default of sessions 4-5, kept to reproduce their results
+    "laa_v3": Preset(
+        name="laa_v3",
+        coeffs=_LAA_COEFFS,
+        stages=_LAA_STAGES,
         rtol=1e-4, precondition=True, align_tol=1e-6, align_starts=3, align_dtype="float32", sigma_min_edges=1.0,
     ),
     # metric-preconditioned L-BFGS, most iterations on the coarse levels, every stage stops on

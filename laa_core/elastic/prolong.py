@@ -18,7 +18,7 @@ bi-harmonic (H2) flow: a mode with Laplace-Beltrami eigenvalue μ (1/mm²) is mu
 1 / (1 + ε μ²). With ε = ``strength`` · ℓ⁴, ℓ the fine mesh's mean edge length (mm), the
 response is 1 / (1 + strength (μ ℓ²)²): scale-free, flat for the smooth modes that the
 coarse mesh resolves (a wave of 10 fine edges has μ ℓ² ≈ 0.4: damped by 2 % at strength
-0.13, the ``laa_next`` value), strong for the kinks, which live on the fine mesh's shortest
+0.13, the ``laa`` value), strong for the kinks, which live on the fine mesh's shortest
 waves (μ ℓ² ≈ 10–40: damped 14- to 200-fold). Only the second-order term is used: the a0
 and first-order parts of the metric (precondition.metric_operator) would also shrink
 translations and smooth bends, so the endpoint would move off the target (measured: with

@@ -62,11 +62,15 @@ def test_filtered_prolongation_starts_at_a_lower_energy(meshes):
 
 def test_filter_strength_is_part_of_the_key():
     """The filter changes results: a preset with it has another key than the same one without, and
-    ``laa`` (no filter) keeps the key of its stored results (the store never mixes keys)."""
-    assert preset_key("laa") == "efc2c5bcc1e3"
-    stages = [dict(s.__dict__) for s in PRESETS["laa"].stages]
+    each stored result keeps its key (the store never mixes keys): ``laa`` (with the filter, the
+    default since session 6) is aec9a1b2576e, ``laa_v3`` (the default before, no filter) keeps
+    efc2c5bcc1e3."""
+    assert preset_key("laa") == "aec9a1b2576e"
+    assert preset_key("laa_v3") == "efc2c5bcc1e3"
+    assert any(s.prolong_strength for s in get_preset("laa").stages)
+    assert not any(s.prolong_strength for s in get_preset("laa_v3").stages)
+    stages = [dict(s.__dict__) for s in PRESETS["laa_v3"].stages]
     stages[-1]["prolong_strength"] = 0.13
-    assert preset_key({"base": "laa", "stages": stages}) != preset_key("laa")
-    assert any(s.prolong_strength for s in get_preset("laa_next").stages)
+    assert preset_key({"base": "laa_v3", "stages": stages}) != preset_key("laa_v3")
     with pytest.raises(ValueError):
         MetricProlongation(np.eye(3), np.array([[0, 1, 2]]), np.eye(3), np.array([[0, 1, 2]]), -1.0)
