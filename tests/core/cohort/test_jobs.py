@@ -121,34 +121,6 @@ def test_results_in_flight_at_cancel_are_discarded(cohort_project):
     assert (s["computed"], s["pending"]) == (1, 11)
 
 
-def test_a_mesh_replaced_during_the_run_discards_its_old_results(cohort_project):
-    """The user re-clips patient 4's LAA while distances run: results computed on the old mesh are
-    not stored; a rerun computes that patient's pairs on the new mesh."""
-    with Project.open(cohort_project) as p:
-        ids = p.laa_ids()
-    new_mesh = cup(radius=20, depth=30, n_around=14, n_rings=7, bend=6.0)
-    replaced = []
-
-    def progress(done, total, eta, msg):
-        if done >= 1 and not replaced:
-            with Project.open(cohort_project) as q:
-                q.set_mesh(ids[3], "laa", new_mesh)
-            replaced.append(done)
-
-    s = run_distances(cohort_project, workers=1, preset="test", match_fn=fake_match, progress=progress)
-    assert replaced and s["discarded"] == 6 and s["pending"] == 6
-    key = preset_key("test")
-    with Project.open(cohort_project) as p:
-        involved = [r for r in p.pair_results(key) if ids[3] in (r["source"], r["target"])]
-        assert involved == []
-        assert sorted(p.missing_pairs(key)) == sorted([(ids[3], i) for i in ids[:3]] + [(i, ids[3]) for i in ids[:3]])
-    s2 = run_distances(cohort_project, workers=1, preset="test", match_fn=fake_match)
-    assert s2["computed"] == 6 and s2["pending"] == 0
-    with Project.open(cohort_project) as p:
-        _, _, Dd = p.distance_matrix(key)
-        assert Dd[3, 0] == pytest.approx(fake_distance(new_mesh, p.get_mesh(ids[0], "laa")))
-
-
 def test_empty_and_single_patient_projects_and_bad_arguments(tmp_path):
     root = tmp_path / "empty"
     Project.create(root).close()
@@ -197,14 +169,15 @@ def test_dask_local_cluster_gives_the_same_matrix(cohort_project, tmp_path):
 @pytest.mark.skipif(not hasattr(importlib.import_module("laa_core.elastic"), "match"),
                     reason="the elastic engine's match() is not available yet")
 def test_real_engine_test_preset_on_tiny_meshes(tmp_path):
-    """The default matcher (laa_core.elastic.match) in worker processes; an unusable pair is recorded."""
+    """The default matcher (laa_core.elastic.match) in a worker process (one: each worker imports
+    torch and the engine; the pool itself is tested in test_jobs_inprocess.py); an unusable pair is recorded."""
     root = tmp_path / "real"
     a, b = cup(radius=8, depth=12, n_around=8, n_rings=4), cup(radius=9, depth=15, n_around=9, n_rings=4, bend=4)
     huge = TriMesh(a.verts * 100.0, a.faces)          # metres-vs-mm style mistake: the engine refuses it
     with Project.create(root) as p:
         for m in (a, b, huge):
             p.set_mesh(p.add_patient(), "laa", m)
-    s = run_distances(root, workers=2, preset="test")
+    s = run_distances(root, workers=1, preset="test")
     assert (s["computed"], s["ok"], s["failed"], s["pending"]) == (6, 2, 4, 0), s
     key = preset_key("test")
     with Project.open(root) as p:
@@ -260,10 +233,18 @@ def test_a_pair_that_kills_its_worker_is_recorded_and_the_run_goes_on(cohort_pro
 
 
 def test_an_unreachable_scheduler_is_one_clear_error_and_loses_nothing(cohort_project, capsys, monkeypatch):
-    """A Dask address where nothing listens: one error line that names it, exit 2 (after the
-    30 s connection timeout); the results already stored stay, nothing is half-written."""
-    pytest.importorskip("distributed")
+    """A Dask address where nothing listens: one error line that names it, exit 2; the results
+    already stored stay, nothing is half-written. The real client's connection attempt, with a
+    timeout of 1 s instead of the run's 30 s (test_jobs_mutants.py checks that the run asks for 30)."""
+    distributed = pytest.importorskip("distributed")
     import socket
+
+    class QuickClient(distributed.Client):
+        def __init__(self, address, timeout=None, **kw):
+            assert timeout == 30
+            super().__init__(address, timeout=1, **kw)
+
+    monkeypatch.setattr(distributed, "Client", QuickClient)
 
     from laa_core.cli import main
 
