@@ -179,6 +179,8 @@ def test_the_summary_progress_and_stored_params_of_a_run(cohort_project, in_proc
     assert {k: s[k] for k in ("total", "already", "computed", "ok", "failed", "discarded", "pending")} == \
         {"total": 12, "already": 0, "computed": 12, "ok": 9, "failed": 3, "discarded": 0, "pending": 0}
     assert s["cancelled"] is False and s["seconds"] > 0 and s["key"] == preset_key("test")
+    assert set(s) == {"key", "total", "already", "computed", "ok", "failed", "discarded", "cancelled", "seconds",
+                      "pending", "poor_fit"}                       # the documented keys, no others
     assert calls[0] == (0, 12, None, "12 pairs to compute on 3 worker(s)")
     msgs = [c[3] for c in calls[1:]]
     assert len(msgs) == 12 and [c[0] for c in calls[1:]] == list(range(1, 13))
