@@ -474,7 +474,9 @@ def test_dask_a_failed_task_is_a_failed_pair_and_only_the_runs_own_client_is_clo
     def flaky(source, target, *a):
         if source.n_verts == nv["LAA-0002"] and target.n_verts == nv["LAA-0003"]:
             raise RuntimeError("worker lost")
-        return real(source, target, *a)
+        out = real(source, target, *a)           # (a copy runs in the worker: what it saw goes in the result)
+        out["params"] = {**(out.get("params") or {}), "threads": a[-1]}   # compute_pair's torch threads
+        return out
 
     monkeypatch.setattr(jobs, "compute_pair", flaky)
     closed = []
@@ -485,6 +487,7 @@ def test_dask_a_failed_task_is_a_failed_pair_and_only_the_runs_own_client_is_clo
     assert (s["computed"], s["ok"], s["failed"], s["pending"]) == (12, 11, 1, 0)
     assert len(closed) == 1                                        # the client the run opened
     with Project.open(cohort_project) as p:
+        assert {r["params"]["threads"] for r in p.pair_results(KEY, status="ok")} == {1}   # one a Dask task by default
         (row,) = p.pair_results(KEY, status="failed")
         assert (row["source"], row["target"]) == ("LAA-0002", "LAA-0003")
         assert row["error"] == "Dask task failed: RuntimeError: worker lost"
