@@ -24,6 +24,12 @@ of an earlier run: new tests cannot let a killed mutant of unchanged code surviv
 ``combine BEFORE.status.json ... --after ... --final ... --redo FUNC ...`` prints the per-function
 before/after table of the status files (see :func:`combine`).
 
+``decide-timeouts MODULE BEFORE.status.json ... [--after ...] [--final ...] [--redo ...] --which after
+--workdir DIR --out FILE`` reruns every mutant that mutmut left as "timeout" (the statuses merged as
+``combine`` does) in a fresh ``python -m pytest -x`` process per mutant (``MUTANT_UNDER_TEST`` set, the
+same selection, in DIR/mutants; DIR is made with mutmut's own generation when it has no mutants/):
+mutmut's forked children of the jobs tests hang where a fresh process passes (see :func:`decide_timeouts`).
+
 ``--tests-rev`` takes the tests from another revision (e.g. the commit before the tests were
 strengthened) with the code of ``--rev``: the "before" score of a test change. Install with
 ``pip install -r benchmarks/requirements-mutation.txt``.
@@ -182,6 +188,84 @@ def _function(mutant: str) -> str:
     return rest[1:].replace("ǁ", ".") if rest.startswith("ǁ") else rest[1:]
 
 
+def merged_statuses(before: list[Path], after: list[Path], final: list[Path],
+                    redo: list[str]) -> tuple[dict[str, str], dict[str, str]]:
+    """The before and after statuses of :func:`combine` (see there), each mutant name -> status."""
+    load = lambda files: [json.loads(Path(f).read_text()) for f in files]  # noqa: E731
+    b: dict[str, str] = {}
+    for st in load(before):
+        b.update(st)
+    a = {k: v for k, v in b.items() if _function(k) not in redo}
+    for st in load(after):
+        a.update({k: v for k, v in st.items() if k in a})
+    for st in load(final):
+        a.update({k: v for k, v in st.items() if _function(k) in redo})
+    return b, a
+
+
+def decide_timeouts(module: str, mutants: list[str], workdir: Path, out: Path, rev: str = "HEAD",
+                    parallel: int = 2, factor: float = 3.0, min_timeout_s: float = 30.0) -> dict[str, str]:
+    """Rerun ``mutants`` one fresh pytest process each; append ``name: status (seconds)`` to ``out``.
+
+    mutmut 3.8.1 runs each mutant in a child forked from a parent that has run the tests itself
+    (stats and clean runs); for cohort/jobs.py the parent ran the in-process Dask cluster, and its
+    forked children hang where a fresh process passes, so mutmut's "timeout" is not a kill there.
+    Here each mutant runs in ``python -m pytest -p no:xvfb -p no:cacheprovider -x -q <selection>``
+    in ``workdir/mutants`` with ``MUTANT_UNDER_TEST`` set (the trampolines read it): exit 0 is
+    "survived", another exit "killed", no exit within ``factor`` x the clean run's wall time (at
+    least ``min_timeout_s``) "timeout" (the process group is killed). ``parallel`` mutants at once,
+    niced. Mutants already in ``out`` are skipped (a stopped run goes on where it was). The clean
+    run (``MUTANT_UNDER_TEST`` empty) must pass, else nothing is decided. Returns name -> status.
+    """
+    import concurrent.futures
+    import time
+    work = Path(workdir)
+    if not (work / "mutants").is_dir():  # mutmut's own generation (and one mutant run) at rev
+        run(module, rev, None, 1, names=mutants[:1], tag="decide_gen", workdir=work)
+    tests = [t for t in SELECTIONS[module] if (work / "mutants" / t.split("::")[0]).exists()]
+    tests += [a for t in DESELECT.get(module, []) for a in ("--deselect", t)]
+    env = {**os.environ, "PYTHONPATH": ".", "OMP_NUM_THREADS": "1"}
+    env.pop("LAA_STUDIO_HOME", None)
+    cmd = ["nice", "-n", "10", sys.executable, "-m", "pytest", "-p", "no:xvfb", "-p", "no:cacheprovider",
+           "-x", "-q", *tests]
+
+    def one(name: str, timeout: float | None) -> tuple[str, float]:
+        t0 = time.monotonic()
+        proc = subprocess.Popen(cmd, cwd=work / "mutants", env={**env, "MUTANT_UNDER_TEST": name},
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            rc = proc.wait(timeout=timeout)
+            status = "survived" if rc == 0 else "killed"
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            status = "timeout"
+        return status, time.monotonic() - t0
+
+    status, clean_s = one("", None)
+    if status != "survived":
+        raise SystemExit(f"the clean run fails in {work / 'mutants'}: nothing decided")
+    timeout = max(factor * clean_s, min_timeout_s)
+    done: dict[str, str] = {}
+    if out.exists():
+        for line in out.read_text().splitlines():
+            m = re.match(r"(\S+): (killed|survived|timeout) ", line)
+            if m:
+                done[m.group(1)] = m.group(2)
+    todo = [m for m in mutants if m not in done]
+    with out.open("a") as f:
+        f.write(f"# clean run {clean_s:.1f} s wall, timeout {timeout:.0f} s, {parallel} at once, {len(todo)} to do\n")
+        f.flush()
+        with concurrent.futures.ThreadPoolExecutor(parallel) as ex:
+            futs = {ex.submit(one, m, timeout): m for m in todo}
+            for fut in concurrent.futures.as_completed(futs):
+                st, sec = fut.result()
+                done[futs[fut]] = st
+                f.write(f"{futs[fut]}: {st} ({sec:.0f} s)\n")
+                f.flush()
+    return done
+
+
 def combine(before: list[Path], after: list[Path], final: list[Path], redo: list[str],
             timeouts_apart: bool = False) -> str:
     """Per-function table of killed/survived/no-tests and score, before and after, from status files.
@@ -194,15 +278,7 @@ def combine(before: list[Path], after: list[Path], final: list[Path], redo: list
     with a small --timeout-multiplier on a loaded machine stops slow mutants too, not only hangs).
     """
     kill = {"killed", "segfault"} if timeouts_apart else {"killed", "timeout", "segfault"}
-    load = lambda files: [json.loads(Path(f).read_text()) for f in files]  # noqa: E731
-    b: dict[str, str] = {}
-    for st in load(before):
-        b.update(st)
-    a = {k: v for k, v in b.items() if _function(k) not in redo}
-    for st in load(after):
-        a.update({k: v for k, v in st.items() if k in a})
-    for st in load(final):
-        a.update({k: v for k, v in st.items() if _function(k) in redo})
+    b, a = merged_statuses(before, after, final, redo)
 
     def tally(st):
         out: dict[str, dict[str, int]] = {}
@@ -246,6 +322,29 @@ def main(argv=None) -> int:
         cp.add_argument("--timeouts-apart", action="store_true", help="timeouts in a column of their own, not scored")
         c = cp.parse_args(argv[1:])
         print(combine(c.before, c.after, c.final, c.redo, c.timeouts_apart))
+        return 0
+    if argv[:1] == ["decide-timeouts"]:
+        dp = argparse.ArgumentParser(prog="mutation_score.py decide-timeouts",
+                                     description=decide_timeouts.__doc__.splitlines()[0])
+        dp.add_argument("module")
+        dp.add_argument("before", nargs="+", type=Path)
+        dp.add_argument("--after", nargs="*", type=Path, default=[])
+        dp.add_argument("--final", nargs="*", type=Path, default=[])
+        dp.add_argument("--redo", nargs="*", default=[])
+        dp.add_argument("--which", choices=["before", "after"], default="after")
+        dp.add_argument("--workdir", type=Path, required=True, help="mutmut's folder (mutants/ inside)")
+        dp.add_argument("--out", type=Path, required=True, help="results file, appended to as it goes")
+        dp.add_argument("--rev", default="HEAD", help="revision to generate the mutants at (no mutants/ yet)")
+        dp.add_argument("--parallel", type=int, default=2)
+        dp.add_argument("--factor", type=float, default=3.0, help="timeout = factor x the clean run")
+        d = dp.parse_args(argv[1:])
+        b, a = merged_statuses(d.before, d.after, d.final, d.redo)
+        names = sorted(k for k, v in (a if d.which == "after" else b).items() if v == "timeout")
+        res = decide_timeouts(d.module, names, d.workdir, d.out, d.rev, d.parallel, d.factor)
+        counts: dict[str, int] = {}
+        for v in res.values():
+            counts[v] = counts.get(v, 0) + 1
+        print(json.dumps({"which": d.which, "timeouts": len(names), "decided": counts}))
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("modules", nargs="+", help=f"modules under laa_core/ ({', '.join(SELECTIONS)})")
