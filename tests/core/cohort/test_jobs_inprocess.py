@@ -142,6 +142,14 @@ def pools(monkeypatch):
     return made, opts.update, watched
 
 
+def _recording_match(seen: list):
+    """The stand-in matcher, appending each pair's (source, target) vertex counts to ``seen``."""
+    def match(s, t, **kw):
+        seen.append((s.n_verts, t.n_verts))
+        return fake_match(s, t, **kw)
+    return match
+
+
 def _nv(project_dir):
     with Project.open(project_dir) as p:
         return {pid: p.get_mesh(pid, "laa").n_verts for pid in p.laa_ids()}
@@ -275,12 +283,7 @@ def test_a_pool_that_broke_while_idle_loses_no_pair(cohort_project, pools):
     made, configure, _ = pools
     configure(refuse_submits=[1])
     first = []
-
-    def match(s, t, **kw):
-        first.append((s.n_verts, t.n_verts))
-        return fake_match(s, t, **kw)
-
-    s = run_distances(cohort_project, workers=2, preset="test", match_fn=match)
+    s = run_distances(cohort_project, workers=2, preset="test", match_fn=_recording_match(first))
     assert (s["computed"], s["ok"], s["failed"], s["pending"]) == (12, 12, 0, 0)
     nv = _nv(cohort_project)
     ids = list(nv)
@@ -402,11 +405,7 @@ def test_resume_computes_exactly_the_missing_pairs_and_keeps_the_stored_ones(coh
         p.save_pair("LAA-0001", "LAA-0002", KEY, {"distance": 123.0})
         p.save_failed_pair("LAA-0003", "LAA-0001", KEY, "stand-in failure")
     seen = []
-
-    def match(s, t, **kw):
-        seen.append((s.n_verts, t.n_verts))
-        return fake_match(s, t, **kw)
-
+    match = _recording_match(seen)
     s = run_distances(cohort_project, workers=2, preset="test", match_fn=match)
     assert (s["total"], s["already"], s["computed"], s["pending"]) == (12, 2, 10, 0)
     nv = _nv(cohort_project)
