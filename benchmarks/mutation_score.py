@@ -29,6 +29,7 @@ before/after table of the status files (see :func:`combine`).
 ``combine`` does) in a fresh ``python -m pytest -x`` process per mutant (``MUTANT_UNDER_TEST`` set, the
 same selection, in DIR/mutants; DIR is made with mutmut's own generation when it has no mutants/):
 mutmut's forked children of the jobs tests hang where a fresh process passes (see :func:`decide_timeouts`).
+``--names FILE`` reruns the mutants named in FILE the same way (e.g. the survivors, after tests were added).
 
 ``--tests-rev`` takes the tests from another revision (e.g. the commit before the tests were
 strengthened) with the code of ``--rev``: the "before" score of a test change. Install with
@@ -226,7 +227,7 @@ def decide_timeouts(module: str, mutants: list[str], workdir: Path, out: Path, r
     tests += [a for t in DESELECT.get(module, []) for a in ("--deselect", t)]
     env = {**os.environ, "PYTHONPATH": ".", "OMP_NUM_THREADS": "1"}
     env.pop("LAA_STUDIO_HOME", None)
-    cmd = ["nice", "-n", "10", sys.executable, "-m", "pytest", "-p", "no:xvfb", "-p", "no:cacheprovider",
+    cmd = ["nice", "-n", "19", sys.executable, "-m", "pytest", "-p", "no:xvfb", "-p", "no:cacheprovider",
            "-x", "-q", *tests]
 
     def one(name: str, timeout: float | None) -> tuple[str, float]:
@@ -337,9 +338,15 @@ def main(argv=None) -> int:
         dp.add_argument("--rev", default="HEAD", help="revision to generate the mutants at (no mutants/ yet)")
         dp.add_argument("--parallel", type=int, default=2)
         dp.add_argument("--factor", type=float, default=3.0, help="timeout = factor x the clean run")
+        dp.add_argument("--names", type=Path, default=None,
+                        help="rerun the mutants named in this file (one a line) instead of the timeouts, e.g. the "
+                             "survivors after tests were added (a killed mutant of unchanged code stays killed)")
         d = dp.parse_args(argv[1:])
         b, a = merged_statuses(d.before, d.after, d.final, d.redo)
-        names = sorted(k for k, v in (a if d.which == "after" else b).items() if v == "timeout")
+        if d.names is not None:
+            names = sorted(set(d.names.read_text().split()))
+        else:
+            names = sorted(k for k, v in (a if d.which == "after" else b).items() if v == "timeout")
         res = decide_timeouts(d.module, names, d.workdir, d.out, d.rev, d.parallel, d.factor)
         counts: dict[str, int] = {}
         for v in res.values():

@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import os
 import signal
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -26,7 +27,7 @@ from tests.core.cohort.cohort_testkit import cup
 from laa_core.cohort import jobs
 from laa_core.cohort.jobs import run_distances
 from laa_core.cohort.standin import fake_distance, fake_match
-from laa_core.cohort.store import Project, RunLock
+from laa_core.cohort.store import Project, ProjectError, RunLock
 from laa_core.elastic.presets import preset_key
 
 KEY = preset_key("test")
@@ -404,10 +405,12 @@ def test_resume_computes_exactly_the_missing_pairs_and_keeps_the_stored_ones(coh
     with Project.open(cohort_project) as p:
         p.save_pair("LAA-0001", "LAA-0002", KEY, {"distance": 123.0})
         p.save_failed_pair("LAA-0003", "LAA-0001", KEY, "stand-in failure")
+    made, _, _ = pools
     seen = []
     match = _recording_match(seen)
-    s = run_distances(cohort_project, workers=2, preset="test", match_fn=match)
+    s = run_distances(cohort_project, preset="test", match_fn=match)
     assert (s["total"], s["already"], s["computed"], s["pending"]) == (12, 2, 10, 0)
+    assert s["cancelled"] is False and made[0].max_workers == 2      # two workers unless told otherwise
     nv = _nv(cohort_project)
     assert len(seen) == 10 and (nv["LAA-0001"], nv["LAA-0002"]) not in seen
     with Project.open(cohort_project) as p:
@@ -440,6 +443,29 @@ def test_a_mesh_replaced_mid_run_discards_the_results_of_the_old_mesh(cohort_pro
         _, _, Dd = p.distance_matrix(KEY)
         assert Dd[3, 0] == pytest.approx(fake_distance(new_mesh, p.get_mesh(ids[0], "laa")))
         assert Dd[0, 3] == pytest.approx(fake_distance(p.get_mesh(ids[0], "laa"), new_mesh))
+
+
+def test_failures_on_a_mesh_replaced_mid_run_are_discarded_too(cohort_project, pools):
+    """A pair that failed on the old mesh must not be kept as failed: failed pairs are not retried,
+    so the new mesh's pair would never be computed."""
+    ids = list(_nv(cohort_project))
+    replaced = []
+
+    def failing(s, t, **kw):
+        raise ValueError("degenerate mesh (stand-in)")
+
+    def progress(done, total, eta, msg):
+        if done >= 1 and not replaced:
+            with Project.open(cohort_project) as q:
+                q.set_mesh(ids[3], "laa", cup(radius=20, depth=30, n_around=14, n_rings=7, bend=6.0))
+            replaced.append(done)
+
+    s = run_distances(cohort_project, workers=1, preset="test", match_fn=failing, progress=progress)
+    assert (s["computed"], s["failed"], s["discarded"], s["pending"]) == (6, 6, 6, 6)
+    with Project.open(cohort_project) as p:
+        assert not [r for r in p.pair_results(KEY) if ids[3] in (r["source"], r["target"])]
+    s = run_distances(cohort_project, workers=1, preset="test", match_fn=fake_match)     # no --retry-failed
+    assert (s["computed"], s["ok"]) == (6, 6)
 
 
 def test_a_frozen_preset_keeps_the_key_its_results_were_stored_under(cohort_project, pools):
@@ -482,14 +508,29 @@ def test_dask_a_failed_task_is_a_failed_pair_and_only_the_runs_own_client_is_clo
     real_close = distributed.Client.close
     monkeypatch.setattr(distributed.Client, "close", lambda self, *a, **kw: (closed.append(self),
                                                                               real_close(self, *a, **kw))[1])
-    s = run_distances(cohort_project, preset="test", match_fn=fake_match, scheduler=dask_cluster.scheduler_address)
-    assert (s["computed"], s["ok"], s["failed"], s["pending"]) == (12, 11, 1, 0)
+    submitted = []
+    real_submit = distributed.Client.submit
+    monkeypatch.setattr(distributed.Client, "submit", lambda self, fn, *a, **kw: (submitted.append(a[:2]),
+                                                                                   real_submit(self, fn, *a, **kw))[1])
+    calls = []
+    s = run_distances(cohort_project, preset="test", match_fn=fake_match, scheduler=dask_cluster.scheduler_address,
+                      progress=lambda *a: calls.append(a))
+    assert (s["computed"], s["ok"], s["failed"], s["pending"]) == (12, 11, 1, 0) and s["cancelled"] is False
+    assert calls[0] == (0, 12, None, "12 pairs to compute on Dask worker(s)")
     assert len(closed) == 1                                        # the client the run opened
+    # each mesh went to the cluster once (scattered); the tasks carry references, not 12 x 2 copies
+    assert len(submitted) == 12 and all(isinstance(m, distributed.Future) for pair in submitted for m in pair)
+    assert len({m.key for pair in submitted for m in pair}) == 4
     with Project.open(cohort_project) as p:
         assert {r["params"]["threads"] for r in p.pair_results(KEY, status="ok")} == {1}   # one a Dask task by default
         (row,) = p.pair_results(KEY, status="failed")
         assert (row["source"], row["target"]) == ("LAA-0002", "LAA-0003")
         assert row["error"] == "Dask task failed: RuntimeError: worker lost"
+    monkeypatch.setattr(jobs, "compute_pair", real)                 # the failed pair alone, retried
+    s = run_distances(cohort_project, preset="test", match_fn=fake_match, scheduler=dask_cluster.scheduler_address,
+                      retry_failed=True)
+    assert (s["already"], s["computed"], s["ok"], s["pending"]) == (11, 1, 1, 0)
+    with Project.open(cohort_project) as p:
         p.invalidate_pairs()
     closed.clear()
     with distributed.Client(dask_cluster) as client:
@@ -515,3 +556,61 @@ def test_dask_ctrl_c_cancels_the_submitted_tasks(cohort_project, dask_cluster, m
     assert not RunLock(cohort_project, "distances").path.exists()
     with Project.open(cohort_project) as p:
         assert len(p.pair_results()) == 1
+
+
+_RELEASE = threading.Event()   # module level: the Dask workers find it by reference
+
+
+def _held_match(source, target, **kw):
+    """A matcher that ignores the cancel hook (a Dask task gets none) and runs until released."""
+    _RELEASE.wait(10)
+    return fake_match(source, target, **kw)
+
+
+def test_dask_cancel_is_noticed_while_every_worker_is_busy(cohort_project, dask_cluster):
+    """Cancel pressed while both Dask workers are in long pairs: the run returns at its next poll,
+    without waiting for a pair to finish, and stores nothing."""
+    stop = threading.Event()
+    _RELEASE.clear()
+    timer = threading.Timer(0.3, stop.set)
+    timer.start()
+    try:
+        s = run_distances(cohort_project, preset="test", match_fn=_held_match,
+                          scheduler=dask_cluster.scheduler_address, cancel=stop.is_set)
+    finally:
+        _RELEASE.set()
+        timer.cancel()
+    assert s["cancelled"] is True and (s["computed"], s["pending"]) == (0, 12)
+    with Project.open(cohort_project) as p:
+        assert p.pair_results() == []
+
+
+def test_dask_on_a_gpu_the_workers_can_use_and_a_cluster_without_workers(cohort_project, dask_cluster, monkeypatch):
+    """device cuda:0 on workers that have one (a GPU pretended in this process, where the in-process
+    workers run): the pairs run there; a cluster with no worker at all is one clear error."""
+    torch = pytest.importorskip("torch")
+    distributed = pytest.importorskip("distributed")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    s = run_distances(cohort_project, preset="test", match_fn=fake_match, device="cuda:0",
+                      scheduler=dask_cluster.scheduler_address)
+    assert (s["computed"], s["ok"]) == (12, 12)
+    with Project.open(cohort_project) as p:
+        assert {r["device"] for r in p.pair_results(KEY)} == {"cuda:0"}
+        p.invalidate_pairs()
+    monkeypatch.setattr(distributed.Client, "run", lambda self, fn, *a, **kw: {})    # no worker answers
+    with pytest.raises(ProjectError, match=r"^--device cuda:0: the Dask cluster has no worker that can use it; "
+                                           r"use --device cpu or workers with a GPU$"):
+        run_distances(cohort_project, preset="test", match_fn=fake_match, device="cuda:0",
+                      scheduler=dask_cluster.scheduler_address)
+    with Project.open(cohort_project) as p:
+        assert p.pair_results() == []
+
+
+def test_a_dask_run_without_the_distributed_package_is_one_clear_error(cohort_project, monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)          # import distributed -> ImportError
+    with pytest.raises(ProjectError, match="^the Dask scheduler option needs the 'distributed' package; install it"):
+        run_distances(cohort_project, preset="test", match_fn=fake_match, scheduler="tcp://127.0.0.1:8786")
+    with Project.open(cohort_project) as p:
+        assert p.pair_results() == [] and p.get_setting("distance_key") is None
+    assert not RunLock(cohort_project, "distances").path.exists()

@@ -72,6 +72,13 @@ def test_compute_pair_takes_a_dict_or_a_record_and_fills_what_is_missing():
     out = compute_pair(a, b, "test", "cpu", lambda s, t, **kw: rec)
     assert out["converged"] is False and out["seconds"] == 0.5 and np.array_equal(out["faces"], b.faces[:3])
 
+    class NoPath:                                     # a record without path or faces attributes: distances only
+        def to_dict(self):
+            return {"distance": 3.0, "seconds": 0.1}
+
+    out = compute_pair(a, b, "test", "cpu", lambda s, t, **kw: NoPath())
+    assert "error" not in out and out["distance"] == 3.0 and "path" not in out and "faces" not in out
+
 
 def test_compute_pair_turns_failures_and_cancels_into_records():
     a, b = cohort_meshes(2)
@@ -82,13 +89,27 @@ def test_compute_pair_turns_failures_and_cancels_into_records():
         return fn
 
     out = compute_pair(a, b, "test", "cuda", raising(ValueError("mesh is degenerate")))
-    assert out["error"] == "mesh is degenerate" and out["device"] == "cuda" and out["seconds"] >= 0
+    assert out["error"] == "mesh is degenerate" and out["device"] == "cuda" and 0 <= out["seconds"] < 60
     assert set(out) == {"error", "seconds", "device"}
     assert compute_pair(a, b, "test", "cpu", raising(RuntimeError("boom")))["error"] == "RuntimeError: boom"
     assert compute_pair(a, b, "test", "cpu", raising(ValueError()))["error"] == "ValueError"
     assert compute_pair(a, b, "test", "cpu", raising(MemoryError()))["error"] == "MemoryError: MemoryError"
     for exc in (Cancelled("stop"), KeyboardInterrupt(), SystemExit(1)):
         assert compute_pair(a, b, "test", "cpu", raising(exc)) == {"cancelled": True}
+
+
+def test_an_unexpected_matcher_error_leaves_its_traceback_in_the_debug_log(caplog):
+    """The stored message is one line; where the error came from is in the debug log."""
+    a, b = cohort_meshes(2)
+
+    def engine_with_a_bug(s, t, **kw):
+        raise RuntimeError("boom")
+
+    caplog.set_level("DEBUG", logger=jobs.log.name)
+    assert compute_pair(a, b, "test", "cpu", engine_with_a_bug)["error"] == "RuntimeError: boom"
+    (msg,) = [r.getMessage() for r in caplog.records if r.name == jobs.log.name]
+    assert msg.startswith("pair failed:\nTraceback (most recent call last):")
+    assert "in engine_with_a_bug" in msg and msg.rstrip().endswith("RuntimeError: boom")
 
 
 def test_compute_pair_passes_the_preset_device_and_the_workers_cancel_hook(monkeypatch):
@@ -178,7 +199,7 @@ def test_the_summary_progress_and_stored_params_of_a_run(cohort_project, in_proc
     assert in_process["workers"] == 3 and in_process["threads"] == 5 and len(in_process["todo"]) == 12
     assert {k: s[k] for k in ("total", "already", "computed", "ok", "failed", "discarded", "pending")} == \
         {"total": 12, "already": 0, "computed": 12, "ok": 9, "failed": 3, "discarded": 0, "pending": 0}
-    assert s["cancelled"] is False and s["seconds"] > 0 and s["key"] == preset_key("test")
+    assert s["cancelled"] is False and 0 < s["seconds"] < 60 and s["key"] == preset_key("test")   # the run's wall time
     assert set(s) == {"key", "total", "already", "computed", "ok", "failed", "discarded", "cancelled", "seconds",
                       "pending", "poor_fit"}                       # the documented keys, no others
     assert calls[0] == (0, 12, None, "12 pairs to compute on 3 worker(s)")
@@ -204,6 +225,7 @@ def test_the_summary_progress_and_stored_params_of_a_run(cohort_project, in_proc
     calls.clear()
     s = run_distances(cohort_project, preset="test", match_fn=fn, progress=lambda *a: calls.append(a))
     assert calls == [(12, 12, None, "all pairs already computed")] and s["computed"] == 0 and s["pending"] == 0
+    assert s["cancelled"] is False and 0 < s["seconds"] < 60          # a run with nothing to do was not cancelled
     # retry_failed: the three NaN pairs again (now with a matcher that works)
     s = run_distances(cohort_project, preset="test", match_fn=fake_match, retry_failed=True)
     assert (s["already"], s["computed"], s["ok"], s["failed"]) == (9, 3, 3, 0)
@@ -220,7 +242,8 @@ def test_failed_pairs_keep_their_message_seconds_and_device(cohort_project, in_p
     assert len(failed) == 3 and all(m.startswith("LAA-0003 -> ") and "degenerate" in m for m in failed)
     with Project.open(cohort_project) as p:
         rows = p.pair_results(preset_key("test"), status="failed")
-        assert len(rows) == 3 and all(r["device"] == "cpu" and r["seconds"] is not None for r in rows)
+        # seconds: how long the failed match ran (the stand-in takes milliseconds), not a clock reading
+        assert len(rows) == 3 and all(r["device"] == "cpu" and 0 <= r["seconds"] < 60 for r in rows)
         assert all(r["params"]["name"] == "test" for r in rows)
 
 
@@ -229,6 +252,7 @@ def test_poor_fits_are_listed_in_the_summary(cohort_project, in_process):
     def far(s, t, **kw):
         res = fake_match(s, t, **kw)
         res.params = {"fit": {"mean_mm": 3.0, "p95_mm": 5.0}, "target_diameter_mm": 50.0}
+        res.seconds = 2.5
         return res
 
     calls = []
@@ -238,6 +262,7 @@ def test_poor_fits_are_listed_in_the_summary(cohort_project, in_process):
     assert set(first) == {"source", "target", "why"} and "3.00 mm from the target" in first["why"]
     assert (first["source"], first["target"]) == in_process["todo"][0]
     assert all("; poor fit: endpoint 3.00 mm" in c[3] for c in calls[1:])
+    assert all(re.search(r": d = [\d.]+ \(2\.5 s\)", c[3]) for c in calls[1:])      # the engine's own time
 
 
 def test_cancelled_and_refused_results_are_discarded_and_a_run_that_stores_nothing_records_nothing(
@@ -265,6 +290,56 @@ def test_cancelled_and_refused_results_are_discarded_and_a_run_that_stores_nothi
     assert {(x["source"], x["target"]) for x in s["poor_fit"]} == {("LAA-0002", "LAA-0001"), ("LAA-0003", "LAA-0001")}
 
 
+def test_a_two_patient_project_computes_its_two_pairs(tmp_path, in_process):
+    root = tmp_path / "two"
+    with Project.create(root) as p:
+        for m in cohort_meshes(2):
+            p.set_mesh(p.add_patient(), "laa", m)
+    s = run_distances(root, preset="test", match_fn=fake_match)
+    assert (s["total"], s["computed"], s["ok"], s["pending"]) == (2, 2, 2, 0)
+
+
+def test_a_bad_matcher_setting_is_one_error_before_any_pair(cohort_project, in_process, monkeypatch):
+    """$LAA_STUDIO_MATCH_FN naming nothing: one clear error, not every pair stored as failed."""
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", "laa_core.cohort.standin:no_such")
+    with pytest.raises(ProjectError, match="does not name a function"):
+        run_distances(cohort_project, preset="test")
+    assert "todo" not in in_process
+    with Project.open(cohort_project) as p:
+        assert p.pair_results() == [] and p.get_setting("distance_key") is None
+    assert not RunLock(cohort_project, "distances").path.exists()
+
+
+def test_a_preset_built_on_a_base_is_recorded_as_its_full_parameters(cohort_project, in_process):
+    """{"base": "test", ...} is recorded as the parameters it stands for, so a later change of the
+    base preset cannot change what the project's results were computed with."""
+    preset = {"base": "test", "name": "mine"}
+    s = run_distances(cohort_project, preset=preset, match_fn=fake_match)
+    full = get_preset(preset).to_dict()
+    assert s["computed"] == 12 and "base" not in full
+    with Project.open(cohort_project) as p:
+        assert p.get_setting("preset") == full
+        assert p.get_setting("distance_key") == {"preset": full, "key": s["key"]}
+
+
+def test_a_stale_lock_is_taken_over_and_its_process_named_in_the_log(cohort_project, in_process, caplog):
+    """A run killed with -9 left its lock: the next run takes it over and says whose it was."""
+    import json
+    import socket
+    import subprocess
+    import sys
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    RunLock(cohort_project, "distances").path.write_text(json.dumps(
+        {"pid": gone.pid, "host": socket.gethostname(), "started": "2026-01-01T00:00:00"}))
+    caplog.set_level("WARNING", logger=jobs.log.name)
+    assert run_distances(cohort_project, preset="test", match_fn=fake_match)["computed"] == 12
+    assert [r.getMessage() for r in caplog.records if r.name == jobs.log.name] == \
+        [f"took over a stale distance-run lock of process {gone.pid}"]
+    assert not RunLock(cohort_project, "distances").path.exists()
+
+
 def test_cancel_is_reported_with_the_pairs_left(cohort_project, in_process):
     calls = []
     n = []
@@ -280,8 +355,8 @@ def test_default_threads_share_the_cores_between_workers(cohort_project, in_proc
     assert in_process["threads"] == 2
     with Project.open(cohort_project) as p:
         p.invalidate_pairs()
-    monkeypatch.setattr(jobs.os, "cpu_count", lambda: None)
-    run_distances(cohort_project, workers=2, preset="test", match_fn=fake_match)
+    monkeypatch.setattr(jobs.os, "cpu_count", lambda: None)       # unknown: assume one core, not more
+    run_distances(cohort_project, workers=1, preset="test", match_fn=fake_match)
     assert in_process["threads"] == 1
 
 
@@ -295,7 +370,8 @@ def test_a_read_only_or_busy_project_is_refused_before_any_work(cohort_project, 
     from laa_core.cohort import store
 
     monkeypatch.setattr(store, "_writable", lambda root: False)
-    with pytest.raises(ProjectError, match="is read-only; distances cannot be stored in it"):
+    with pytest.raises(ProjectError, match="is read-only; distances cannot be stored in it. Copy it to a writable "
+                                           "folder first"):      # the way out, not only the refusal
         run_distances(cohort_project, preset="test", match_fn=fake_match)
     monkeypatch.undo()
     with pytest.raises(ProjectError, match="device 'tpu' unknown"):   # checked before the scheduler is called
@@ -358,10 +434,12 @@ def test_an_unreachable_scheduler_is_one_error_that_changes_nothing(cohort_proje
     class Unreachable(distributed.Client):
         def __init__(self, address, timeout=None, **kw):
             assert timeout == 30                           # the connection timeout the docs promise
+            assert address == "tcp://10.0.0.1:8786"        # the scheduler asked for, not a new local cluster
             raise OSError(f"Timed out trying to connect to {address}")
 
     monkeypatch.setattr(distributed, "Client", Unreachable)
-    with pytest.raises(ProjectError, match="cannot reach the Dask scheduler at tcp://10.0.0.1:8786 .Timed out"):
+    with pytest.raises(ProjectError, match=r"cannot reach the Dask scheduler at tcp://10.0.0.1:8786 .Timed out.*"
+                                           r"check the address and that 'dask scheduler' is running"):
         run_distances(cohort_project, preset="test", match_fn=fake_match, scheduler="tcp://10.0.0.1:8786")
     with Project.open(cohort_project) as p:
         assert p.pair_results() == [] and p.get_setting("distance_key") is None
