@@ -73,6 +73,14 @@ def test_pseudonyms_and_uids_are_stable_salted_and_well_formed():
     assert deid.replacement_uid("1.2.3", "s") != deid.pseudonym("1.2.3", "s")
 
 
+def test_pseudonyms_and_uids_do_not_change_between_versions():
+    """A project keeps the pseudonyms it was given: a series of the same patient imported after an
+    update must get the same id (else it becomes a second patient), and replaced UIDs must still link
+    the series of one study. Values computed once (salt "s"); a change here is a migration."""
+    assert deid.pseudonym("MRN-1", "s") == "anon-313df878d0d7"
+    assert deid.replacement_uid("1.2.3", "s") == "2.25.651675694774223807332648282059104362"
+
+
 def test_deidentify_dataset_cleans_everything_recursively_and_keeps_the_input():
     ds = _dataset()
     before = str(ds)
@@ -129,6 +137,7 @@ def test_safe_description_drops_identifying_words_and_odd_characters():
     assert deid.safe_description("", ident) is None and deid.safe_description(None) is None
     assert deid.safe_description("CTA 75% <b>x</b> é", []) == "CTA 75% bx/b"
     assert deid.safe_description("J CTA", ["J^Doe"]) == "J CTA"        # one-letter words are no identity
+    assert deid.safe_description("CTA Li Na 0.6mm", ["Li^Na"]) == "CTA 0.6mm"   # two-letter names are
     assert len(deid.safe_description("A" * 100)) == 64
     assert deid.safe_description("Calcium score 3/4", ident) == "Calcium score 3/4"
 

@@ -9,6 +9,7 @@ from scipy.spatial.distance import cdist
 
 from laa_core.analysis import AnalysisError, MissingStepError, analyse, assign, place, place_point
 from laa_core.analysis.placement import choose_landmarks, place_distances
+from laa_core.errors import Cancelled
 
 
 
@@ -98,6 +99,28 @@ def test_place_against_project_uses_both_directions(block_matrix):
     assert set(out["landmarks"]) == set(out["distances"])
     for pid, d in out["distances"].items():   # the mean of the 1.1× and 0.9× directions
         assert d == pytest.approx(D[3, ids.index(pid)])
+
+
+def test_place_stops_at_a_cancel_and_matches_nothing_after_it(block_matrix):
+    """Cancel pressed while the second landmark is matched: no further match starts (each one is
+    minutes with the real engine), and no placement comes back."""
+    D, fam, ids = block_matrix()
+    r = analyse(D, ids, k=4, n_runs=5)
+    meshes = {pid: SimpleNamespace(pid=pid) for pid in ids}
+    calls = []
+
+    def fake_match(a, b, preset, **kw):
+        calls.append((a, b))
+        return SimpleNamespace(distance=1.0)
+
+    with pytest.raises(Cancelled, match="placement cancelled"):
+        place(FakeProject(r, meshes), SimpleNamespace(), match_fn=fake_match, max_landmarks=10,
+              cancel=lambda: len(calls) >= 4)
+    assert len(calls) == 4                     # two landmarks, both directions; then nothing
+    calls.clear()
+    with pytest.raises(Cancelled):
+        place(FakeProject(r, meshes), SimpleNamespace(), match_fn=fake_match, cancel=lambda: True)
+    assert calls == []
 
 
 def test_place_without_clustering_names_the_step():
