@@ -32,6 +32,10 @@ from laa_core.elastic.presets import preset_key
 
 KEY = preset_key("test")
 
+# a broken polling loop hangs instead of failing (three of mutmut's mutants of _run_local do: a crash that
+# never restarts the pool); each test here takes under 5 s, so a hang fails after 60 s instead of stalling CI
+pytestmark = pytest.mark.timeout(60)
+
 
 class FakeProcess:
     """A pool "process" for ``_shutdown``: alive while its pool has work running, unless terminated."""
