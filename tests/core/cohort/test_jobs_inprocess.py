@@ -33,8 +33,10 @@ from laa_core.elastic.presets import preset_key
 KEY = preset_key("test")
 
 # a broken polling loop hangs instead of failing (three of mutmut's mutants of _run_local do: a crash that
-# never restarts the pool); each test here takes under 5 s, so a hang fails after 60 s instead of stalling CI
-pytestmark = pytest.mark.timeout(60)
+# never restarts the pool); each test here takes under 5 s, so a hang fails after 60 s instead of stalling CI.
+# method="thread" (stacks dumped, the run ends): in such a loop the same BrokenProcessPool is re-raised
+# millions of times and its traceback grows so long that a signal-raised failure is never reported
+pytestmark = pytest.mark.timeout(60, method="thread")
 
 
 class FakeProcess:
