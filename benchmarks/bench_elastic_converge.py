@@ -1,6 +1,7 @@
 """Does relaxed matching converge? Known-correspondence pairs, cohort asymmetry, CPU time.
 
-For each preset (default: ``laa_v1`` (the preset when issue 13 was filed), ``laa_v3`` (the default of sessions 4-5) and today's ``laa``), one table:
+For each preset (default: ``laa_v3`` (the default of sessions 4-5), ``laa`` (the default since
+session 6) and ``laa_s7`` (session 7); ``laa_v1`` was the preset when issue 13 was filed), one table:
 
 - known pairs (laa_core.elastic.known_pairs: capsule bends 30/90/120°, twist 60°, stretch,
   growing lobe; synthetic LAAs under smooth known maps; the source re-meshed): endpoint to
@@ -13,7 +14,8 @@ For each preset (default: ``laa_v1`` (the preset when issue 13 was filed), ``laa
 
 The machine is shared (2 cores, several engineers): CPU time, not wall time, is reported.
 
-    .venv/bin/python benchmarks/bench_elastic_converge.py --presets laa_v1 laa_v3 laa --cohort 1
+    .venv/bin/python benchmarks/bench_elastic_converge.py --presets laa laa_s7 --cohort 1 \
+        --cohort-seed 5 23 71 --cohort-n-verts 1000 1200 1100
 
 ``--merge`` keeps the rows of an earlier run (same ``--out``) that this run does not measure
 again and reuses its reference energies (the parametrised geodesics do not depend on the
@@ -109,6 +111,7 @@ def table(results) -> str:
     lines = ["| preset | known pairs: mean fit mm (median / worst) | p95 mm (worst) | residual (median / worst) "
              "| energy ratio (median / worst) | cohort asymmetry (mean / max) | cohort residual (median) "
              "| CPU s 1k | CPU s 3k |", "|" + "---|" * 9]
+    extra = []
     for name, r in results.items():
         k = r.get("known", [])
         c = r.get("cohort") or {}
@@ -121,18 +124,24 @@ def table(results) -> str:
                      f"{c.get('residual_median', float('nan')):.3f} | "
                      f"{t.get(1000, t.get('1000', {})).get('cpu_s', float('nan')):.1f} | "
                      f"{t.get(3000, t.get('3000', {})).get('cpu_s', float('nan')):.1f} |")
-    return "\n".join(lines)
+        for key, co in (r.get("cohorts") or {}).items():
+            extra.append(f"| `{name}` | cohort seed/vertices {key} | asymmetry mean {co['asymmetry_mean']:.3f} "
+                         f"max {co['asymmetry_max']:.3f} | residual median {co['residual_median']:.4f} "
+                         f"max {co['residual_max']:.4f} | CPU s per pair {co['cpu_s_mean']:.1f} |")
+    return "\n".join(lines + extra)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--presets", nargs="+", default=["laa_v1", "laa_v3", "laa"])
+    ap.add_argument("--presets", nargs="+", default=["laa_v3", "laa", "laa_s7"])
     ap.add_argument("--merge", action="store_true", help="keep the other presets' rows of --out, reuse its references")
     ap.add_argument("--n-verts", type=int, default=1000, help="vertices of the known pairs and the cohort")
     ap.add_argument("--pairs", nargs="*", default=None, help="only these known pairs (names)")
     ap.add_argument("--cohort", type=int, default=2, help="shapes per family of the cohort (0: skip)")
-    ap.add_argument("--cohort-seed", type=int, default=5,
-                    help="seed of the cohort (5: the benchmark's; another: a second cohort, against tuning to it)")
+    ap.add_argument("--cohort-seed", type=int, nargs="+", default=[5],
+                    help="seeds of the cohorts (5: the benchmark's; others: more cohorts, against tuning to one)")
+    ap.add_argument("--cohort-n-verts", type=int, nargs="+", default=None,
+                    help="vertices of each cohort's shapes, one per seed (default: --n-verts for all)")
     ap.add_argument("--timing", nargs="*", type=int, default=[1000, 3000], help="timing sizes (none: skip)")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "elastic_converge.json"))
     args = ap.parse_args()
@@ -156,7 +165,14 @@ def main():
         if args.pairs is None or args.pairs:  # `--pairs` with no names: skip the known pairs
             r["known"] = known_rows(name, args.n_verts, args.pairs)
         if args.cohort:
-            r["cohort"] = cohort_rows(name, args.cohort, args.n_verts, seed=args.cohort_seed)
+            sizes = args.cohort_n_verts or [args.n_verts] * len(args.cohort_seed)
+            if len(sizes) != len(args.cohort_seed):
+                ap.error("--cohort-n-verts needs one value per --cohort-seed")
+            cohorts = r.setdefault("cohorts", {})
+            for seed, nv in zip(args.cohort_seed, sizes):
+                print(f"  cohort seed {seed}, {nv} vertices", flush=True)
+                cohorts[f"{seed}/{nv}"] = cohort_rows(name, args.cohort, nv, seed=seed)
+            r["cohort"] = cohorts[f"{args.cohort_seed[0]}/{sizes[0]}"]
         if args.timing:
             r["timing"] = timing_rows(name, args.timing)
     print(table(results))

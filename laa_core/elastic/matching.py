@@ -30,7 +30,7 @@ from .precondition import MAX_DENSE, StepBasis
 from .presets import get_preset, preset_key
 from .prolong import MetricProlongation
 from .result import MatchResult, _json_safe  # noqa: F401  (torch-free, shared with the stand-in)
-from .varifold import face_features, kernel_sum, row_blocks
+from .varifold import CUTOFF, face_features, kernel_sum, row_blocks
 
 log = logging.getLogger(__name__)
 
@@ -126,11 +126,11 @@ class _NonFinite(Exception):
     pass
 
 
-def _target_data(tv, tf, sigma, kind, sigma_n, dtype, dev):
+def _target_data(tv, tf, sigma, kind, sigma_n, dtype, dev, cutoff=CUTOFF):
     y = torch.as_tensor(tv, dtype=dtype, device=dev)
     F = torch.as_tensor(tf, device=dev)
     cy, fy = face_features(y, F, kind)
-    tt = kernel_sum(cy, fy, cy, fy, sigma, kind, sigma_n, symmetric=True)
+    tt = kernel_sum(cy, fy, cy, fy, sigma, kind, sigma_n, cutoff=cutoff, symmetric=True)
     return cy, fy, tt
 
 
@@ -142,20 +142,21 @@ def _endpoint(path_end, F, kind, fid):
     return face_features((path_end[idx] * w).sum(-2), cf, kind)
 
 
-def _objective(q0, F, interior, D, coeffs, target, sigma, lam, kind, sigma_n, fid=None, blocks=None):
+def _objective(q0, F, interior, D, coeffs, target, sigma, lam, kind, sigma_n, fid=None, blocks=None, cutoff=CUTOFF):
     """Returns (loss, energy, relative varifold) for displacements D (T, n, 3) of q0 (n, 3).
 
     fid: None (the varifold sees the endpoint's own faces) or (index (p, 3), weights (p, 3, 1),
     faces (g, 3)): a coarser copy of the source whose p vertices are interpolated from the
     endpoint's (barycentric), on whose g faces the varifold is computed instead. blocks: the
     kernel sums' row blocks of those faces (varifold.row_blocks), None: computed per call.
+    cutoff: the kernel sums' cutoff in kernel widths (varifold.kernel_sum).
     """
     path = torch.cat([q0.unsqueeze(0), q0.unsqueeze(0) + D])
     e = path_energy(path, F, coeffs, interior)
     cy, fy, tt = target
     cx, fx = _endpoint(path[-1], F, kind, fid)
-    ss = kernel_sum(cx, fx, cx, fx, sigma, kind, sigma_n, symmetric=True, blocks=blocks)
-    st = kernel_sum(cx, fx, cy, fy, sigma, kind, sigma_n, blocks=blocks)
+    ss = kernel_sum(cx, fx, cx, fx, sigma, kind, sigma_n, cutoff=cutoff, symmetric=True, blocks=blocks)
+    st = kernel_sum(cx, fx, cy, fy, sigma, kind, sigma_n, cutoff=cutoff, blocks=blocks)
     g = (ss - 2 * st + tt) / tt
     return e + lam * g, e, g
 
@@ -165,7 +166,7 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
     :class:`~laa_core.elastic.precondition.StepBasis`) when given; ``fid``: see :func:`_objective`.
     Returns (D, info dict, energy list)."""
     interior = interior_vertex_mask(F, q0.shape[0])
-    coeffs, kind, sn = preset.coeffs, preset.kernel, preset.sigma_n
+    coeffs, kind, sn, cut = preset.coeffs, preset.kernel, preset.sigma_n, preset.kernel_cutoff
     to_disp = basis.to_disp if basis is not None else (lambda X: X)
     D = (basis.from_disp(D0) if basis is not None else D0).clone().requires_grad_(True)
     curve, last = [], {}
@@ -179,7 +180,8 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
     def closure():
         check_cancel()
         opt.zero_grad()
-        loss, e, g = _objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn, fid, blocks)
+        loss, e, g = _objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn, fid, blocks,
+                                cut)
         if not torch.isfinite(loss):
             raise _NonFinite()
         loss.backward()
@@ -196,7 +198,7 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
     if stage.rtol is not None:  # judge the first chunk against the starting point too
         with torch.no_grad():
             prev = float(_objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn, fid,
-                                    blocks)[0])
+                                    blocks, cut)[0])
     good = D.detach().clone()
     while iters < stage.max_iter:
         n = min(_CHUNK, stage.max_iter - iters)
@@ -372,7 +374,7 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
             sigma = stage_sigma(st.sigma, diam, p, [(qv, qf), (yv, yf)] + fid_mesh)
             q0 = torch.as_tensor(qv, dtype=dt, device=dev)
             F = torch.as_tensor(qf, device=dev)
-            tgt = _target_data(yv, yf, sigma, p.kernel, p.sigma_n, dt, dev)
+            tgt = _target_data(yv, yf, sigma, p.kernel, p.sigma_n, dt, dev, p.kernel_cutoff)
             D0 = torch.as_tensor(disp, dtype=dt, device=dev)
             basis = None
             if p.precondition and qv.shape[0] <= MAX_DENSE:

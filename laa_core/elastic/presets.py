@@ -14,6 +14,9 @@ Presets:
   benchmarks/bench_elastic_converge.py), the displacements prolonged onto each finer mesh
   through the metric low-pass filter (prolong.py) and a looser stop once the endpoint is on
   the target (session 6, docs/ELASTIC.md §9).
+- ``laa_s7``: ``laa`` with the stages' kernel sums cut at 3 kernel widths (4) and a shorter rigid
+  alignment refinement (15 + 7 iterations): the same accuracy, ~6-7 % less CPU per 1k match
+  (session 7, docs/ELASTIC.md §9); optional, not the default.
 - ``laa_v3``: the default of sessions 4-5 (key efc2c5bcc1e3): ``laa`` without the filter and
   the looser stop, kept so that its results can be reproduced and compared.
 - ``laa_v2``: the first converging schedule (session 3), kept so that its results can be
@@ -117,6 +120,9 @@ class Preset:
     #: rigid motion of a coarse target changed the distance by 15 %, issue 13).
     sigma_min_edges: float = 0.0
     align_dtype: str = "float64"  # of the rigid alignment (float32 finds the same motions, ~20 % faster)
+    #: the matching stages' kernel sums skip kernel values below exp(-kernel_cutoff^2) (varifold.kernel_sum;
+    #: the reported residual always uses the default 4)
+    kernel_cutoff: float = 4.0
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -216,6 +222,12 @@ PRESETS: dict[str, Preset] = {
         align_iter=15,
     ),
 }
+
+
+#: session 7 (docs/ELASTIC.md §9): ``laa`` with cheaper evaluations and a cheaper alignment, the same
+#: schedule: the stages' kernel sums skip kernel values below exp(-9) (a cutoff of 3 kernel widths
+#: instead of 4), and the rigid alignment refines its candidates for 15 + 7 iterations (30 + 15)
+PRESETS["laa_s7"] = replace(PRESETS["laa"], name="laa_s7", align_iter=15, kernel_cutoff=3.0)
 
 
 def get_preset(name_or_dict="laa") -> Preset:
