@@ -371,7 +371,12 @@ def main():
     rows = []
     out_dir = args.out / "ostium" / "heldout4"
     for nm, m, r, has in cases():
-        r = H2.frozen_reference(data, "heldout4", nm, m, r)
+        # pymeshlab's re-meshing is not bit-reproducible (kit_ssm_la_02's 0.8 mm copy came out
+        # with another triangle count on a second run): the mesh size is checked to 3 %, the
+        # reference planes (which come from the warps, not the meshes) exactly.
+        fz = next(c for c in data["heldout4"]["cases"] if c["case"] == nm)
+        assert abs(fz["n_faces"] - m.n_faces) <= 0.03 * fz["n_faces"], (nm, fz["n_faces"], m.n_faces)
+        r = H2.frozen_reference(data, "heldout4", nm, m, r, check_faces=False)
         row = B.evaluate(nm, m, r, has_laa=has, out_dir=out_dir, render=args.render != "none",
                          render_if=None if args.render == "all" else (lambda row: not row["result"].startswith("ok")))
         rows.append(row)
