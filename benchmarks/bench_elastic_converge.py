@@ -63,12 +63,16 @@ def known_rows(preset, n_verts, names=None):
         cpu = time.process_time() - c0
         fit = surface_distance(r.path[-1], r.faces, *pair.target)
         e_ref = reference_energy(pair, preset)
+        # with a free start (Preset.source_free) also how far the path's start is from the source (mm)
+        src_fit = surface_distance(r.path[0], r.faces, *pair.source) if get_preset(preset).source_free else {}
         rows.append({"pair": pair.name, "n_verts": int(pair.source[0].shape[0]), "mean_mm": fit["mean_mm"],
                      "p95_mm": fit["p95_mm"], "residual": r.varifold, "energy": r.energy, "energy_ref": e_ref,
-                     "ratio": r.energy / e_ref, "converged": r.converged, "iterations": r.iterations, "cpu_s": cpu})
+                     "ratio": r.energy / e_ref, "converged": r.converged, "iterations": r.iterations, "cpu_s": cpu,
+                     **{f"source_{k}": v for k, v in src_fit.items()}})
+        src = f" start to source {src_fit['mean_mm']:.3f} mm" if src_fit else ""
         print(f"  {pair.name:18s} mean {fit['mean_mm']:.3f} mm p95 {fit['p95_mm']:.3f} residual {r.varifold:.4f} "
               f"E {r.energy:9.1f} / ref {e_ref:9.1f} = {r.energy / e_ref:.3f}  it {r.iterations:4d} "
-              f"conv {r.converged}  cpu {cpu:.1f} s", flush=True)
+              f"conv {r.converged}  cpu {cpu:.1f} s{src}", flush=True)
     return rows
 
 

@@ -142,7 +142,8 @@ def _endpoint(path_end, F, kind, fid):
     return face_features((path_end[idx] * w).sum(-2), cf, kind)
 
 
-def _objective(q0, F, interior, D, coeffs, target, sigma, lam, kind, sigma_n, fid=None, blocks=None, cutoff=CUTOFF):
+def _objective(q0, F, interior, D, coeffs, target, sigma, lam, kind, sigma_n, fid=None, blocks=None, cutoff=CUTOFF,
+               source=None):
     """Returns (loss, energy, relative varifold) for displacements D (T, n, 3) of q0 (n, 3).
 
     fid: None (the varifold sees the endpoint's own faces) or (index (p, 3), weights (p, 3, 1),
@@ -150,21 +151,37 @@ def _objective(q0, F, interior, D, coeffs, target, sigma, lam, kind, sigma_n, fi
     endpoint's (barycentric), on whose g faces the varifold is computed instead. blocks: the
     kernel sums' row blocks of those faces (varifold.row_blocks), None: computed per call.
     cutoff: the kernel sums' cutoff in kernel widths (varifold.kernel_sum).
+    source: None (the path starts at q0), or (data, sigma_s, blocks_s) with data = (centres, features,
+    self-term) of the source as its varifold sees it: the start is free too, D is then (T+1, n, 3)
+    (the offsets of every point of the path from q0, D[0] the start's), and the loss adds
+    lam · Γ(start, source) / <source, source> at width sigma_s (Preset.source_free).
     """
-    path = torch.cat([q0.unsqueeze(0), q0.unsqueeze(0) + D])
+    if source is None:
+        path = torch.cat([q0.unsqueeze(0), q0.unsqueeze(0) + D])
+    else:
+        path = q0.unsqueeze(0) + D
     e = path_energy(path, F, coeffs, interior)
     cy, fy, tt = target
     cx, fx = _endpoint(path[-1], F, kind, fid)
     ss = kernel_sum(cx, fx, cx, fx, sigma, kind, sigma_n, cutoff=cutoff, symmetric=True, blocks=blocks)
     st = kernel_sum(cx, fx, cy, fy, sigma, kind, sigma_n, cutoff=cutoff, blocks=blocks)
     g = (ss - 2 * st + tt) / tt
-    return e + lam * g, e, g
+    loss = e + lam * g
+    if source is not None:
+        (c0, f0, s00), sigma_s, blocks_s = source
+        cx, fx = _endpoint(path[0], F, kind, fid)
+        aa = kernel_sum(cx, fx, cx, fx, sigma_s, kind, sigma_n, cutoff=cutoff, symmetric=True, blocks=blocks_s)
+        ab = kernel_sum(cx, fx, c0, f0, sigma_s, kind, sigma_n, cutoff=cutoff, blocks=blocks_s)
+        loss = loss + lam * (aa - 2 * ab + s00) / s00
+    return loss, e, g
 
 
-def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, basis=None, fid=None):
+def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, basis=None, fid=None,
+               source_sigma=None):
     """L-BFGS on displacements D (T, n, 3), or on the variables of ``basis`` (a
     :class:`~laa_core.elastic.precondition.StepBasis`) when given; ``fid``: see :func:`_objective`.
-    Returns (D, info dict, energy list)."""
+    ``source_sigma`` (mm): the start is free too (Preset.source_free), D0 and D are (T+1, n, 3),
+    pulled toward q0's surface at that kernel width. Returns (D, info dict, energy list)."""
     interior = interior_vertex_mask(F, q0.shape[0])
     coeffs, kind, sn, cut = preset.coeffs, preset.kernel, preset.sigma_n, preset.kernel_cutoff
     to_disp = basis.to_disp if basis is not None else (lambda X: X)
@@ -172,6 +189,11 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
     curve, last = [], {}
     with torch.no_grad():  # the endpoint moves little within a stage: its kernel blocks are kept
         blocks = row_blocks(_endpoint(q0 + D0[-1], F, kind, fid)[0])
+        source = None
+        if source_sigma is not None:
+            c0, f0 = _endpoint(q0, F, kind, fid)
+            s00 = kernel_sum(c0, f0, c0, f0, source_sigma, kind, sn, cutoff=cut, symmetric=True)
+            source = ((c0, f0, s00), source_sigma, row_blocks(_endpoint(q0 + D0[0], F, kind, fid)[0]))
 
     def make_opt(lr=1.0):
         return torch.optim.LBFGS([D], lr=lr, max_iter=_CHUNK, history_size=preset.history_size,
@@ -181,7 +203,7 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
         check_cancel()
         opt.zero_grad()
         loss, e, g = _objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn, fid, blocks,
-                                cut)
+                                cut, source)
         if not torch.isfinite(loss):
             raise _NonFinite()
         loss.backward()
@@ -198,7 +220,7 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
     if stage.rtol is not None:  # judge the first chunk against the starting point too
         with torch.no_grad():
             prev = float(_objective(q0, F, interior, to_disp(D), coeffs, target, sigma, stage.lam, kind, sn, fid,
-                                    blocks, cut)[0])
+                                    blocks, cut, source)[0])
     good = D.detach().clone()
     while iters < stage.max_iter:
         n = min(_CHUNK, stage.max_iter - iters)
@@ -359,10 +381,11 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
                 qv, qf = moved[st.max_faces]
                 yv, yf = decimated[("t", st.max_faces)]
             prev_mesh, prev_path = st_["prev_mesh"], st_["prev_path"]
+            free = p.source_free  # the path's start is a variable too: disp holds all T+1 points
             if prev_path is None:
-                disp = np.zeros((st.time_steps, qv.shape[0], 3))
+                disp = np.zeros((st.time_steps + int(free), qv.shape[0], 3))
             else:
-                d = prev_path - prev_path[0]
+                d = prev_path - prev_mesh[0]  # offsets from the previous stage's source mesh (its start's too)
                 if prev_mesh[0] is not qv:
                     if st.prolong_strength is not None:
                         d = MetricProlongation(qv, qf, *prev_mesh, st.prolong_strength)(d)
@@ -370,7 +393,7 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
                         idx, w = transfer_matrix(qv, *prev_mesh)
                         d = upsample_displacements(d, idx, w)
                 d = resample_time(d, st.time_steps)
-                disp = d[1:]
+                disp = d if free else d[1:]
             sigma = stage_sigma(st.sigma, diam, p, [(qv, qf), (yv, yf)] + fid_mesh)
             q0 = torch.as_tensor(qv, dtype=dt, device=dev)
             F = torch.as_tensor(qf, device=dev)
@@ -385,7 +408,8 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
                 if not quiet:
                     say(base + wk * frac, f"stage {k + 1}/{len(p.stages)}")
 
-            D, info, c = _run_stage(q0, F, D0, tgt, st, sigma, p, check_cancel, report, basis, fid)
+            s_src = stage_sigma(st.sigma, ds, p, [(qv, qf), (yv, yf)] + fid_mesh) if free else None
+            D, info, c = _run_stage(q0, F, D0, tgt, st, sigma, p, check_cancel, report, basis, fid, s_src)
             st_["done_w"] += wk
             info.update(stage=k + 1, n_verts=int(qv.shape[0]), n_faces=int(qf.shape[0]),
                         target_faces=int(yf.shape[0]), sigma_mm=float(sigma), lam=st.lam, time_steps=st.time_steps,
@@ -396,7 +420,8 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
             st_["loss"] = info.get("loss", float("inf"))
             if k == last_k:
                 st_["converged"] = info["converged"]
-            st_["prev_path"] = np.concatenate([qv[None], qv[None] + D.cpu().numpy().astype(np.float64)])
+            Dn = D.cpu().numpy().astype(np.float64)
+            st_["prev_path"] = qv[None] + Dn if free else np.concatenate([qv[None], qv[None] + Dn])
             st_["prev_mesh"] = (qv, qf)
         return st_
 
@@ -423,7 +448,7 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
     # the final path must be on the source itself
     if prev_mesh[0] is not state["moved"].get("full", (None,))[0]:
         idx, w = transfer_matrix(sv, *prev_mesh)
-        prev_path = sv[None] + upsample_displacements(prev_path - prev_path[0], idx, w)
+        prev_path = sv[None] + upsample_displacements(prev_path - prev_mesh[0], idx, w)
     path = prev_path
     # report energy and residual in float64
     with torch.no_grad():
@@ -446,6 +471,10 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
         warn.append("non-finite values during the optimisation (recovered from the last good point)")
     fit = surface_distance(path[-1], sf, tv, tf) if np.all(np.isfinite(path[-1])) else \
         {"mean_mm": float("nan"), "p95_mm": float("nan"), "max_mm": float("nan")}
+    if p.source_free:  # the start is the source re-parametrised: how close it stayed (mm)
+        warn_fit = surface_distance(path[0], sf, sv, sf) if np.all(np.isfinite(path[0])) else \
+            {"mean_mm": float("nan"), "p95_mm": float("nan"), "max_mm": float("nan")}
+        fit = dict(fit, source_mean_mm=warn_fit["mean_mm"], source_p95_mm=warn_fit["p95_mm"])
     say(1.0, "done")
     params = {"preset": p.to_dict(), "preset_key": preset_key(p), "dtype": str(dt).replace("torch.", ""),
               "seed": seed, "align": bool(align), "rotation": R, "translation": t, "align_info": align_info,

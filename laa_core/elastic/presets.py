@@ -123,6 +123,10 @@ class Preset:
     #: the matching stages' kernel sums skip kernel values below exp(-kernel_cutoff^2) (varifold.kernel_sum;
     #: the reported residual always uses the default 4)
     kernel_cutoff: float = 4.0
+    #: the path's start is free too: the stages add lam * Gamma(q_0, source) / <source, source> at the
+    #: stage's relative width (of the *source's* diameter), so the source's triangulation may slide over
+    #: the source (a reparametrisation) as the endpoint's does over the target (matching._objective)
+    source_free: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -228,6 +232,8 @@ PRESETS: dict[str, Preset] = {
 #: schedule: the stages' kernel sums skip kernel values below exp(-9) (a cutoff of 3 kernel widths
 #: instead of 4), and the rigid alignment refines its candidates for 15 + 7 iterations (30 + 15)
 PRESETS["laa_s7"] = replace(PRESETS["laa"], name="laa_s7", align_iter=15, kernel_cutoff=3.0)
+#: session 7, experimental: ``laa_s7`` with the source end free too (docs/ELASTIC.md §9)
+PRESETS["laa_sym"] = replace(PRESETS["laa_s7"], name="laa_sym", source_free=True)
 
 
 def get_preset(name_or_dict="laa") -> Preset:

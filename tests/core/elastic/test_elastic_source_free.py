@@ -1,0 +1,32 @@
+"""The source end of the path free too (``Preset.source_free``, session 7's ``laa_sym``)."""
+import numpy as np
+
+from laa_core.elastic import matching
+from laa_core.elastic.presets import get_preset, preset_key
+from laa_core.elastic.shapes import tube
+
+
+def test_a_free_start_slides_over_the_source_and_costs_no_more():
+    """A tube onto a 60°-bent tube, the ``test`` schedule with one alignment start. With the start
+    free the path's first mesh moves (its vertices slide) but stays on the source's surface (mean
+    distance under 0.1 mm, 2 % of the 5 mm radius: it is the source re-parametrised, not another
+    shape), the endpoint still fits the target within issue 13's 0.5 mm, and the energy is not
+    above the fixed start's (more freedom, the same schedule; 2 % for the stops' tolerance)."""
+    v, f = tube(12, 8)
+    w, g = tube(12, 8, bend=np.pi / 3)
+    fixed = matching.match((v, f), (w, g), preset={"base": "test", "align_starts": 1}, align=False)
+    free = matching.match((v, f), (w, g), preset={"base": "test", "align_starts": 1, "source_free": True},
+                          align=False)
+    assert np.array_equal(fixed.path[0], v) and "source_mean_mm" not in fixed.params["fit"]
+    assert np.abs(free.path[0] - v).max() > 0.05  # the start did move
+    assert free.params["fit"]["source_mean_mm"] < 0.1
+    assert free.fit_mean_mm < 0.5
+    assert free.energy <= 1.02 * fixed.energy, (free.energy, fixed.energy)
+
+
+def test_keys():
+    """The new field at its default leaves every older key alone; ``laa_sym`` has its own."""
+    assert preset_key("laa") == "aec9a1b2576e"
+    assert preset_key("laa_s7") == "b6ec5549e67a"
+    assert preset_key("laa_sym") == "cf7acb7340d1"
+    assert get_preset("laa_sym").source_free and not get_preset("laa").source_free
