@@ -17,6 +17,9 @@ Presets:
 - ``laa_s7``: ``laa`` with the stages' kernel sums cut at 3 kernel widths (4) and a shorter rigid
   alignment refinement (15 + 7 iterations): the same accuracy, ~6-7 % less CPU per 1k match
   (session 7, docs/ELASTIC.md §9); optional, not the default.
+- ``laa_sym``: ``laa_s7`` with the path's start free too (``source_free``): mean directed asymmetry
+  0.042-0.046 on three synthetic cohorts (``laa``: 0.053-0.069) at the same fit, distances 2-18 %
+  lower, ~2.4x the CPU (session 7, docs/ELASTIC.md §9); experimental, not the default.
 - ``laa_v3``: the default of sessions 4-5 (key efc2c5bcc1e3): ``laa`` without the filter and
   the looser stop, kept so that its results can be reproduced and compared.
 - ``laa_v2``: the first converging schedule (session 3), kept so that its results can be
