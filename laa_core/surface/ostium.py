@@ -1000,6 +1000,41 @@ VEIN_CV = 0.12
 #: Confidence factor when only the larger tilt of :func:`plane_at_neck` gave a clean outline.
 TILT_FACTOR = 0.55
 
+#: A second protrusion scoring above this fraction of the best is a rival (the same bound
+#: as the "stands out only moderately" factor x 0.8 of :func:`_confidence`).
+RIVAL_RATIO = 0.5
+#: A vein-like tube (:data:`VEIN_CV`) costs x 0.55 (refused) when a rival scores too: an
+#: atrium without an appendage whose veins are closed offers several such tubes of similar
+#: score (asc2018 without its appendage: the chosen vein's rival at 0.64-0.70). When no other
+#: protrusion scores above half as much it is x 0.7 instead: a "sharp" neck (0.85) is then kept
+#: but flagged unsure (0.6; UNSURE_BELOW), a weaker rule is refused. Session 7, on the dev sets:
+#: 4 right cuts of shape-model appendages that are tube-like after re-meshing or smoothing
+#: (kit_ssm_la_01 / 03, no rival at all) were refused by the x 0.55; no wrong cut was added.
+LONE_TUBE_FACTOR = 0.7
+#: The neck rules that found no fold at the junction.
+NO_FOLD_RULES = ("opening", "opening-waist", "knee", "funnel", "fallback", "none")
+#: No pouch beyond the waist: the widest section beyond the neck within 2 % (area) of the
+#: neck's (``bulbousness`` is clipped at 1, and its 11 mm median filter leaves ~1 % noise).
+FUNNEL_BULB = 1.02
+#: A funnel (no fold, no pouch) with a rival: x 0.55, as the other ambiguities (refused). A
+#: closed pulmonary vein is such a funnel, and an atrium without an appendage offers several
+#: (kit_la_mri without its appendage, three dev copies: a closed vein cut as an appendage at
+#: 0.56-0.70, its rivals at 0.44-0.68 of its score; the CT fixture warped with a hole near the
+#: neck: a lobe of the body 55 mm away, rival 0.29). The appendages that open without a fold
+#: (phantoms 305, 400, 401, kit_ssm_la_04 re-meshed; on the dev sets every right cut by a
+#: no-fold rule with no pouch) are funnels too, but no other protrusion scores at all (0.00).
+FUNNEL_FACTOR = 0.55
+#: A rival for a funnel: another protrusion scoring above a quarter of the best (dev: right
+#: funnels 0.00, wrong ones 0.29-0.68; a quarter is the round bound in that gap).
+FUNNEL_RIVAL = 0.25
+#: "Another protrusion scores almost as high" (above 75 % of the best: x 0.55) is only x 0.8
+#: (as a moderate rival) when the chosen branch is a pouch (bulbousness > FUNNEL_BULB) behind
+#: a fold (rule "notch") and every such rival is a funnel. Dev (session 7): kit_la_mri re-meshed,
+#: Taubin-smoothed and warped with a side hole, right cuts, were refused for a closed vein
+#: 100 mm away (a funnel, 79-88 % of the score); no atrium without an appendage had a pouch
+#: behind a fold chosen.
+POUCH_VS_FUNNEL_FACTOR = 0.8
+
 #: Confidence of a neck found by each rule of :func:`find_neck` (before other checks).
 RULE_CONFIDENCE = {"label": 0.85, "notch": 0.9, "sharp": 0.85, "opening": 0.7, "opening-waist": 0.7,
                    "funnel": 0.6, "knee": 0.5,
@@ -1029,9 +1064,18 @@ def _confidence(prof: dict, neck: dict, cands, tip: int, scale: float = 1.0) -> 
     if cands is not None:
         scores = sorted((c[2] for c in cands), reverse=True)
         others = len(cands) - 1
+        ratio = scores[1] / scores[0] if len(scores) > 1 and scores[0] > 0 else 0.0
+        bulb = next((c[1]["bulbousness"] for c in cands if c[0] == tip), None)
+        close = [c for c in cands if c[0] != tip and c[2] > 0.75 * scores[0]]
         if len(scores) > 1 and scores[1] > 0:
-            ratio = scores[1] / scores[0]
-            if ratio > 0.75:
+            if ratio > 0.75 and (rule == "notch" and bulb is not None and bulb > FUNNEL_BULB
+                                 and all(c[1]["bulbousness"] <= FUNNEL_BULB for c in close)):
+                # A pouch behind a fold against funnels (no fold, no pouch: closed veins score by
+                # their volume): only as doubtful as a moderate rival.
+                conf *= POUCH_VS_FUNNEL_FACTOR
+                why.append(f"another protrusion scores almost as high (score {scores[1]:.1f} vs "
+                           f"{scores[0]:.1f}) but is a funnel, this one a pouch behind a fold")
+            elif ratio > 0.75:
                 conf *= 0.55
                 why.append(f"another protrusion looks almost as much like an appendage "
                            f"(score {scores[1]:.1f} vs {scores[0]:.1f})")
@@ -1052,9 +1096,18 @@ def _confidence(prof: dict, neck: dict, cands, tip: int, scale: float = 1.0) -> 
             dm = 2.0 * np.sqrt(a_[mid] / np.pi)
             cv = float(np.std(dm) / max(np.mean(dm), 1e-9))
             if cv < VEIN_CV:
-                conf *= 0.55
+                # With a rival (above RIVAL_RATIO) this is what an atrium without an appendage
+                # offers: several closed veins alike; alone, it is more likely the appendage.
+                rival = ratio > RIVAL_RATIO
+                conf *= 0.55 if rival else LONE_TUBE_FACTOR
                 why.append(f"it is a tube of near-constant calibre (variation {100 * cv:.0f} %) joining the "
-                           "body without a fold, as a pulmonary vein does")
+                           "body without a fold, as a pulmonary vein does"
+                           + ("" if rival else " (but no other protrusion scores above half as much)"))
+        if rule in NO_FOLD_RULES and bulb is not None and bulb <= FUNNEL_BULB and ratio > FUNNEL_RIVAL:
+            conf *= FUNNEL_FACTOR
+            why.append("it is a funnel: its sections widen from the tip all the way into the body, with no "
+                       "fold at the junction and no pouch beyond a waist, as a closed vein or a bump of the "
+                       f"body does, and another protrusion scores {100 * ratio:.0f} % as much")
     if not (10.0 <= d_neck <= 35.0 * scale):
         conf *= 0.6
         why.append(f"its section there is {d_neck:.0f} mm across (appendage ostia: 10-{35.0 * scale:.0f} mm)")

@@ -131,3 +131,52 @@ def test_size_scale_of_balls():
     for s, want in ((1.0, 1.0), (1.2, 1.2), (2.0, SIZE_SCALE_MAX), (0.7, 1.0)):
         b = type(ball)(ball.verts * s, ball.faces)
         assert size_scale(b) == pytest.approx(want, rel=0.01)
+
+
+def _branch(diameters, rule, neck_mm):
+    """A profile of per-mm section diameters (mm) and a neck ``neck_mm`` from the tip by ``rule``."""
+    d = np.asarray(diameters, float)
+    prof = {"s": np.arange(1.0, len(d) + 1.0), "area": np.pi * (d / 2.0) ** 2}
+    return prof, {"index": int(neck_mm) - 1, "rule": rule, "found": True}
+
+
+def _cands(bulb, *rival_scores):
+    """Candidates as :func:`find_apex` returns them: the chosen one (tip 0, score 10) first."""
+    return [(0, {"bulbousness": bulb}, 10.0, None, None)] + [
+        (k + 1, {"bulbousness": 1.0}, float(s), None, None) for k, s in enumerate(rival_scores)]
+
+
+def test_a_vein_like_tube_costs_more_when_another_protrusion_scores_too():
+    # A 15 mm tube of constant calibre (a vein's look) joining the body abruptly at 30 mm.
+    prof, neck = _branch([15.0] * 30 + [40.0] * 10, "sharp", 30)
+    alone, why = O._confidence(prof, neck, _cands(1.0), 0)
+    assert alone == pytest.approx(0.85 * O.LONE_TUBE_FACTOR) and "no other protrusion scores" in why
+    assert O.REFUSE_BELOW <= alone < O.UNSURE_BELOW  # kept, flagged unsure
+    # A rival at 60 % (what an atrium without an appendage offers: several closed veins alike).
+    rival, why = O._confidence(prof, neck, _cands(1.0, 6.0), 0)
+    assert rival == pytest.approx(0.85 * 0.8 * 0.55) and rival < O.REFUSE_BELOW
+
+
+def test_a_funnel_with_a_rival_is_refused_but_a_lone_one_or_a_pouch_is_kept():
+    # Sections widening from 5 mm at the tip to 25 mm at 30 mm, no fold: rule "opening-waist".
+    prof, neck = _branch(list(np.linspace(5.0, 25.0, 30)) + [40.0] * 10, "opening-waist", 30)
+    lone, _ = O._confidence(prof, neck, _cands(1.0), 0)
+    assert lone == pytest.approx(0.7)
+    rival, why = O._confidence(prof, neck, _cands(1.0, 3.0), 0)  # a rival at 30 %
+    assert rival == pytest.approx(0.7 * O.FUNNEL_FACTOR) and rival < O.REFUSE_BELOW and "funnel" in why
+    pouch, _ = O._confidence(prof, neck, _cands(1.2, 3.0), 0)  # a pouch beyond a waist: an appendage's
+    assert pouch == pytest.approx(0.7)
+    notch, _ = O._confidence(*_branch(list(np.linspace(5.0, 25.0, 30)) + [40.0] * 10, "notch", 30), _cands(1.0, 3.0), 0)
+    assert notch == pytest.approx(0.9)  # a fold at the junction: not a funnel
+
+
+def test_a_pouch_behind_a_fold_is_not_refused_for_a_funnel_scoring_almost_as_high():
+    # The chosen branch has a pouch (bulbousness 1.2) and a fold at its junction (rule "notch").
+    prof, neck = _branch([10.0] * 5 + [22.0] * 20 + [18.0] * 5 + [40.0] * 10, "notch", 30)
+    rival = [(0, {"bulbousness": 1.2}, 10.0, None, None), (1, {"bulbousness": 1.0}, 8.0, None, None)]
+    conf, why = O._confidence(prof, neck, rival, 0)
+    assert conf == pytest.approx(0.9 * O.POUCH_VS_FUNNEL_FACTOR) and "is a funnel" in why
+    # a rival that is a pouch too: as before, almost as likely the appendage (refused)
+    rival[1] = (1, {"bulbousness": 1.3}, 8.0, None, None)
+    conf, _ = O._confidence(prof, neck, rival, 0)
+    assert conf == pytest.approx(0.9 * 0.55) and conf < O.REFUSE_BELOW
