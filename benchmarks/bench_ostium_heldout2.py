@@ -53,8 +53,13 @@ import bench_ostium as B  # noqa: E402
 REF_PATH = ROOT / "benchmarks" / "ostium_reference.json"
 
 
+def seeded_rng(set_key: str, name: str) -> np.random.Generator:
+    """The random generator of variant ``name`` of held-out set ``set_key`` (the same in every run)."""
+    return np.random.default_rng(zlib.crc32((set_key + ":" + name).encode()))
+
+
 def _rng(name: str) -> np.random.Generator:
-    return np.random.default_rng(zlib.crc32(("heldout2:" + name).encode()))
+    return seeded_rng("heldout2", name)
 
 
 def _unit(v):

@@ -41,7 +41,6 @@ import argparse
 import json
 import sys
 import time
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -60,7 +59,7 @@ MAX_GRAD = 0.35
 
 
 def _rng(name: str) -> np.random.Generator:
-    return np.random.default_rng(zlib.crc32(("heldout3:" + name).encode()))
+    return H2.seeded_rng("heldout3", name)
 
 
 def rbf(centres, amps, sigmas):
@@ -220,6 +219,17 @@ def _vertex_at(mesh, o, n, lo, hi, rng, max_off=25.0):
     return mesh.verts[int(rng.choice(cand))]
 
 
+def phantom_with_truth(seed: int, family: str):
+    """A segmentation phantom's surface (its labels meshed at 1.5 mm voxels) and its true
+    ostium: ``(mesh, origin (3,) mm, unit normal (3,))``."""
+    from laa_core.segmentation.phantoms import make_phantom
+    from laa_core.surface import mask_to_mesh
+
+    _, label, truth = make_phantom(seed, spacing=1.5, source="synthetic", family=family)
+    o, n = np.asarray(truth.meta["ostium_origin"], float), np.asarray(truth.meta["ostium_normal"], float)
+    return mask_to_mesh(label), o, n
+
+
 def cases():
     """(name, mesh, ref dict with origin/normal or None, has_laa)."""
     for name, mesh, ref in H2.bases():
@@ -277,56 +287,65 @@ def cases():
         w = H2.Warp().add(random_rbf(body, rng, 5, (20, 35), (3.0, 6.0))).add(H2.rigid(rng))
         yield f"{name}~rbf-no_laa", H2._apply(body, w), None, False
 
-    from laa_core.segmentation.phantoms import FAMILIES, make_phantom
-    from laa_core.surface import mask_to_mesh
+    from laa_core.segmentation.phantoms import FAMILIES
 
     for k in range(10):
         fam = FAMILIES[k % len(FAMILIES)]
-        _, label, truth = make_phantom(500 + k, spacing=1.5, source="synthetic", family=fam)
-        mesh = mask_to_mesh(label)
-        o, n = np.asarray(truth.meta["ostium_origin"], float), np.asarray(truth.meta["ostium_normal"], float)
+        mesh, o, n = phantom_with_truth(500 + k, fam)
         rng = _rng(f"phantom{500 + k}")
         w = H2.Warp().add(random_rbf(mesh, rng, 5, (18, 30), (2.5, 5.0), near=o)).add(H2.rigid(rng))
         yield f"phantom_{500 + k}_{fam}~rbf", H2._apply(mesh, w), dict(zip(("origin", "normal"), w.plane(o, n))), True
 
 
-def main():
+def frozen_main(key: str, about: str, cases, title: str, reference=None) -> None:
+    """The command line of a frozen held-out set ``key`` (``"heldout3"``, ``"heldout4"``):
+    ``--write-reference`` stores the planes of ``cases()`` once (with ``about``); a run
+    evaluates every case against its stored plane (``reference(data, name, mesh, ref)``, by
+    default :func:`bench_ostium_heldout2.frozen_reference`), writes the table (``--results-name``,
+    default ``ostium_bench_<key>.md``, titled ``title``) and renders (``results/ostium/<key>/``)."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--render", choices=("all", "bad", "none"), default="bad")
     ap.add_argument("--write-reference", action="store_true",
                     help="store the warped reader planes (once, before any run of the method)")
     ap.add_argument("--label", default="", help="a title line for the results file (which code ran)")
+    ap.add_argument("--results-name", default=f"ostium_bench_{key}.md")
     args = ap.parse_args()
     import torch
 
     torch.set_num_threads(1)
     data = json.loads(REF_PATH.read_text())
     if args.write_reference:
-        if "heldout3" in data:
-            raise SystemExit("heldout3 is frozen: its reference planes are already stored")
-        H2.write_frozen(data, "heldout3",
-                        "Frozen held-out set 3 (benchmarks/bench_ostium_heldout3.py, issue 12 session 6): the reader "
-                        "planes of the base atria (and the phantoms' true ostia) carried through each variant's warp "
-                        "(origin f(o), normal J^-T n); written before the method was run on these variants.", cases())
+        if key in data:
+            raise SystemExit(f"{key} is frozen: its reference planes are already stored")
+        H2.write_frozen(data, key, about, cases())
         return
+    reference = reference or (lambda data, nm, m, r: H2.frozen_reference(data, key, nm, m, r))
     rows = []
-    out_dir = args.out / "ostium" / "heldout3"
+    out_dir = args.out / "ostium" / key
     for nm, m, r, has in cases():
-        r = H2.frozen_reference(data, "heldout3", nm, m, r)
+        r = reference(data, nm, m, r)
         row = B.evaluate(nm, m, r, has_laa=has, out_dir=out_dir, render=args.render != "none",
                          render_if=None if args.render == "all" else (lambda row: not row["result"].startswith("ok")))
         rows.append(row)
         print(json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
-    title = "Ostium benchmark, frozen held-out set 3 (bench_ostium_heldout3.py)"
-    B._write(args.out / "ostium_bench_heldout3.md", title + (f" -- {args.label}" if args.label else ""), rows)
+    B._write(args.out / args.results_name, title + (f" -- {args.label}" if args.label else ""), rows)
     phant = [r for r in rows if r["case"].startswith("phantom")]
     real = [r for r in rows if not r["case"].startswith("phantom")]
     for what, rr in (("shared atria and the CT fixture", real), ("phantoms", phant)):
         withl = [r for r in rr if not r["case"].endswith("-no_laa")]
+        without = [r for r in rr if r["case"].endswith("-no_laa")]
         print(f"{what}: {sum(r['result'].startswith('ok') for r in withl)} ok, "
               f"{sum(r['result'] == 'refused' for r in withl)} refused, "
-              f"{sum(r['result'].startswith('WRONG') for r in rr)} wrong of {len(withl)} (+ {len(rr) - len(withl)} without)")
+              f"{sum(r['result'].startswith('WRONG') for r in withl)} wrong of {len(withl)}; "
+              f"{sum(r['result'] == 'ok' for r in without)} of {len(without)} without an appendage refused")
+
+
+def main():
+    frozen_main("heldout3", "Frozen held-out set 3 (benchmarks/bench_ostium_heldout3.py, issue 12 session 6): the "
+                "reader planes of the base atria (and the phantoms' true ostia) carried through each variant's "
+                "warp (origin f(o), normal J^-T n); written before the method was run on these variants.",
+                cases, "Ostium benchmark, frozen held-out set 3 (bench_ostium_heldout3.py)")
 
 
 if __name__ == "__main__":

@@ -46,11 +46,8 @@ ok) in ``results/ostium/heldout4/``.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -63,13 +60,12 @@ import bench_ostium as B  # noqa: E402
 import bench_ostium_heldout2 as H2  # noqa: E402
 import bench_ostium_heldout3 as H3  # noqa: E402
 
-REF_PATH = ROOT / "benchmarks" / "ostium_reference.json"
 #: Largest gradient norm of the sinusoidal displacement (dimensionless, < 1: one-to-one).
 MAX_GRAD = 0.3
 
 
 def _rng(name: str) -> np.random.Generator:
-    return np.random.default_rng(zlib.crc32(("heldout4:" + name).encode()))
+    return H2.seeded_rng("heldout4", name)
 
 
 def _unit(v):
@@ -329,9 +325,7 @@ def cases():
 
     for k in range(10):
         fam = FAMILIES[k % len(FAMILIES)]
-        _, label, truth = make_phantom(600 + k, spacing=1.5, source="synthetic", family=fam)
-        mesh = mask_to_mesh(label)
-        o, n = np.asarray(truth.meta["ostium_origin"], float), np.asarray(truth.meta["ostium_normal"], float)
+        mesh, o, n = H3.phantom_with_truth(600 + k, fam)
         rng = _rng(f"phantom{600 + k}")
         c, span = mesh.verts.mean(axis=0), float(np.ptp(mesh.verts, axis=0).max())
         w = H2.Warp().add(twist(c, span, rng) if k % 2 == 0 else sine(rng)).add(H2.rigid(rng))
@@ -347,51 +341,20 @@ def cases():
         yield f"phantom_{610 + k}~body_only-no_laa", apply(mesh, w), None, False
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
-    ap.add_argument("--render", choices=("all", "bad", "none"), default="bad")
-    ap.add_argument("--write-reference", action="store_true",
-                    help="store the warped reader planes (once, before any run of the method)")
-    ap.add_argument("--label", default="", help="a title line for the results file (which code ran)")
-    ap.add_argument("--results-name", default="ostium_bench_heldout4.md")
-    args = ap.parse_args()
-    import torch
+def _reference(data, nm, m, r):
+    """The stored plane of case ``nm``. pymeshlab's re-meshing is not bit-reproducible
+    (kit_ssm_la_02's 0.8 mm copy came out with another triangle count on a second run): the
+    mesh size is checked to 3 %, the planes (which come from the warps, not the meshes) exactly."""
+    fz = next(c for c in data["heldout4"]["cases"] if c["case"] == nm)
+    assert abs(fz["n_faces"] - m.n_faces) <= 0.03 * fz["n_faces"], (nm, fz["n_faces"], m.n_faces)
+    return H2.frozen_reference(data, "heldout4", nm, m, r, check_faces=False)
 
-    torch.set_num_threads(1)
-    data = json.loads(REF_PATH.read_text())
-    if args.write_reference:
-        if "heldout4" in data:
-            raise SystemExit("heldout4 is frozen: its reference planes are already stored")
-        H2.write_frozen(data, "heldout4",
-                        "Frozen held-out set 4 (benchmarks/bench_ostium_heldout4.py, issue 12 session 7): the reader "
-                        "planes of the base atria (and the phantoms' true ostia) carried through each variant's warp "
-                        "(origin f(o), normal J^-T n); written before the method was run on these variants.", cases())
-        return
-    rows = []
-    out_dir = args.out / "ostium" / "heldout4"
-    for nm, m, r, has in cases():
-        # pymeshlab's re-meshing is not bit-reproducible (kit_ssm_la_02's 0.8 mm copy came out
-        # with another triangle count on a second run): the mesh size is checked to 3 %, the
-        # reference planes (which come from the warps, not the meshes) exactly.
-        fz = next(c for c in data["heldout4"]["cases"] if c["case"] == nm)
-        assert abs(fz["n_faces"] - m.n_faces) <= 0.03 * fz["n_faces"], (nm, fz["n_faces"], m.n_faces)
-        r = H2.frozen_reference(data, "heldout4", nm, m, r, check_faces=False)
-        row = B.evaluate(nm, m, r, has_laa=has, out_dir=out_dir, render=args.render != "none",
-                         render_if=None if args.render == "all" else (lambda row: not row["result"].startswith("ok")))
-        rows.append(row)
-        print(json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
-    title = "Ostium benchmark, frozen held-out set 4 (bench_ostium_heldout4.py)"
-    B._write(args.out / args.results_name, title + (f" -- {args.label}" if args.label else ""), rows)
-    phant = [r for r in rows if r["case"].startswith("phantom")]
-    real = [r for r in rows if not r["case"].startswith("phantom")]
-    for what, rr in (("shared atria and the CT fixture", real), ("phantoms", phant)):
-        withl = [r for r in rr if not r["case"].endswith("-no_laa")]
-        without = [r for r in rr if r["case"].endswith("-no_laa")]
-        print(f"{what}: {sum(r['result'].startswith('ok') for r in withl)} ok, "
-              f"{sum(r['result'] == 'refused' for r in withl)} refused, "
-              f"{sum(r['result'].startswith('WRONG') for r in withl)} wrong of {len(withl)}; "
-              f"{sum(r['result'] == 'ok' for r in without)} of {len(without)} without an appendage refused")
+
+def main():
+    H3.frozen_main("heldout4", "Frozen held-out set 4 (benchmarks/bench_ostium_heldout4.py, issue 12 session 7): the "
+                   "reader planes of the base atria (and the phantoms' true ostia) carried through each variant's "
+                   "warp (origin f(o), normal J^-T n); written before the method was run on these variants.",
+                   cases, "Ostium benchmark, frozen held-out set 4 (bench_ostium_heldout4.py)", reference=_reference)
 
 
 if __name__ == "__main__":

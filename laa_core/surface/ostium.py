@@ -1181,6 +1181,16 @@ _WHAT = {"volume_ml": ("volume", "mL"), "ostium_dmax_mm": ("ostium max diameter"
 #: a fold of the wall instead of across the neck; a neck's outline is an oval, solidity ~1).
 AUTO_MAX_DMAX_MM = 40.0
 AUTO_MIN_OSTIUM_SOLIDITY = 0.97
+#: A cut shallower than this fraction of its ostium's minimum diameter is a stump or a bump
+#: of the body, not a pouch: confidence x STUMP_FACTOR (as the other ambiguities: an
+#: automatic cut is refused, one from a given tip is flagged). Session 7, on the dev sets:
+#: every right cut kept is at least 0.70 x as deep as its ostium's minimum diameter
+#: (kit_ssm_la_02, the shallowest appendage, 0.70-0.77); the cuts on atria without an
+#: appendage 0.60-0.64 (the CT fixture's bump where its appendage was: 14 mm deep, 22 mm
+#: across, kept at 0.55 before; asc2018's and the CT's closed veins, refused for other signs).
+#: Two thirds lies between; the margin is narrow, so the factor is a confidence, not a limit.
+STUMP_DEPTH_RATIO = 2.0 / 3.0
+STUMP_FACTOR = 0.55
 #: An automatic proposal less sure than this is refused (the user clicks the LAA tip).
 REFUSE_BELOW = 0.5
 #: Below this it is kept but flagged "unsure: check it".
@@ -1240,6 +1250,11 @@ def assess_cut(plane: Plane, measurements: dict) -> dict:
             conf *= _atypical_factor(v, lo, hi)
             why.append(f"its {name} is {v:.1f} {unit} (typical {lo:.0f}-{hi:.0f} {unit}"
                        + (f" for an atrium of this size)" if k > 1.0 else ")"))
+    depth, dmin = measurements.get("depth_mm"), measurements.get("ostium_dmin_mm")
+    if depth is not None and dmin is not None and depth < STUMP_DEPTH_RATIO * dmin:
+        conf *= STUMP_FACTOR
+        why.append(f"the cut is a stump, not a pouch: {depth:.0f} mm deep for an ostium {dmin:.0f} mm across "
+                   f"at its narrowest (an appendage is at least {STUMP_DEPTH_RATIO:.2f} x as deep)")
     auto = meta.get("apex_source") == "auto"
     dmax, sol = measurements.get("ostium_dmax_mm"), measurements.get("ostium_solidity")
     outline = []

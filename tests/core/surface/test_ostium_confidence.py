@@ -180,3 +180,16 @@ def test_a_pouch_behind_a_fold_is_not_refused_for_a_funnel_scoring_almost_as_hig
     rival[1] = (1, {"bulbousness": 1.3}, 8.0, None, None)
     conf, _ = O._confidence(prof, neck, rival, 0)
     assert conf == pytest.approx(0.9 * 0.55) and conf < O.REFUSE_BELOW
+
+
+def test_a_cut_shallower_than_two_thirds_of_its_ostium_is_a_stump():
+    # A bump left where an appendage was (as the CT fixture's: 14 mm deep, 22 mm across), here
+    # 16 mm deep (within the typical depths) and 25 mm across at the narrowest: 0.64.
+    stump = {**GOOD, "depth_mm": 16.0, "ostium_dmin_mm": 25.0}
+    v = O.assess_cut(_plane(), stump)
+    assert v["refused"] and "stump" in v["reason"]
+    g = O.assess_cut(_plane("given"), stump)  # from a given tip: kept, flagged
+    assert not g["refused"] and g["unsure"] and g["confidence"] == pytest.approx(0.9 * O.STUMP_FACTOR, abs=1e-3)
+    # 17 mm for 25 mm (0.68; kit_ssm_la_02, the shallowest shared appendage: 0.70-0.77) is a pouch
+    kept = O.assess_cut(_plane(), {**GOOD, "depth_mm": 17.0, "ostium_dmin_mm": 25.0})
+    assert not kept["refused"] and kept["confidence"] == pytest.approx(0.9)
