@@ -14,6 +14,12 @@ Presets:
   benchmarks/bench_elastic_converge.py), the displacements prolonged onto each finer mesh
   through the metric low-pass filter (prolong.py) and a looser stop once the endpoint is on
   the target (session 6, docs/ELASTIC.md §9).
+- ``laa_s7``: ``laa`` with the stages' kernel sums cut at 3 kernel widths (4) and a shorter rigid
+  alignment refinement (15 + 7 iterations): the same accuracy, ~6-7 % less CPU per 1k match
+  (session 7, docs/ELASTIC.md §9); optional, not the default.
+- ``laa_sym``: ``laa_s7`` with the path's start free too (``source_free``): mean directed asymmetry
+  0.042-0.046 on three synthetic cohorts (``laa``: 0.053-0.069) at the same fit, distances 2-18 %
+  lower, ~2.4x the CPU (session 7, docs/ELASTIC.md §9); experimental, not the default.
 - ``laa_v3``: the default of sessions 4-5 (key efc2c5bcc1e3): ``laa`` without the filter and
   the looser stop, kept so that its results can be reproduced and compared.
 - ``laa_v2``: the first converging schedule (session 3), kept so that its results can be
@@ -117,6 +123,13 @@ class Preset:
     #: rigid motion of a coarse target changed the distance by 15 %, issue 13).
     sigma_min_edges: float = 0.0
     align_dtype: str = "float64"  # of the rigid alignment (float32 finds the same motions, ~20 % faster)
+    #: the matching stages' kernel sums skip kernel values below exp(-kernel_cutoff^2) (varifold.kernel_sum;
+    #: the reported residual always uses the default 4)
+    kernel_cutoff: float = 4.0
+    #: the path's start is free too: the stages add lam * Gamma(q_0, source) / <source, source> at the
+    #: stage's relative width (of the *source's* diameter), so the source's triangulation may slide over
+    #: the source (a reparametrisation) as the endpoint's does over the target (matching._objective)
+    source_free: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -216,6 +229,14 @@ PRESETS: dict[str, Preset] = {
         align_iter=15,
     ),
 }
+
+
+#: session 7 (docs/ELASTIC.md §9): ``laa`` with cheaper evaluations and a cheaper alignment, the same
+#: schedule: the stages' kernel sums skip kernel values below exp(-9) (a cutoff of 3 kernel widths
+#: instead of 4), and the rigid alignment refines its candidates for 15 + 7 iterations (30 + 15)
+PRESETS["laa_s7"] = replace(PRESETS["laa"], name="laa_s7", align_iter=15, kernel_cutoff=3.0)
+#: session 7, experimental: ``laa_s7`` with the source end free too (docs/ELASTIC.md §9)
+PRESETS["laa_sym"] = replace(PRESETS["laa_s7"], name="laa_sym", source_free=True)
 
 
 def get_preset(name_or_dict="laa") -> Preset:
