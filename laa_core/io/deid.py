@@ -21,11 +21,21 @@ patient again without storing who it is.
 from __future__ import annotations
 
 import hashlib
+import logging
 import re
 import secrets
 from pathlib import Path
 
 from laa_core import env
+from laa_core.system import UserFolderError, user_dir
+
+log = logging.getLogger(__name__)
+
+#: The salt of this process when the per-user salt file cannot be written or read: random, so
+#: that a pseudonym is never the hash of the bare ID (a fixed fallback, public in this source,
+#: would let anyone recover an MRN by hashing candidate MRNs). Made once per process, so the
+#: slices of one series still get one series UID within a session.
+_SESSION_SALT: str | None = None
 
 #: (tag, keyword, action): X remove, U replace UID, Z empty. After PS3.15 Table E.1-1.
 HANDLED_TAGS: tuple[tuple[int, str, str], ...] = (
@@ -146,21 +156,26 @@ _KEEP_UIDS = {"SOPClassUID", "MediaStorageSOPClassUID", "TransferSyntaxUID", "Re
 
 
 def _salt(salt: str | None) -> str:
-    """The de-identification salt: argument, env ``LAA_DEID_SALT``, or a per-user random file."""
+    """The de-identification salt: argument, env ``LAA_DEID_SALT``, a per-user random file, or
+    (when that file cannot be written or read) a random salt of this process, with a warning."""
     if salt:
         return salt
     if env.get(env.DEID_SALT):
         return env.get(env.DEID_SALT)
     try:
-        from laa_core.system import user_dir
-
         p = user_dir("config") / "deid_salt"
         if not p.is_file():
             p.parent.mkdir(parents=True, exist_ok=True)
             p.write_text(secrets.token_hex(16))
         return p.read_text().strip()
-    except OSError:
-        return "laa-studio-fallback-salt"
+    except (OSError, UserFolderError) as e:
+        global _SESSION_SALT
+        if _SESSION_SALT is None:
+            _SESSION_SALT = secrets.token_hex(16)
+            log.warning("the de-identification salt could not be kept (%s); a random salt is used for "
+                        "this session only, so pseudonyms will not match those of other sessions "
+                        "(set LAA_DEID_SALT to a site salt to keep them stable)", e)
+        return _SESSION_SALT
 
 
 def pseudonym(value: str, salt: str | None = None, prefix: str = "anon-") -> str:

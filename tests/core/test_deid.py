@@ -60,6 +60,27 @@ def test_salt_argument_environment_and_per_user_file(monkeypatch, tmp_path):
     assert deid.pseudonym("MRN-1", "explicit") != deid.pseudonym("MRN-1")   # ... unless one is given
 
 
+def test_an_unwritable_salt_file_gives_a_random_session_salt_not_a_public_one(monkeypatch, tmp_path, caplog):
+    import hashlib
+
+    home = tmp_path / "home"
+    home.write_text("a file where the config folder would go")     # mkdir fails: OSError
+    monkeypatch.setenv("LAA_STUDIO_HOME", str(home))
+    monkeypatch.delenv("LAA_STUDIO_CONFIG_DIR", raising=False)
+    monkeypatch.delenv("LAA_DEID_SALT", raising=False)
+    monkeypatch.setattr(deid, "_SESSION_SALT", None)
+    with caplog.at_level("WARNING", logger="laa_core.io.deid"):
+        first = deid.pseudonym("MRN-1")
+    assert "random salt" in caplog.text and "LAA_DEID_SALT" in caplog.text
+    assert deid.pseudonym("MRN-1") == first                           # stable within the session
+    assert deid.replacement_uid("1.2.3") == deid.replacement_uid("1.2.3")
+    # not the hash of the ID with any salt a reader of the source could know
+    for known in ("", "laa-studio-fallback-salt"):
+        assert first != "anon-" + hashlib.sha256((known + "|MRN-1").encode()).hexdigest()[:12]
+    monkeypatch.setattr(deid, "_SESSION_SALT", None)                 # another session: another salt
+    assert deid.pseudonym("MRN-1") != first
+
+
 def test_pseudonyms_and_uids_are_stable_salted_and_well_formed():
     p = deid.pseudonym("MRN-1", "s")
     assert re.fullmatch(r"anon-[0-9a-f]{12}", p)
