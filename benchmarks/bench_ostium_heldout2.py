@@ -185,14 +185,19 @@ def bases():
     yield "ct_fixture", load_mesh(ROOT / "tests" / "data" / "real_ct_atrium.vtp"), ref
 
 
+def base_frame(mesh, ref):
+    """A base atrium's frame for its variants: the reader's origin o (mm) and unit normal n, the
+    vertex centroid c, the largest bounding-box side span (mm), the appendage tip (mm) and the
+    tip's depth along n (mm)."""
+    o, n = np.asarray(ref["origin"], float), np.asarray(ref["normal"], float)
+    tip = B._tip_of(mesh, ref)
+    return o, n, mesh.verts.mean(axis=0), float(np.ptp(mesh.verts, axis=0).max()), tip, float((tip - o) @ n)
+
+
 def cases():
     """(name, mesh, ref dict with origin/normal or None, has_laa)."""
     for name, mesh, ref in bases():
-        o, n = np.asarray(ref["origin"], float), np.asarray(ref["normal"], float)
-        c = mesh.verts.mean(axis=0)
-        span = float(np.ptp(mesh.verts, axis=0).max())
-        tip = B._tip_of(mesh, ref)
-        depth = float((tip - o) @ n)
+        o, n, c, span, tip, depth = base_frame(mesh, ref)
 
         rng = _rng(name + "bend")
         a, _ = aniso(c, rng)

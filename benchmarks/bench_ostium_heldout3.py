@@ -313,6 +313,7 @@ def frozen_main(key: str, about: str, cases, title: str, reference=None) -> None
     args = ap.parse_args()
     import torch
 
+    t0 = time.process_time()
     torch.set_num_threads(1)
     data = json.loads(REF_PATH.read_text())
     if args.write_reference:
@@ -339,6 +340,7 @@ def frozen_main(key: str, about: str, cases, title: str, reference=None) -> None
               f"{sum(r['result'] == 'refused' for r in withl)} refused, "
               f"{sum(r['result'].startswith('WRONG') for r in withl)} wrong of {len(withl)}; "
               f"{sum(r['result'] == 'ok' for r in without)} of {len(without)} without an appendage refused")
+    print(f"CPU {time.process_time() - t0:.0f} s")
 
 
 def main():
@@ -349,6 +351,4 @@ def main():
 
 
 if __name__ == "__main__":
-    t0 = time.process_time()
     main()
-    print(f"CPU {time.process_time() - t0:.0f} s")

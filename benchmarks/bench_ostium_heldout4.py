@@ -47,7 +47,6 @@ ok) in ``results/ostium/heldout4/``.
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -358,6 +357,4 @@ def main():
 
 
 if __name__ == "__main__":
-    t0 = time.process_time()
     main()
-    print(f"CPU {time.process_time() - t0:.0f} s")

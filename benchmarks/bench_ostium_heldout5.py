@@ -37,7 +37,6 @@ bumps (none within 20 mm of the plane's origin) and holes keep it. Results:
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -127,11 +126,7 @@ def cases():
     from laa_core.surface.meshing import decimate
 
     for k, (name, mesh, ref) in enumerate(H2.bases()):
-        o, n = np.asarray(ref["origin"], float), np.asarray(ref["normal"], float)
-        c = mesh.verts.mean(axis=0)
-        span = float(np.ptp(mesh.verts, axis=0).max())
-        tip = B._tip_of(mesh, ref)
-        depth = float((tip - o) @ n)
+        o, n, c, span, tip, depth = H2.base_frame(mesh, ref)
 
         rng = _rng(name + "axial")
         s = float(rng.uniform(0.80, 0.88) if rng.random() < 0.5 else rng.uniform(1.15, 1.25))
@@ -205,6 +200,4 @@ def main():
 
 
 if __name__ == "__main__":
-    t0 = time.process_time()
     main()
-    print(f"CPU {time.process_time() - t0:.0f} s")
