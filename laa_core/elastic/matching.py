@@ -472,9 +472,9 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
     fit = surface_distance(path[-1], sf, tv, tf) if np.all(np.isfinite(path[-1])) else \
         {"mean_mm": float("nan"), "p95_mm": float("nan"), "max_mm": float("nan")}
     if p.source_free:  # the start is the source re-parametrised: how close it stayed (mm)
-        warn_fit = surface_distance(path[0], sf, sv, sf) if np.all(np.isfinite(path[0])) else \
+        start_fit = surface_distance(path[0], sf, sv, sf) if np.all(np.isfinite(path[0])) else \
             {"mean_mm": float("nan"), "p95_mm": float("nan"), "max_mm": float("nan")}
-        fit = dict(fit, source_mean_mm=warn_fit["mean_mm"], source_p95_mm=warn_fit["p95_mm"])
+        fit = dict(fit, source_mean_mm=start_fit["mean_mm"], source_p95_mm=start_fit["p95_mm"])
     say(1.0, "done")
     params = {"preset": p.to_dict(), "preset_key": preset_key(p), "dtype": str(dt).replace("torch.", ""),
               "seed": seed, "align": bool(align), "rotation": R, "translation": t, "align_info": align_info,

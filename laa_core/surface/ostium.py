@@ -1003,6 +1003,8 @@ TILT_FACTOR = 0.55
 #: A second protrusion scoring above this fraction of the best is a rival (the same bound
 #: as the "stands out only moderately" factor x 0.8 of :func:`_confidence`).
 RIVAL_RATIO = 0.5
+#: ... and above this fraction it scores "almost as high" (x 0.55, refused when automatic).
+CLOSE_RIVAL_RATIO = 0.75
 #: A vein-like tube (:data:`VEIN_CV`) costs x 0.55 (refused) when a rival scores too: an
 #: atrium without an appendage whose veins are closed offers several such tubes of similar
 #: score (asc2018 without its appendage: the chosen vein's rival at 0.64-0.70). When no other
@@ -1027,7 +1029,7 @@ FUNNEL_FACTOR = 0.55
 #: A rival for a funnel: another protrusion scoring above a quarter of the best (dev: right
 #: funnels 0.00, wrong ones 0.29-0.68; a quarter is the round bound in that gap).
 FUNNEL_RIVAL = 0.25
-#: "Another protrusion scores almost as high" (above 75 % of the best: x 0.55) is only x 0.8
+#: "Another protrusion scores almost as high" (above CLOSE_RIVAL_RATIO: x 0.55) is only x 0.8
 #: (as a moderate rival) when the chosen branch is a pouch (bulbousness > FUNNEL_BULB) behind
 #: a fold (rule "notch") and every such rival is a funnel. Dev (session 7): kit_la_mri re-meshed,
 #: Taubin-smoothed and warped with a side hole, right cuts, were refused for a closed vein
@@ -1066,20 +1068,21 @@ def _confidence(prof: dict, neck: dict, cands, tip: int, scale: float = 1.0) -> 
         others = len(cands) - 1
         ratio = scores[1] / scores[0] if len(scores) > 1 and scores[0] > 0 else 0.0
         bulb = next((c[1]["bulbousness"] for c in cands if c[0] == tip), None)
-        close = [c for c in cands if c[0] != tip and c[2] > 0.75 * scores[0]]
+        close = [c for c in cands if c[0] != tip and c[2] > CLOSE_RIVAL_RATIO * scores[0]]
+        # A pouch behind a fold against funnels (no fold, no pouch: closed veins score by their
+        # volume): only as doubtful as a moderate rival.
+        pouch_vs_funnels = (rule == "notch" and bulb is not None and bulb > FUNNEL_BULB
+                            and all(c[1]["bulbousness"] <= FUNNEL_BULB for c in close))
         if len(scores) > 1 and scores[1] > 0:
-            if ratio > 0.75 and (rule == "notch" and bulb is not None and bulb > FUNNEL_BULB
-                                 and all(c[1]["bulbousness"] <= FUNNEL_BULB for c in close)):
-                # A pouch behind a fold against funnels (no fold, no pouch: closed veins score by
-                # their volume): only as doubtful as a moderate rival.
+            if ratio > CLOSE_RIVAL_RATIO and pouch_vs_funnels:
                 conf *= POUCH_VS_FUNNEL_FACTOR
                 why.append(f"another protrusion scores almost as high (score {scores[1]:.1f} vs "
                            f"{scores[0]:.1f}) but is a funnel, this one a pouch behind a fold")
-            elif ratio > 0.75:
+            elif ratio > CLOSE_RIVAL_RATIO:
                 conf *= 0.55
                 why.append(f"another protrusion looks almost as much like an appendage "
                            f"(score {scores[1]:.1f} vs {scores[0]:.1f})")
-            elif ratio > 0.5:
+            elif ratio > RIVAL_RATIO:
                 conf *= 0.8
                 why.append(f"it stands out from {others} other protrusions only moderately "
                            f"(score {scores[0]:.1f} vs {scores[1]:.1f})")
