@@ -49,20 +49,11 @@ import bench_ostium as B  # noqa: E402
 import bench_ostium_heldout2 as H2  # noqa: E402
 import bench_ostium_heldout3 as H3  # noqa: E402
 import bench_ostium_heldout4 as H4  # noqa: E402
+from laa_core.surface.topology import vertex_normals as _vertex_normals  # noqa: E402
 
 
 def _rng(name: str) -> np.random.Generator:
     return H2.seeded_rng("heldout5", name)
-
-
-def _vertex_normals(mesh) -> np.ndarray:
-    """(n_verts, 3) unit area-weighted vertex normals of ``mesh``."""
-    v, f = mesh.verts, mesh.faces
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    vn = np.zeros_like(v)
-    for i in range(3):
-        np.add.at(vn, f[:, i], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
 
 
 def axis_scale(origin, axis, s):

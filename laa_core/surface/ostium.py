@@ -39,7 +39,8 @@ from laa_core.surface.errors import SurfaceError
 from laa_core.surface.plane import (Plane, iso_contours_faces, point_in_polygon_2d, polygon_area_2d,
                                     polygon_perimeter)
 from laa_core.io.mesh_check import boundary_loops
-from laa_core.surface.topology import cap_holes, edge_counts, signed_volume, vertex_graph
+from laa_core.surface.topology import (cap_holes, edge_counts, signed_volume, taubin_smooth, vertex_graph,
+                                       vertex_normals)
 
 log = logging.getLogger(__name__)
 
@@ -867,6 +868,55 @@ def find_apex(mesh: TriMesh, return_all: bool = False, openings: np.ndarray | No
 
 # ---------------------------------------------------------------- the public entry point
 
+#: The analysis copy of a rough surface is smoothed over about this length (mm):
+#: ``floor((SMOOTH_MM / h)^2)`` Taubin passes for a mean edge length ``h`` (a pass acts at the
+#: scale of an edge); a surface with edges longer than half of it is not smoothed (one pass
+#: would move it at the scale of its features: on set 5's 1,500-2,200-triangle atria, 4-5 mm
+#: edges, a single pass turned 3 right cuts into refusals and 2 refusals into wrong cuts).
+SMOOTH_MM = 5.0
+SMOOTH_MAX_PASSES = 40
+#: A wall is rough when its vertices lie farther than this fraction of its mean edge length
+#: (RMS, along the normal) from the wall smoothed by ROUGH_PASSES Taubin passes (a smooth
+#: wall's triangulation alone moves its vertices in proportion to the edges' size). Issue 12,
+#: session 8: every development surface without vertex noise (shape models, MRI, CT marching
+#: cubes, re-meshed at 0.8-2.6 mm, subdivided, decimated to 2,500+ triangles) lies at
+#: 0.05-0.112; those with 0.25-0.5 mm of vertex noise (set 5's normal noise, set 2's re-meshing
+#: + 0.25 mm noise) at 0.138-0.36 (two of set 2's at 0.10 and 0.12). Smoothing only the rough
+#: ones leaves every other proposal as it was: smoothing all moved the marginal decisions of
+#: clean atria both ways (set 4: 3 new wrong cuts for 2 fixed).
+ROUGH_REL = 0.125
+ROUGH_PASSES = 10
+
+
+def wall_roughness(mesh: TriMesh) -> float:
+    """RMS distance (mm) along the vertex normals between ``mesh`` and its copy smoothed by
+    :data:`ROUGH_PASSES` Taubin passes: the wall's roughness at the scale of a few edges
+    (vertex noise, staircases), not its shape."""
+    smooth = taubin_smooth(mesh, ROUGH_PASSES)
+    d = np.einsum("ij,ij->i", smooth.verts - mesh.verts, vertex_normals(smooth))
+    return float(np.sqrt(np.mean(d ** 2)))
+
+
+def analysis_surface(atrium: TriMesh) -> TriMesh:
+    """The copy of the closed ``atrium`` (mm; same vertices and faces) on which the appendage
+    is searched and its neck measured. A rough wall (:func:`wall_roughness` above
+    :data:`ROUGH_REL` times the mean edge length ``h``) notches every section's outline (0.3-0.5 mm of noise: solidity
+    0.92-0.96 where a neck's oval gives 0.99+), so that the notch rule fires anywhere and the
+    notched-outline check refuses right cuts (set 5: 0 of 10 right); it is Taubin-smoothed
+    (:func:`laa_core.surface.topology.taubin_smooth`) with ``floor((SMOOTH_MM / h)^2)`` passes
+    (at most SMOOTH_MAX_PASSES; none when ``h``, the mean edge length, exceeds SMOOTH_MM / 2).
+    Other surfaces are returned as they are. ``meta["analysis_passes"]``,
+    ``meta["roughness"]`` (relative to ``h``): what was done."""
+    e = atrium.verts[atrium.faces[:, [1, 2, 0]]] - atrium.verts[atrium.faces]
+    h = float(np.linalg.norm(e, axis=2).mean())
+    ratio = SMOOTH_MM / max(h, 1e-6)
+    rough = wall_roughness(atrium) / h if ratio >= 2.0 else 0.0
+    passes = int(min(SMOOTH_MAX_PASSES, np.floor(ratio ** 2))) if rough > ROUGH_REL else 0
+    out = taubin_smooth(atrium, passes)
+    out.meta.update(analysis_passes=passes, roughness=rough)
+    return out
+
+
 def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
                   appendage_points: np.ndarray | None = None) -> Plane:
     """A proposed ostium plane for the closed atrium surface ``atrium`` (mm).
@@ -893,6 +943,9 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
     openings[n_orig:] = True
     for b in loops:
         openings[b] = True
+    # Search and measure the neck on a denoised copy (same vertices and faces); the plane
+    # applies to the user's surface.
+    atrium = analysis_surface(atrium)
     graph = vertex_graph(atrium)
     scale = size_scale(atrium)
     meta: dict = {"size_scale": scale}
@@ -944,6 +997,12 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
         "profile_area": [None if not np.isfinite(a) else float(a) for a in prof["area"]],
         "centerline": prof["center"].tolist(),
     })
+    meta["analysis_passes"] = atrium.meta["analysis_passes"]
+    if atrium.meta["analysis_passes"]:
+        # The ostium's outline is judged on the denoised copy too (assess_cut): on the user's
+        # rough surface the same oval is notched by the noise.
+        sec = LocalSections(atrium).section(plane.origin, plane.normal)
+        meta["outline_solidity"] = None if sec is None else float(sec[2])
     waist = _waist_ostium(prof)
     meta["waist_s_mm"] = float(prof["s"][waist["index"]]) if waist["found"] else None
     meta["confidence"], meta["reason"] = _confidence(prof, neck, cands if apex is None else None, tip, scale)
@@ -1260,6 +1319,8 @@ def assess_cut(plane: Plane, measurements: dict) -> dict:
                    f"at its narrowest (an appendage is at least {STUMP_DEPTH_RATIO:.2f} x as deep)")
     auto = meta.get("apex_source") == "auto"
     dmax, sol = measurements.get("ostium_dmax_mm"), measurements.get("ostium_solidity")
+    if meta.get("outline_solidity") is not None:
+        sol = meta["outline_solidity"]  # a rough surface's outline, judged on its denoised copy
     outline = []
     widest = min(AUTO_MAX_DMAX_MM * k, HARD["ostium_dmax_mm"][1])
     if dmax is not None and dmax > widest:

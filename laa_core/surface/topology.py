@@ -103,3 +103,33 @@ def cap_holes(mesh: TriMesh) -> tuple[TriMesh, np.ndarray]:
     cap = np.zeros(out.n_faces, bool)
     cap[mesh.n_faces:] = True
     return out, cap
+
+
+def vertex_normals(mesh: TriMesh) -> np.ndarray:
+    """(n_verts, 3) unit area-weighted vertex normals of ``mesh``."""
+    v, f = mesh.verts, mesh.faces
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    vn = np.zeros_like(v)
+    for i in range(3):
+        np.add.at(vn, f[:, i], fn)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+
+
+def taubin_smooth(mesh: TriMesh, passes: int, lam: float = 0.5, mu: float = -0.53) -> TriMesh:
+    """A copy of ``mesh`` smoothed by ``passes`` Taubin steps (uniform Laplacian: a step
+    ``lam`` toward the neighbours' mean, then ``mu`` < 0 back, which keeps the size: no
+    shrinking). Removes roughness at the scale of a few edges (vertex noise, staircases)
+    and leaves shapes much larger than the edges. Faces and vertex indices are kept."""
+    if passes <= 0:
+        return TriMesh(mesh.verts.copy(), mesh.faces, dict(mesh.meta))
+    edges, _ = edge_counts(mesh.faces)
+    n = mesh.n_verts
+    a = sp.coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                      shape=(n, n)).tocsr()
+    deg = np.maximum(np.asarray(a.sum(axis=1)).ravel(), 1.0)
+    mean_of = sp.diags(1.0 / deg) @ a
+    v = mesh.verts.astype(np.float64).copy()
+    for _ in range(int(passes)):
+        v = v + lam * (mean_of @ v - v)
+        v = v + mu * (mean_of @ v - v)
+    return TriMesh(v, mesh.faces, dict(mesh.meta))
