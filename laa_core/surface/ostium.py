@@ -880,7 +880,7 @@ SMOOTH_MAX_PASSES = 40
 #: wall's triangulation alone moves its vertices in proportion to the edges' size). Issue 12,
 #: session 8: every development surface without vertex noise (shape models, MRI, CT marching
 #: cubes, re-meshed at 0.8-2.6 mm, subdivided, decimated to 2,500+ triangles) lies at
-#: 0.05-0.112; those with 0.25-0.5 mm of vertex noise (set 5's normal noise, set 2's re-meshing
+#: 0.05-0.116; those with 0.25-0.5 mm of vertex noise (set 5's normal noise, set 2's re-meshing
 #: + 0.25 mm noise) at 0.138-0.36 (two of set 2's at 0.10 and 0.12). Smoothing only the rough
 #: ones leaves every other proposal as it was: smoothing all moved the marginal decisions of
 #: clean atria both ways (set 4: 3 new wrong cuts for 2 fixed).
