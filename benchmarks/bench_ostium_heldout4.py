@@ -151,22 +151,28 @@ def hc_laplacian(mesh):
     return H3._clean(H2._pml(mesh, "apply_coord_hc_laplacian_smoothing"))
 
 
-def _vein_loops(mesh):
-    """(loop, outward unit axis) of every boundary loop the import reads as a cut vein."""
+def _loop_axes(mesh, kinds=("vein",)):
+    """(loop, centre (3,) mm, outward unit axis (3,), diameter mm) of every boundary loop the
+    import reads as one of ``kinds`` (:func:`classify_openings`; None: every loop)."""
     from laa_core.surface.plausibility import _loop_frame, classify_openings
     from laa_core.surface.topology import boundary_loops
 
     loops = boundary_loops(mesh)
-    kinds = classify_openings(mesh)
+    kind = [op.kind for op in classify_openings(mesh)] if kinds is not None else [None] * len(loops)
     out = []
-    for lp, op in zip(loops, kinds):
-        if op.kind != "vein":
+    for lp, k in zip(loops, kind):
+        if kinds is not None and k not in kinds:
             continue
         c, n, d, _ = _loop_frame(mesh, lp)
         near = mesh.verts[np.linalg.norm(mesh.verts - c, axis=1) < max(d, 10.0)]
         inward = np.sign(np.mean((near - c) @ n)) or 1.0
-        out.append((lp, -inward * n))
+        out.append((lp, c, -inward * n, d))
     return out
+
+
+def _vein_loops(mesh):
+    """(loop, outward unit axis) of every boundary loop the import reads as a cut vein."""
+    return [(lp, ax) for lp, _, ax, _ in _loop_axes(mesh)]
 
 
 def extend_veins(mesh, rng, length=(4.0, 10.0), step=1.5):
@@ -340,13 +346,19 @@ def cases():
         yield f"phantom_{610 + k}~body_only-no_laa", apply(mesh, w), None, False
 
 
-def _reference(data, nm, m, r):
-    """The stored plane of case ``nm``. pymeshlab's re-meshing is not bit-reproducible
-    (kit_ssm_la_02's 0.8 mm copy came out with another triangle count on a second run): the
-    mesh size is checked to 3 %, the planes (which come from the warps, not the meshes) exactly."""
-    fz = next(c for c in data["heldout4"]["cases"] if c["case"] == nm)
-    assert abs(fz["n_faces"] - m.n_faces) <= 0.03 * fz["n_faces"], (nm, fz["n_faces"], m.n_faces)
-    return H2.frozen_reference(data, "heldout4", nm, m, r, check_faces=False)
+def tolerant_reference(key: str):
+    """The stored-plane lookup of frozen set ``key`` for :func:`bench_ostium_heldout3.frozen_main`
+    when a remesher is not bit-reproducible (pymeshlab's re-meshing: kit_ssm_la_02's 0.8 mm
+    copy came out with another triangle count on a second run): the mesh size is checked to
+    3 %, the planes (which come from the warps, not the meshes) exactly."""
+    def reference(data, nm, m, r):
+        fz = next(c for c in data[key]["cases"] if c["case"] == nm)
+        assert abs(fz["n_faces"] - m.n_faces) <= 0.03 * fz["n_faces"], (nm, fz["n_faces"], m.n_faces)
+        return H2.frozen_reference(data, key, nm, m, r, check_faces=False)
+    return reference
+
+
+_reference = tolerant_reference("heldout4")
 
 
 def main():

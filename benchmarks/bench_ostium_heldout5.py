@@ -108,16 +108,17 @@ def _ref(w, o, n):
     return dict(zip(("origin", "normal"), w.plane(o, n)))
 
 
-def _oblique_body(mesh, o, n, rng):
+def _oblique_body(mesh, o, n, rng, deg=(15.0, 25.0), offset=(-2.0, 3.0)):
     """The atrium with its appendage cut off along the plane through o + shift n with normal
-    ``n`` tilted by 15-25 deg, flat ring cap; (body, tilt deg, shift mm) or None."""
-    off = float(rng.uniform(-2.0, 3.0))
+    ``n`` tilted by ``deg`` (15-25 deg), ``shift`` first drawn in ``offset`` mm, flat ring cap;
+    (body, tilt deg, shift mm, the cut's unit normal) or None."""
+    off = float(rng.uniform(*offset))
     for _ in range(3):  # a new tilt when no shift separates the appendage cleanly
-        nt, deg = tilt(n, rng)
+        nt, tdeg = tilt(n, rng, deg)
         for shift in (off, off + 1.5, off - 1.5, 0.0, 3.0):
             body = H4.amputate(mesh, o + shift * n, nt, 0.0)
             if body is not None:
-                return body, deg, shift
+                return body, tdeg, shift, nt
     return None
 
 
@@ -158,7 +159,7 @@ def cases():
         got = _oblique_body(mesh, o, n, rng)
         if got is None:
             continue
-        body, deg, shift = got
+        body, deg, shift, _ = got
         body = decimate(normal_noise(body, 0.3, rng), int(rng.integers(1800, 2500)))
         w = H2.Warp().add(axis_scale(body.verts.mean(axis=0), n, float(rng.uniform(0.85, 1.2)))).add(H2.rigid(rng))
         yield f"{name}~oblique{deg:.0f}_cut{shift:+.1f}-no_laa", H4.apply(body, w), None, False
@@ -187,7 +188,7 @@ def cases():
         got = _oblique_body(mesh, o, n, rng)
         if got is None:
             continue
-        body, deg, shift = got
+        body, deg, shift, _ = got
         w = H2.Warp().add(H2.rigid(rng))
         yield f"phantom_{710 + k}~oblique{deg:.0f}_cut{shift:+.1f}-no_laa", H4.apply(normal_noise(body, 0.3, rng), w), None, False
 
