@@ -381,7 +381,8 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
                 qv, qf = moved[st.max_faces]
                 yv, yf = decimated[("t", st.max_faces)]
             prev_mesh, prev_path = st_["prev_mesh"], st_["prev_path"]
-            free = p.source_free  # the path's start is a variable too: disp holds all T+1 points
+            free = p.source_free and not st.fixed_start  # the start is a variable too: disp holds all T+1 points
+            start = qv  # the path's start: the stage's source mesh, or (fixed_start) where the last stage left it
             if prev_path is None:
                 disp = np.zeros((st.time_steps + int(free), qv.shape[0], 3))
             else:
@@ -393,9 +394,11 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
                         idx, w = transfer_matrix(qv, *prev_mesh)
                         d = upsample_displacements(d, idx, w)
                 d = resample_time(d, st.time_steps)
+                if p.source_free and st.fixed_start:
+                    start, d = qv + d[0], d - d[0]
                 disp = d if free else d[1:]
             sigma = stage_sigma(st.sigma, diam, p, [(qv, qf), (yv, yf)] + fid_mesh)
-            q0 = torch.as_tensor(qv, dtype=dt, device=dev)
+            q0 = torch.as_tensor(start, dtype=dt, device=dev)
             F = torch.as_tensor(qf, device=dev)
             tgt = _target_data(yv, yf, sigma, p.kernel, p.sigma_n, dt, dev, p.kernel_cutoff)
             D0 = torch.as_tensor(disp, dtype=dt, device=dev)
@@ -421,7 +424,7 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
             if k == last_k:
                 st_["converged"] = info["converged"]
             Dn = D.cpu().numpy().astype(np.float64)
-            st_["prev_path"] = qv[None] + Dn if free else np.concatenate([qv[None], qv[None] + Dn])
+            st_["prev_path"] = qv[None] + Dn if free else np.concatenate([start[None], start[None] + Dn])
             st_["prev_mesh"] = (qv, qf)
         return st_
 

@@ -97,6 +97,9 @@ class Stage:
     #: the stage stops on the looser relative decrease ``rtol_fitted`` (None: never)
     fitted_residual: float | None = None
     rtol_fitted: float | None = None
+    #: with ``Preset.source_free``: this stage keeps the path's start where the previous stage left it
+    #: (prolonged onto this stage's mesh) instead of optimising it (no varifold term to the source)
+    fixed_start: bool = False
 
 
 @dataclass(frozen=True)
@@ -237,6 +240,12 @@ PRESETS: dict[str, Preset] = {
 PRESETS["laa_s7"] = replace(PRESETS["laa"], name="laa_s7", align_iter=15, kernel_cutoff=3.0)
 #: session 7, experimental: ``laa_s7`` with the source end free too (docs/ELASTIC.md §9)
 PRESETS["laa_sym"] = replace(PRESETS["laa_s7"], name="laa_sym", source_free=True)
+#: session 8 (docs/ELASTIC.md §9): ``laa_sym`` with the start free on the 500-face stages only: the full-resolution
+#: stages (and the 1000-face one of a source of 2,500 faces or more) keep it where the 0.10 stage left it
+#: (``Stage.fixed_start``), so they carry no varifold term to the source; optional, not the default
+_SYM = PRESETS["laa_sym"].stages
+PRESETS["laa_sym2"] = replace(PRESETS["laa_sym"], name="laa_sym2",
+                              stages=_SYM[:2] + tuple(replace(s, fixed_start=True) for s in _SYM[2:]))
 
 
 def get_preset(name_or_dict="laa") -> Preset:

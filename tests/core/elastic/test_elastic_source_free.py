@@ -29,4 +29,30 @@ def test_keys():
     assert preset_key("laa") == "aec9a1b2576e"
     assert preset_key("laa_s7") == "b6ec5549e67a"
     assert preset_key("laa_sym") == "cf7acb7340d1"
+    assert preset_key("laa_sym2") == "2bd44aef4459"  # session 8: Stage.fixed_start, pinned
     assert get_preset("laa_sym").source_free and not get_preset("laa").source_free
+
+
+def test_a_fixed_start_stays_where_the_previous_stage_left_it():
+    """``Stage.fixed_start`` (session 8's ``laa_sym2``): with ``source_free`` a stage marked fixed keeps the
+    path's start instead of optimising it. Every stage fixed gives exactly the fixed-start match (the start
+    is the source itself); the first stage free and the last fixed moves the start (it was freed once), it
+    stays near the source's surface, and the endpoint still fits the target."""
+    v, f = tube(12, 8)
+    w, g = tube(12, 8, bend=np.pi / 3)
+    base = get_preset("test")
+    s1, s2 = base.stages
+    fixed = matching.match((v, f), (w, g), preset={"base": "test", "align_starts": 1}, align=False)
+    all_fixed = matching.match((v, f), (w, g), align=False, preset={
+        "base": "test", "align_starts": 1, "source_free": True,
+        "stages": [dict(s1.__dict__, fixed_start=True), dict(s2.__dict__, fixed_start=True)]})
+    assert np.array_equal(all_fixed.path, fixed.path) and all_fixed.energy == fixed.energy
+    assert all_fixed.params["fit"]["source_mean_mm"] == 0.0
+    last_fixed = matching.match((v, f), (w, g), align=False, preset={
+        "base": "test", "align_starts": 1, "source_free": True, "stages": [dict(s1.__dict__),
+                                                                         dict(s2.__dict__, fixed_start=True)]})
+    assert np.abs(last_fixed.path[0] - v).max() > 0.05  # freed in the first stage
+    # 0.20 mm measured (6 % of the 5 mm radius bound): the start keeps the coarse stage's error, where a
+    # start free to the end stays within 0.1 mm (test above)
+    assert last_fixed.params["fit"]["source_mean_mm"] < 0.3
+    assert last_fixed.fit_mean_mm < 0.5
