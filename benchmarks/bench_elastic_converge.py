@@ -1,7 +1,8 @@
 """Does relaxed matching converge? Known-correspondence pairs, cohort asymmetry, CPU time.
 
-For each preset (default: ``laa_v3`` (the default of sessions 4-5), ``laa`` (the default since
-session 6) and ``laa_s7`` (session 7); ``laa_v1`` was the preset when issue 13 was filed), one table:
+For each preset (default: ``laa`` (the default since session 6), ``laa_sym`` (session 7, the source end
+free too) and ``laa_sym2`` (session 8, the start free on the 500-face stages only); ``laa_v1`` was the
+preset when issue 13 was filed), one table:
 
 - known pairs (laa_core.elastic.known_pairs: capsule bends 30/90/120°, twist 60°, stretch,
   growing lobe; synthetic LAAs under smooth known maps; the source re-meshed): endpoint to
@@ -14,7 +15,7 @@ session 6) and ``laa_s7`` (session 7); ``laa_v1`` was the preset when issue 13 w
 
 The machine is shared (2 cores, several engineers): CPU time, not wall time, is reported.
 
-    .venv/bin/python benchmarks/bench_elastic_converge.py --presets laa laa_s7 --cohort 1 \
+    .venv/bin/python benchmarks/bench_elastic_converge.py --presets laa laa_sym laa_sym2 --cohort 1 \
         --cohort-seed 5 23 71 --cohort-n-verts 1000 1200 1100
 
 ``--merge`` keeps the rows of an earlier run (same ``--out``) that this run does not measure
@@ -112,9 +113,12 @@ def timing_rows(preset, sizes=(1000, 3000)):
 
 
 def table(results) -> str:
-    lines = ["| preset | known pairs: mean fit mm (median / worst) | p95 mm (worst) | residual (median / worst) "
-             "| energy ratio (median / worst) | cohort asymmetry (mean / max) | cohort residual (median) "
-             "| CPU s 1k | CPU s 3k |", "|" + "---|" * 9]
+    """One markdown row per preset: known-pair fit, start to source (free start), residual, energy ratio,
+    the mean directed asymmetry of every cohort measured (in the order run), CPU s at 1k / 3k; then one
+    line per cohort."""
+    lines = ["| preset | known pairs: mean fit mm (median / worst) | p95 mm (worst) | start to source mm (worst) "
+             "| residual (median / worst) | energy ratio (median / worst) | asymmetry mean per cohort "
+             "| cohort residual (median) | CPU s 1k | CPU s 3k |", "|" + "---|" * 10]
     extra = []
     for name, r in results.items():
         k = r.get("known", [])
@@ -122,10 +126,13 @@ def table(results) -> str:
         t = r.get("timing") or {}
         f = lambda xs, fn: fn([x for x in xs]) if xs else float("nan")  # noqa: E731
         m, p, s, q = ([x[key] for x in k] for key in ("mean_mm", "p95_mm", "residual", "ratio"))
+        src = [x["source_mean_mm"] for x in k if "source_mean_mm" in x]
+        cohorts = r.get("cohorts") or ({"": c} if c else {})
+        asym = "; ".join(f"{co['asymmetry_mean']:.3f}" for co in cohorts.values()) or "nan"
         lines.append(f"| `{name}` | {f(m, np.median):.2f} / {f(m, max):.2f} | {f(p, max):.2f} | "
-                     f"{f(s, np.median):.3f} / {f(s, max):.3f} | {f(q, np.median):.2f} / {f(q, max):.2f} | "
-                     f"{c.get('asymmetry_mean', float('nan')):.3f} / {c.get('asymmetry_max', float('nan')):.3f} | "
-                     f"{c.get('residual_median', float('nan')):.3f} | "
+                     f"{f(src, max) if src else 0:.3f} | "
+                     f"{f(s, np.median):.4f} / {f(s, max):.4f} | {f(q, np.median):.2f} / {f(q, max):.2f} | "
+                     f"{asym} | {c.get('residual_median', float('nan')):.3f} | "
                      f"{t.get(1000, t.get('1000', {})).get('cpu_s', float('nan')):.1f} | "
                      f"{t.get(3000, t.get('3000', {})).get('cpu_s', float('nan')):.1f} |")
         for key, co in (r.get("cohorts") or {}).items():
@@ -137,7 +144,7 @@ def table(results) -> str:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--presets", nargs="+", default=["laa_v3", "laa", "laa_s7"])
+    ap.add_argument("--presets", nargs="+", default=["laa", "laa_sym", "laa_sym2"])
     ap.add_argument("--merge", action="store_true", help="keep the other presets' rows of --out, reuse its references")
     ap.add_argument("--n-verts", type=int, default=1000, help="vertices of the known pairs and the cohort")
     ap.add_argument("--pairs", nargs="*", default=None, help="only these known pairs (names)")

@@ -1,4 +1,5 @@
-"""The source end of the path free too (``Preset.source_free``, session 7's ``laa_sym``)."""
+"""The source end of the path free too (``Preset.source_free``, session 7's ``laa_sym``), and a stage that keeps
+the start where the previous one left it (``Stage.fixed_start``, session 8's ``laa_sym2``)."""
 import numpy as np
 
 from laa_core.elastic import matching
@@ -56,3 +57,24 @@ def test_a_fixed_start_stays_where_the_previous_stage_left_it():
     # start free to the end stays within 0.1 mm (test above)
     assert last_fixed.params["fit"]["source_mean_mm"] < 0.3
     assert last_fixed.fit_mean_mm < 0.5
+
+
+def test_a_start_free_on_the_coarse_stages_brings_the_directions_closer():
+    """``laa_sym2``'s scheme on a 4-shape synthetic cohort (300 vertices, both directions): the start free on
+    two 300-face stages (σ 0.25, then 0.10) and fixed on the full mesh. Measured: mean directed asymmetry
+    0.059, worst pair 0.11; the same schedule with the start fixed 0.069 and 0.17 (the benchmark at 1k:
+    0.044-0.048 on three cohorts, ``laa`` 0.053-0.069)."""
+    import itertools
+
+    from laa_core.synthetic import FAMILIES, make_laa
+
+    stages = [dict(max_faces=300, sigma=0.25, lam=1e4, time_steps=2, max_iter=200, rtol=1e-3),
+              dict(max_faces=300, sigma=0.10, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3),
+              dict(max_faces=None, sigma=0.10, lam=1e5, time_steps=3, max_iter=150, rtol=1e-3, fixed_start=True)]
+    preset = {"base": "test", "source_free": True, "stages": stages}
+    shapes = [make_laa(f, seed=21, n_verts=300) for f in FAMILIES]
+    D = np.zeros((4, 4))
+    for i, j in itertools.permutations(range(4), 2):
+        D[i, j] = matching.match(shapes[i], shapes[j], preset=preset).distance
+    asym = [abs(D[i, j] - D[j, i]) / (0.5 * (D[i, j] + D[j, i])) for i, j in itertools.combinations(range(4), 2)]
+    assert np.mean(asym) <= 0.065 and max(asym) <= 0.13, np.round(asym, 3)
