@@ -49,20 +49,11 @@ import bench_ostium as B  # noqa: E402
 import bench_ostium_heldout2 as H2  # noqa: E402
 import bench_ostium_heldout3 as H3  # noqa: E402
 import bench_ostium_heldout4 as H4  # noqa: E402
+from laa_core.surface.topology import vertex_normals as _vertex_normals  # noqa: E402
 
 
 def _rng(name: str) -> np.random.Generator:
     return H2.seeded_rng("heldout5", name)
-
-
-def _vertex_normals(mesh) -> np.ndarray:
-    """(n_verts, 3) unit area-weighted vertex normals of ``mesh``."""
-    v, f = mesh.verts, mesh.faces
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    vn = np.zeros_like(v)
-    for i in range(3):
-        np.add.at(vn, f[:, i], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
 
 
 def axis_scale(origin, axis, s):
@@ -108,16 +99,17 @@ def _ref(w, o, n):
     return dict(zip(("origin", "normal"), w.plane(o, n)))
 
 
-def _oblique_body(mesh, o, n, rng):
+def _oblique_body(mesh, o, n, rng, deg=(15.0, 25.0), offset=(-2.0, 3.0)):
     """The atrium with its appendage cut off along the plane through o + shift n with normal
-    ``n`` tilted by 15-25 deg, flat ring cap; (body, tilt deg, shift mm) or None."""
-    off = float(rng.uniform(-2.0, 3.0))
+    ``n`` tilted by ``deg`` (15-25 deg), ``shift`` first drawn in ``offset`` mm, flat ring cap;
+    (body, tilt deg, shift mm, the cut's unit normal) or None."""
+    off = float(rng.uniform(*offset))
     for _ in range(3):  # a new tilt when no shift separates the appendage cleanly
-        nt, deg = tilt(n, rng)
+        nt, tdeg = tilt(n, rng, deg)
         for shift in (off, off + 1.5, off - 1.5, 0.0, 3.0):
             body = H4.amputate(mesh, o + shift * n, nt, 0.0)
             if body is not None:
-                return body, deg, shift
+                return body, tdeg, shift, nt
     return None
 
 
@@ -158,7 +150,7 @@ def cases():
         got = _oblique_body(mesh, o, n, rng)
         if got is None:
             continue
-        body, deg, shift = got
+        body, deg, shift, _ = got
         body = decimate(normal_noise(body, 0.3, rng), int(rng.integers(1800, 2500)))
         w = H2.Warp().add(axis_scale(body.verts.mean(axis=0), n, float(rng.uniform(0.85, 1.2)))).add(H2.rigid(rng))
         yield f"{name}~oblique{deg:.0f}_cut{shift:+.1f}-no_laa", H4.apply(body, w), None, False
@@ -187,7 +179,7 @@ def cases():
         got = _oblique_body(mesh, o, n, rng)
         if got is None:
             continue
-        body, deg, shift = got
+        body, deg, shift, _ = got
         w = H2.Warp().add(H2.rigid(rng))
         yield f"phantom_{710 + k}~oblique{deg:.0f}_cut{shift:+.1f}-no_laa", H4.apply(normal_noise(body, 0.3, rng), w), None, False
 
