@@ -21,7 +21,7 @@ Presets:
   0.042-0.046 on three synthetic cohorts (``laa``: 0.053-0.069) at the same fit, distances 2-18 %
   lower, ~2.4x the CPU (session 7, docs/ELASTIC.md §9); experimental, not the default.
 - ``laa_sym2``: ``laa_sym`` with the start free on the coarse stages only (``Stage.fixed_start`` on the
-  fine ones): asymmetry 0.044-0.048 on the three cohorts, the same fit, ~85 % (1k) / ~65 % (3k) of
+  fine ones): asymmetry 0.044-0.048 on the three cohorts, the same fit, ~80-85 % (1k) / ~75 % (3k) of
   ``laa_sym``'s CPU (session 8, docs/ELASTIC.md §9); optional, not the default.
 - ``laa_v3``: the default of sessions 4-5 (key efc2c5bcc1e3): ``laa`` without the filter and
   the looser stop, kept so that its results can be reproduced and compared.
@@ -248,7 +248,7 @@ PRESETS["laa_sym"] = replace(PRESETS["laa_s7"], name="laa_sym", source_free=True
 #: session 8 (docs/ELASTIC.md §9): ``laa_sym`` with the start free on the two 500-face stages only: the
 #: full-resolution stage (and the 1000-face one of a source of 2,500 faces or more) keeps it where the 0.10
 #: stage left it (``Stage.fixed_start``), so the fine meshes carry no varifold term to the source; the same
-#: asymmetry and fit at ~85 % (1k) / ~65 % (3k) of its CPU. Optional, not the default
+#: asymmetry and fit at ~80-85 % (1k) / ~75 % (3k) of its CPU. Optional, not the default
 _SYM = PRESETS["laa_sym"].stages
 PRESETS["laa_sym2"] = replace(PRESETS["laa_sym"], name="laa_sym2",
                               stages=_SYM[:2] + tuple(replace(s, fixed_start=True) for s in _SYM[2:]))
