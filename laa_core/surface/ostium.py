@@ -1023,6 +1023,10 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
         meta["confidence"] = float(round(meta["confidence"] * 0.7, 3))
         meta["reason"] += (f"; the narrowest section ({meta['waist_s_mm']:.0f} mm from the tip) and the "
                            f"junction ({meta['neck_s_mm']:.0f} mm) disagree")
+    if meta["analysis_passes"]:
+        # Say so: the user sees a rough surface, the numbers came from its smoothed copy.
+        meta["reason"] += (f"; the wall is rough (roughness {atrium.meta['roughness']:.2f} x the mean edge), "
+                           f"so the neck was found on a copy smoothed by {meta['analysis_passes']} Taubin passes")
     plane.meta = meta
     return plane
 

@@ -67,3 +67,5 @@ def test_a_right_cut_on_a_noisy_wall_is_kept():
     assert plane.meta["outline_solidity"] >= 0.97  # ... is an oval on the denoised copy
     v = assess_cut(plane, m)
     assert not v["refused"], v["reason"]
+    assert "smoothed" in plane.meta["reason"]  # the user is told the neck came from a smoothed copy
+    assert "smoothed" not in propose_plane(mask_to_mesh(img)).meta["reason"]
