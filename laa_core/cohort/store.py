@@ -185,7 +185,8 @@ def _dumps(value) -> str:
 
 
 def mesh_sha(mesh: TriMesh) -> str:
-    """A short content hash of a mesh's vertices and faces (changes whenever the mesh does)."""
+    """A short content hash of a mesh's vertex and face bytes (changes whenever their values do; the
+    shapes are not hashed, so stored hashes stay valid: the store keeps the counts beside it)."""
     import hashlib
 
     h = hashlib.sha1()
@@ -802,8 +803,11 @@ class Project:
         self._require(pid)
         validate_mesh(mesh, f"{kind} mesh of {pid}")
         sha = mesh_sha(mesh)
-        old = self._q("SELECT file, sha FROM meshes WHERE patient_id = ? AND kind = ?", (pid, kind))
-        if old and old[0]["sha"] == sha:
+        old = self._q("SELECT file, sha, n_verts, n_faces FROM meshes WHERE patient_id = ? AND kind = ?",
+                      (pid, kind))
+        # The same mesh again: nothing to write. The counts are compared too: the hash covers the
+        # arrays' bytes, not their shapes (4 vertices + 28 faces of zeros hash as 28 + 4 do).
+        if old and (old[0]["sha"], old[0]["n_verts"], old[0]["n_faces"]) == (sha, mesh.n_verts, mesh.n_faces):
             return
         rel = self._write_mesh_file(pid, kind, mesh)
         stale = []

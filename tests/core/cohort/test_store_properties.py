@@ -45,6 +45,19 @@ def test_any_valid_mesh_round_trips_exactly(store, m):
     assert store.check() == []
 
 
+def test_a_mesh_whose_bytes_equal_the_stored_ones_but_not_its_shape_is_written(store):
+    """Found by the property above: 28 zero vertices with 4 zero faces, then 4 with 28, have the same
+    bytes (the same hash); the second must still replace the first."""
+    first = TriMesh(np.zeros((28, 3)), np.zeros((4, 3), np.int64))
+    second = TriMesh(np.zeros((4, 3)), np.zeros((28, 3), np.int64))
+    assert mesh_sha(first) == mesh_sha(second)
+    store.set_mesh("A", "laa", first)
+    store.set_mesh("A", "laa", second)
+    got = store.get_mesh("A", "laa")
+    assert got.verts.shape == (4, 3) and got.faces.shape == (28, 3)
+    assert store.check() == []
+
+
 @SETTINGS
 @given(m=meshes(), bad=st.sampled_from(["nan", "inf", "index", "negative", "few"]))
 def test_any_invalid_mesh_is_refused_and_the_old_one_kept(store, m, bad):
