@@ -26,7 +26,7 @@ import torch
 
 from .presets import H2Coefficients  # noqa: F401  (defined there: importable without torch)
 
-from .geometry import _NEXT, _PREV, cotan_laplacian_from, interior_vertex_mask, mixed_voronoi_areas_from, safe_det
+from .geometry import cotan_laplacian_from, interior_vertex_mask, mixed_voronoi_areas_from, safe_det
 
 TERMS = ("a0", "a1", "b1", "c1", "d1", "a2")
 
@@ -49,7 +49,7 @@ def h2_terms(q: torch.Tensor, h: torch.Tensor, faces: torch.Tensor, interior: to
     nf = faces.shape[0]
     X = torch.index_select(q.movedim(-1, 0).contiguous(), -1, fl).unflatten(-1, (3, nf))  # (3, ..., 3, f)
     H = torch.index_select(h.movedim(-1, 0).contiguous(), -1, fl).unflatten(-1, (3, nf))
-    ed = X[..., _NEXT, :] - X  # edge k -> k+1 of each face
+    ed = X.roll(-1, -2) - X  # edge k -> k+1 of each face (roll: see geometry.py)
     e1, e2 = ed[..., 0, :], -ed[..., 2, :]  # x1 - x0, x2 - x0, (3, ..., f)
     g11 = (e1 * e1).sum(0)
     g12 = (e1 * e2).sum(0)
@@ -58,7 +58,7 @@ def h2_terms(q: torch.Tensor, h: torch.Tensor, faces: torch.Tensor, interior: to
     det = safe_det(g11, g22, cross, dim=0)
     sq = torch.sqrt(det)
     area, n = 0.5 * sq, cross / sq
-    edh = H[..., _NEXT, :] - H
+    edh = H.roll(-1, -2) - H
     d1, d2 = edh[..., 0, :], -edh[..., 2, :]
     # inverse metric, closed form (2x2), guarded det
     i11, i12, i22 = g22 / det, -g12 / det, g11 / det
@@ -84,7 +84,7 @@ def h2_terms(q: torch.Tensor, h: torch.Tensor, faces: torch.Tensor, interior: to
     bending = i11 * w1 * w1 + 2 * i12 * w1 * w2 + i22 * w2 * w2
     mass = (H * H).sum((0, -2)) / 3
     # cotangent at corner k: (x_{k+1} - x_k) . (x_{k+2} - x_k) / |e1 x e2|, (..., 3, f)
-    cot = -(ed * ed[..., _PREV, :]).sum(0) / sq.unsqueeze(-2)
+    cot = -(ed * ed.roll(1, -2)).sum(0) / sq.unsqueeze(-2)
     vareas = mixed_voronoi_areas_from(fl, (ed * ed).sum(0), cot, area, q.shape[-2])
     lap = cotan_laplacian_from(fl, edh, cot, q.shape[-2])  # (3, ..., n)
     if interior is None:
