@@ -9,9 +9,10 @@ contour and the plane's trace, follow the plane live. Undo/redo (Ctrl+Z,
 Ctrl+Shift+Z) step through the plane's edits; the state line says whether the
 plane is the automatic proposal (with its confidence and reason), edited, or
 stored. "Propose from the LAA tip" proposes again from one click on the tip.
-A live preview of the clipped LAA (orange, off the GUI thread) with its
-measurements; "Accept LAA" stores the plane (source "user"), the re-meshed
-LAA and its measurements. Works on an imported atrium mesh (no CT needed).
+A live preview of the clipped LAA (orange, off the GUI thread), re-meshed as
+"Accept LAA" re-meshes it, so its measurements are the ones Accept stores;
+"Accept LAA" stores the plane (source "user"), the re-meshed LAA and its
+measurements. Works on an imported atrium mesh (no CT needed).
 """
 from __future__ import annotations
 
@@ -411,7 +412,7 @@ class OstiumPanel(Panel):
             from laa_core.surface import Plane, clip_laa, measure_laa
 
             plane = Plane(origin, normal)
-            laa = clip_laa(atrium, plane, remesh=False)
+            laa = clip_laa(atrium, plane)  # re-meshed as Accept stores it: the same numbers
             return laa, measure_laa(laa, plane)
 
         job = ThreadJob("Ostium preview", work, kind="preview")

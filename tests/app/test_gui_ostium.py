@@ -109,3 +109,24 @@ def test_ostium_tab_on_the_real_ct(make_window, shared_data, tmp_path, artifacts
         assert v.slice["image"] is not None and v.slice["contours"]
         assert float(np.std(v.slice["image"])) > 50.0  # real CT structure, not a flat fill
     save_shot(win, artifacts, "gui_ostium_real_ct")
+
+
+def test_ostium_preview_measures_what_accept_stores(make_window, phantom_project_parts, tmp_path, qtbot):
+    """The preview's numbers are the stored ones, also on a rough wall (where re-meshing
+    changes the wall's area by a few per cent: the preview used to measure the raw cut)."""
+    from laa_core.cohort.store import Project
+    from laa_core.io.mesh import TriMesh
+    from laa_core.pipeline import import_atrium
+    from laa_core.surface.topology import vertex_normals
+
+    _, atrium, _ = phantom_project_parts
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 0.35, size=(atrium.n_verts, 1)) * vertex_normals(atrium)
+    rough = TriMesh(atrium.verts + noise, atrium.faces)
+    res = import_atrium(tmp_path / "p", "R1", rough)
+    stored = res["measurements"]
+    win, panel = open_ostium_tab(make_window, tmp_path / "p", "R1", qtbot)
+    for key in ("surface_area_mm2", "volume_ml", "ostium_dmax_mm", "ostium_solidity", "depth_mm", "n_verts"):
+        assert panel.measurements[key] == pytest.approx(stored[key], rel=1e-9), key
+    with Project.open(tmp_path / "p") as pr:
+        assert pr.get_mesh("R1", "laa").n_verts == panel.laa.n_verts
