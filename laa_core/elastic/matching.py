@@ -337,15 +337,14 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
     last_k = len(p.stages) - 1
     decimated = {}  # decimations of the *unaligned* source (rigid motions commute with them) and the target
 
-    def run(ks, start, state, quiet=False, stage=None):
-        """Run the stages ``ks`` from ``state`` (dict), source moved by ``start`` = (R, t); ``stage``: a
-        :class:`Stage` run in place of ``p.stages[k]`` (the ranking stage, ``Preset.rank_stage``)."""
+    def run(ks, start, state, quiet=False):
+        """Run the stages ``ks`` from ``state`` (dict), source moved by ``start`` = (R, t)."""
         R_, t_ = start
         st_ = dict(state)
         st_["stages"], st_["curve"] = list(state["stages"]), list(state["curve"])
         moved = st_.setdefault("moved", {})
         for k in ks:
-            st = p.stages[k] if stage is None else stage
+            st = p.stages[k]
             t0, c0 = time.perf_counter(), time.process_time()
             if st.skip_below is not None and sf.shape[0] < st.skip_below and k < last_k:
                 st_["done_w"] += weights[k] * 0.93
@@ -431,14 +430,12 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
 
     state0 = {"done_w": 0.05, "prev_mesh": None, "prev_path": None, "stages": [], "curve": [], "total_iter": 0,
               "converged": True, "loss": float("inf")}
-    # multi-start on the coarsest stage: each kept alignment candidate runs the first stage (or the
-    # preset's ranking stage); the lowest objective goes on (local optima of the alignment make d(A,B)
-    # and d(B,A) disagree)
+    # multi-start on the coarsest stage: each kept alignment candidate runs the first stage; the
+    # lowest objective goes on (local optima of the alignment make d(A,B) and d(B,A) disagree)
     coarse = [0] if last_k > 0 and len(starts) > 1 else []
-    ranked = p.rank_stage is not None and bool(coarse)
     best, tried = None, []
     for n_start, start in enumerate(starts):
-        state = run(coarse, start, {**state0, "moved": {}}, quiet=n_start > 0 or ranked, stage=p.rank_stage)
+        state = run(coarse, start, {**state0, "moved": {}}, quiet=n_start > 0)
         tried.append(float(state["loss"]))
         if best is None or state["loss"] < best[0]["loss"]:
             best = (state, start)
@@ -446,9 +443,6 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
     if len(starts) > 1:
         align_info["start_losses"] = tried
         align_info["start_chosen"] = int(np.argmin(tried))
-        if ranked:  # the winner runs the first stage from the rest path (its moved meshes are kept)
-            align_info["rank_stage"] = state["stages"][0] if state["stages"] else None
-            state = run(coarse, (R, t), {**state0, "moved": state["moved"]})
         state["done_w"] = max(state["done_w"], 0.05 + sum(weights[k] * 0.93 for k in coarse))
     state = run([k for k in range(len(p.stages)) if k not in coarse], (R, t), state)
     sv = sv_in @ R.T + t

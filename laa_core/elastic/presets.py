@@ -138,13 +138,6 @@ class Preset:
     #: stage's relative width (of the *source's* diameter), so the source's triangulation may slide over
     #: the source (a reparametrisation) as the endpoint's does over the target (matching._objective)
     source_free: bool = False
-    #: with ``align_starts`` > 1: the alignment candidates are ranked by this stage instead of by the first
-    #: stage run to its end (e.g. the first stage cut at a few iterations): each candidate runs it from the
-    #: rest path, the lowest objective wins, and only the winner then runs the first stage and the rest of
-    #: the schedule (None: every candidate runs the first stage and the best goes on). Session 10: the first
-    #: stage cut at 10 iterations takes 35-45 % off ``laa_sym2``'s CPU at 1k but picks another candidate than
-    #: the full stage on 4 of 36 cohort pairs (docs/ELASTIC.md §9, Session 10); no preset uses it yet
-    rank_stage: Stage | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -156,8 +149,6 @@ class Preset:
         d = dict(d)
         d["coeffs"] = H2Coefficients.from_any(d.get("coeffs", {}))
         d["stages"] = tuple(s if isinstance(s, Stage) else Stage(**s) for s in d["stages"])
-        if isinstance(d.get("rank_stage"), dict):
-            d["rank_stage"] = Stage(**d["rank_stage"])
         return cls(**d)
 
 
@@ -302,8 +293,6 @@ def preset_key(preset) -> str:
     d.pop("name", None)
     d["coeffs"] = asdict(p.coeffs)
     d["stages"] = [_without_defaults(s) for s in p.stages]
-    if p.rank_stage is not None:
-        d["rank_stage"] = _without_defaults(p.rank_stage)
     blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 

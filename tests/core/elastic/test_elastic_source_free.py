@@ -32,31 +32,6 @@ def test_keys():
     assert preset_key("laa_sym") == "cf7acb7340d1"
     assert preset_key("laa_sym2") == "2bd44aef4459"  # session 8: Stage.fixed_start, pinned
     assert get_preset("laa_sym").source_free and not get_preset("laa").source_free
-    assert all(get_preset(n).rank_stage is None for n in ("laa", "laa_sym", "laa_sym2"))  # session 10's field
-
-
-def test_a_ranking_stage_picks_the_alignment_start_and_the_winner_runs_the_schedule():
-    """``Preset.rank_stage`` (session 10): the alignment candidates are ranked by a separate stage, then only
-    the winner runs the first stage from the rest path. Ranked by the first stage itself, the match is the
-    unranked one exactly (the same winner, the same deterministic first stage); ranked by a 2-iteration cut of
-    it, the ranking runs are recorded, the winner's first stage runs to its own stop, and the fit holds."""
-    from dataclasses import asdict
-
-    from laa_core.synthetic import make_laa
-
-    a, b = make_laa("windsock", seed=3, n_verts=300), make_laa("chicken_wing", seed=4, n_verts=300)
-    s1 = get_preset("test").stages[0]
-    plain = matching.match(a, b, preset="test")
-    same = matching.match(a, b, preset={"base": "test", "rank_stage": asdict(s1)})
-    assert np.array_equal(same.path, plain.path) and same.distance == plain.distance
-    assert same.params["align_info"]["start_losses"] == plain.params["align_info"]["start_losses"]
-    assert same.params["preset_key"] != plain.params["preset_key"] == preset_key("test")
-    short = matching.match(a, b, preset={"base": "test", "rank_stage": dict(asdict(s1), max_iter=2)})
-    info = short.params["align_info"]
-    assert len(info["start_losses"]) == 3 and info["start_chosen"] == int(np.argmin(info["start_losses"]))
-    assert info["rank_stage"]["iterations"] <= 2 < short.params["stages"][0]["iterations"]
-    assert short.params["stages"][0]["loss"] < min(info["start_losses"])  # the winner's stage went further
-    assert short.fit_mean_mm < 0.5
 
 
 def test_a_fixed_start_stays_where_the_previous_stage_left_it():
