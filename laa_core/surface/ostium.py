@@ -92,12 +92,15 @@ class LocalSections:
     ``sections(origin, normal)`` -> ``(area mm^2, contour (k, 3))`` of the smallest closed
     section contour around ``origin``, or None (no closed contour contains it, e.g. one
     wider than the window). :meth:`section` also gives the contour's solidity.
+    ``mesh.meta["min_fold_mm"]`` (set by :func:`analysis_surface` on a staircase surface):
+    a contour that lies nowhere that deep (mm) inside its convex hull counts as convex.
     """
 
     def __init__(self, mesh: TriMesh, radius: float = 45.0):
         self.mesh = mesh
         self.radius = float(radius)
         self.tree = cKDTree(mesh.verts[mesh.faces].mean(axis=1))
+        self.min_fold_mm = mesh.meta.get("min_fold_mm")
 
     def __call__(self, origin: np.ndarray, normal: np.ndarray):
         sec = self.section(origin, normal)
@@ -106,7 +109,9 @@ class LocalSections:
     def section(self, origin: np.ndarray, normal: np.ndarray):
         """``(area mm^2, contour (k, 3), solidity)`` of the smallest closed contour around
         ``origin``, or None. Solidity = area / area of its convex hull (1 for a convex
-        section; a fold such as the ridge between the LAA and a vein makes it < 1)."""
+        section; a fold such as the ridge between the LAA and a vein makes it < 1). With
+        ``min_fold_mm`` set, a section whose :func:`fold_depth` is less than that has
+        solidity 1 (the dents of a staircase's terraces are not folds)."""
         from scipy.spatial import ConvexHull, QhullError
 
         pl = Plane(origin, normal)
@@ -126,10 +131,25 @@ class LocalSections:
             return None
         a, loop, p2 = best
         try:
-            hull = float(ConvexHull(p2).volume)
+            ch = ConvexHull(p2)
         except QhullError:  # a degenerate (collinear) contour
-            hull = a
-        return a, loop, float(a / hull) if hull > 0 else 1.0
+            return a, loop, 1.0
+        hull = float(ch.volume)
+        sol = float(a / hull) if hull > 0 else 1.0
+        if self.min_fold_mm is not None and sol < 1.0 and fold_depth(p2, p2[ch.vertices]) < self.min_fold_mm:
+            sol = 1.0
+        return a, loop, sol
+
+
+def fold_depth(contour: np.ndarray, hull: np.ndarray) -> float:
+    """How deep (mm) the closed 2-D ``contour`` (k, 2) reaches inside its convex hull, whose
+    vertices in order are ``hull`` (h, 2): the largest distance of a contour point from the
+    hull's boundary (0 for a convex contour; a fold's depth for a notched one)."""
+    a, b = hull, np.roll(hull, -1, axis=0)
+    ab = b - a
+    t = np.einsum("pkj,kj->pk", contour[:, None] - a[None], ab) / np.maximum((ab ** 2).sum(axis=1), 1e-12)
+    foot = a[None] + np.clip(t, 0.0, 1.0)[..., None] * ab[None]
+    return float(np.linalg.norm(contour[:, None] - foot, axis=2).min(axis=1).max())
 
 
 def branch_profile(mesh: TriMesh, tip: int, graph=None, max_len: float = MAX_BRANCH_MM,
@@ -897,7 +917,101 @@ def wall_roughness(mesh: TriMesh) -> float:
     return float(np.sqrt(np.mean(d ** 2)))
 
 
-def analysis_surface(atrium: TriMesh) -> TriMesh:
+#: A staircase (the surface of a binary mask meshed without smoothing: marching cubes of a
+#: segmentation, flat terraces one voxel or one slice apart) has much of its area on faces whose
+#: normal lies within STAIR_TOL_DEG of one grid axis. Issue 12, session 9: the largest such
+#: area fraction is 0.007-0.112 on every development surface of sets bench and 1-5 and the 26
+#: no-appendage atria (shape models, MRI, CT marching cubes smoothed, re-meshed, noisy), 0.143-0.275
+#: on set 6's isotropic 0.9-1.6 mm voxel staircases and 0.165-0.42 on its 2-3 mm thick-slice ones.
+STAIR_TOL_DEG = 5.0
+STAIR_MIN_FRACTION = 0.14
+#: On a staircase surface a section counts as notched only where its contour lies at least
+#: STAIR_FOLD_FACTOR x the terrace step (mm, :func:`terrace_step`) inside its convex hull: the
+#: terraces that survive the smoothing dent every section by a fraction of a step (solidity
+#: 0.93-0.99 along the appendage's tube, where a clean tube gives 0.997+), so the area ratio
+#: fired on them; a fold between the appendage and the body is deeper. Session 8's sweep of a
+#: fixed depth: 1.5 mm (0.5-0.75 x the 2-3 mm slices) was best on the thick-slice staircases,
+#: at most 1.0 mm (0.6-1.1 x the 0.9-1.6 mm voxels) kept the isotropic ones.
+STAIR_FOLD_FACTOR = 0.6
+
+
+def _face_normals(mesh: TriMesh, faces: np.ndarray | None = None):
+    """``(faces (k, 3), unit normals (k, 3), areas (k,) mm^2)`` of the faces of ``mesh``
+    selected by the bool mask ``faces`` (n_faces,), default all (a degenerate face: normal 0)."""
+    f = mesh.faces if faces is None else mesh.faces[np.asarray(faces, bool)]
+    v = mesh.verts
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    a = np.linalg.norm(n, axis=1)
+    return f, n / np.maximum(a, 1e-12)[:, None], 0.5 * a
+
+
+def staircase(mesh: TriMesh, faces: np.ndarray | None = None, tol_deg: float = STAIR_TOL_DEG,
+              n_axes: int = 300) -> tuple[float, np.ndarray]:
+    """How much of ``mesh`` is terraced: ``(fraction, axis (3,))``, the largest area fraction of
+    the faces (those selected by the bool mask ``faces`` (n_faces,), default all) whose unit
+    normal lies within ``tol_deg`` of one direction ``+-axis`` (unit). The directions tried are
+    the normals of ``n_axes`` faces drawn with probability proportional to their area (a fixed
+    seed: the same mesh gives the same answer). A smooth wall spreads its normals (fraction
+    below 0.12 on every development surface); a binary mask's marching-cubes surface puts a
+    large part of its area on flat terraces (0.14-0.42): on a thick-slice grid the axis is the
+    slice direction, on an isotropic one a grid axis or a diagonal facet's normal."""
+    _, u, a = _face_normals(mesh, faces)
+    if a.sum() <= 0:
+        return 0.0, np.array([0.0, 0.0, 1.0])
+    rng = np.random.default_rng(0)
+    cand = u[rng.choice(len(u), n_axes, p=a / a.sum())]
+    cos_tol = np.cos(np.radians(tol_deg))
+    frac = np.concatenate([(np.abs(cand[k:k + 25] @ u.T) >= cos_tol) @ a for k in range(0, n_axes, 25)]) / a.sum()
+    k = int(np.argmax(frac))
+    return float(frac[k]), cand[k]
+
+
+def terrace_step(mesh: TriMesh, axis: np.ndarray, faces: np.ndarray | None = None,
+                 tol_deg: float = STAIR_TOL_DEG, min_coherence: float = 0.8) -> float | None:
+    """The distance (mm) between the terraces of a staircase along its ``axis`` (unit (3,)),
+    or None when the flat faces do not lie on evenly spaced planes.
+
+    The faces (mask ``faces``, default all) whose normal lies within ``tol_deg`` of ``+-axis``
+    are the terraces' flat tops; their positions ``t`` along the axis (face centroids, mm) lie
+    on planes one grid step apart (a voxel's size, or the slice distance of a thick-slice
+    scan). For each trial period ``p`` (0.3-8 mm) the area-weighted coherence
+    ``|sum a exp(2 pi i t / p)| / sum a`` is 1 when every terrace sits on the comb of period
+    ``p``; a comb of period ``p`` also fits ``p/2, p/3, ...``, so the step is the **longest**
+    period whose coherence reaches ``min_coherence``, among those shorter than a third of the
+    terraces' span (a single flat cap is coherent at every period)."""
+    f, u, a = _face_normals(mesh, faces)
+    axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+    flat = (np.abs(u @ axis) >= np.cos(np.radians(tol_deg))) & (a > 0)
+    if flat.sum() < 10:
+        return None
+    t = mesh.verts[f[flat]].mean(axis=1) @ axis
+    w = a[flat]
+    # Terrace positions binned at 0.01 mm (the coherence over bins, not over every face).
+    t0 = t.min()
+    bins = np.bincount(np.round((t - t0) / 0.01).astype(np.int64), weights=w)
+    pos = np.flatnonzero(bins) * 0.01
+    wb = bins[bins > 0]
+    span = float(pos.max()) if len(pos) else 0.0
+    periods = np.exp(np.arange(np.log(0.3), np.log(8.0), 0.002))
+    periods = periods[periods <= span / 3.0]
+    if not len(periods):
+        return None
+    coh = np.empty(len(periods))
+    for k in range(0, len(periods), 200):
+        ph = np.exp(2j * np.pi * pos[None, :] / periods[k:k + 200, None])
+        coh[k:k + 200] = np.abs(ph @ wb) / wb.sum()
+    good = np.flatnonzero(coh >= min_coherence)
+    if not len(good):
+        return None
+    # The longest coherent period; refined to the coherence's local peak around it.
+    j = int(good[-1])
+    lo = j
+    while lo > 0 and coh[lo - 1] >= min_coherence:
+        lo -= 1
+    return float(periods[lo + int(np.argmax(coh[lo:j + 1]))])
+
+
+def analysis_surface(atrium: TriMesh, cap_faces: np.ndarray | None = None) -> TriMesh:
     """The copy of the closed ``atrium`` (mm; same vertices and faces) on which the appendage
     is searched and its neck measured. A rough wall (:func:`wall_roughness` above
     :data:`ROUGH_REL` times the mean edge length ``h``) notches every section's outline (0.3-0.5 mm of noise: solidity
@@ -906,14 +1020,26 @@ def analysis_surface(atrium: TriMesh) -> TriMesh:
     (:func:`laa_core.surface.topology.taubin_smooth`) with ``floor((SMOOTH_MM / h)^2)`` passes
     (at most SMOOTH_MAX_PASSES; none when ``h``, the mean edge length, exceeds SMOOTH_MM / 2).
     Other surfaces are returned as they are. ``meta["analysis_passes"]``,
-    ``meta["roughness"]`` (relative to ``h``): what was done."""
+    ``meta["roughness"]`` (relative to ``h``): what was done.
+
+    A staircase (:func:`staircase` of the wall, the faces not in the bool mask ``cap_faces``
+    (n_faces,) that closed its holes, at least :data:`STAIR_MIN_FRACTION`) whose terraces lie
+    on evenly spaced planes (:func:`terrace_step`) also gets ``meta["min_fold_mm"]`` =
+    :data:`STAIR_FOLD_FACTOR` x the step: its sections count as notched only where a fold
+    reaches that deep (:class:`LocalSections`); the smoothing leaves a fraction of a
+    2-3 mm step in every section. ``meta["staircase"]`` (the fraction), ``meta["terrace_step_mm"]``
+    (None when not a staircase) and ``meta["min_fold_mm"]`` (None: the area ratio alone)."""
     e = atrium.verts[atrium.faces[:, [1, 2, 0]]] - atrium.verts[atrium.faces]
     h = float(np.linalg.norm(e, axis=2).mean())
     ratio = SMOOTH_MM / max(h, 1e-6)
     rough = wall_roughness(atrium) / h if ratio >= 2.0 else 0.0
     passes = int(min(SMOOTH_MAX_PASSES, np.floor(ratio ** 2))) if rough > ROUGH_REL else 0
+    wall = None if cap_faces is None else ~np.asarray(cap_faces, bool)
+    stairs, axis = staircase(atrium, wall)
+    step = terrace_step(atrium, axis, wall) if stairs >= STAIR_MIN_FRACTION else None
     out = taubin_smooth(atrium, passes)
-    out.meta.update(analysis_passes=passes, roughness=rough)
+    out.meta.update(analysis_passes=passes, roughness=rough, staircase=stairs, terrace_step_mm=step,
+                    min_fold_mm=None if step is None else STAIR_FOLD_FACTOR * step)
     return out
 
 
@@ -938,14 +1064,14 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
     # Open atria (veins or mitral valve cut open): work on the surface with its holes capped.
     n_orig = atrium.n_verts
     loops = boundary_loops(atrium)
-    atrium, _ = cap_holes(atrium)
+    atrium, cap_faces = cap_holes(atrium)
     openings = np.zeros(atrium.n_verts, bool)
     openings[n_orig:] = True
     for b in loops:
         openings[b] = True
     # Search and measure the neck on a denoised copy (same vertices and faces); the plane
     # applies to the user's surface.
-    atrium = analysis_surface(atrium)
+    atrium = analysis_surface(atrium, cap_faces)
     graph = vertex_graph(atrium)
     scale = size_scale(atrium)
     meta: dict = {"size_scale": scale}
@@ -998,9 +1124,11 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
         "centerline": prof["center"].tolist(),
     })
     meta["analysis_passes"] = atrium.meta["analysis_passes"]
-    if atrium.meta["analysis_passes"]:
+    meta["min_fold_mm"] = atrium.meta["min_fold_mm"]
+    if atrium.meta["analysis_passes"] or atrium.meta["min_fold_mm"] is not None:
         # The ostium's outline is judged on the denoised copy too (assess_cut): on the user's
-        # rough surface the same oval is notched by the noise.
+        # rough surface the same oval is notched by the noise (on a staircase: by the terraces,
+        # judged by the fold's depth).
         sec = LocalSections(atrium).section(plane.origin, plane.normal)
         meta["outline_solidity"] = None if sec is None else float(sec[2])
     waist = _waist_ostium(prof)
@@ -1027,6 +1155,10 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
         # Say so: the user sees a rough surface, the numbers came from its smoothed copy.
         meta["reason"] += (f"; the wall is rough (roughness {atrium.meta['roughness']:.2f} x the mean edge), "
                            f"so the neck was found on a copy smoothed by {meta['analysis_passes']} Taubin passes")
+    if meta["min_fold_mm"] is not None:
+        meta["reason"] += (f"; the wall is a staircase (terraces {atrium.meta['terrace_step_mm']:.1f} mm apart), "
+                           f"so a section counted as notched only where a fold reaches {meta['min_fold_mm']:.1f} mm "
+                           "inside its outline")
     plane.meta = meta
     return plane
 

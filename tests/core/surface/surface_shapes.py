@@ -46,25 +46,28 @@ def capsule(r: float, length: float, n_theta: int = 96, n_cap: int = 24, n_len: 
     return revolve(np.array(z), np.array(rho), n_theta)
 
 
-def ball_with_finger(r_ball=25.0, r_finger=8.0, length=35.0, spacing=1.0, axis=(0.6, -0.8, 0.0)):
+def ball_with_finger(r_ball=25.0, r_finger=8.0, length=35.0, spacing=1.0, axis=(0.6, -0.8, 0.0), r_base=None):
     """A label image (SimpleITK, label 1) of a ball (centre 0, radius ``r_ball`` mm) with a
     capped cylinder ("finger", radius ``r_finger``) sticking out ``length`` mm beyond the
-    ball's surface along unit ``axis``. Returns ``(image, tip (3,), axis (3,))``."""
+    ball's surface along unit ``axis``; with ``r_base`` (mm) a capped cone instead, its radius
+    ``r_base`` at the ball's surface and ``r_finger`` at the tip. ``spacing``: the voxel size
+    (mm), one number or ``(sx, sy, sz)`` (a thick-slice grid). Returns ``(image, tip (3,), axis (3,))``."""
     import SimpleITK as sitk
 
     a = np.asarray(axis, float)
     a /= np.linalg.norm(a)
     half = r_ball + length + r_finger + 4
-    n = int(np.ceil(2 * half / spacing))
-    g = -half + spacing * np.arange(n)
-    z, y, x = np.meshgrid(g, g, g, indexing="ij")
+    sp = np.broadcast_to(np.asarray(spacing, float), (3,))
+    gx, gy, gz = (-half + s * np.arange(int(np.ceil(2 * half / s))) for s in sp)
+    z, y, x = np.meshgrid(gz, gy, gx, indexing="ij")
     p = np.stack([x, y, z], -1)
     ball = np.linalg.norm(p, axis=-1) <= r_ball
     t = np.clip(p @ a, 0, r_ball + length)
-    finger = np.linalg.norm(p - t[..., None] * a, axis=-1) <= r_finger
+    r = r_finger if r_base is None else r_base + (r_finger - r_base) * np.clip((t - r_ball) / length, 0.0, 1.0)
+    finger = np.linalg.norm(p - t[..., None] * a, axis=-1) <= r
     img = sitk.GetImageFromArray((ball | finger).astype(np.uint8))
-    img.SetSpacing((spacing,) * 3)
-    img.SetOrigin((float(g[0]),) * 3)
+    img.SetSpacing(tuple(float(s) for s in sp))
+    img.SetOrigin((float(gx[0]), float(gy[0]), float(gz[0])))
     return img, (r_ball + length + r_finger) * a, a
 
 
