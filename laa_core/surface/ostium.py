@@ -919,10 +919,13 @@ def wall_roughness(mesh: TriMesh) -> float:
 
 #: A staircase (the surface of a binary mask meshed without smoothing: marching cubes of a
 #: segmentation, flat terraces one voxel or one slice apart) has much of its area on faces whose
-#: normal lies within STAIR_TOL_DEG of one grid axis. Issue 12, session 9: the largest such
-#: area fraction is 0.007-0.112 on every development surface of sets bench and 1-5 and the 26
-#: no-appendage atria (shape models, MRI, CT marching cubes smoothed, re-meshed, noisy), 0.143-0.275
-#: on set 6's isotropic 0.9-1.6 mm voxel staircases and 0.165-0.42 on its 2-3 mm thick-slice ones.
+#: normal lies within STAIR_TOL_DEG of one grid axis. The largest such area fraction of the
+#: wall (the caps of its holes left out), issue 12 session 10: 0.006-0.073 on every surface of
+#: the development sets bench and 1-5 (shape models, MRI, CT marching cubes smoothed, re-meshed,
+#: noisy; session 9: at most 0.112 on the 26 development atria without an appendage),
+#: 0.015-0.132 on set 6's blurred masks and map-like surfaces, 0.141-0.275 on its isotropic
+#: 0.9-1.6 mm voxel staircases and 0.165-0.414 on its 2-3 mm thick-slice ones. The gate's
+#: margin is narrow on set 6 (0.132 blurred, 0.141 the least terraced staircase).
 STAIR_TOL_DEG = 5.0
 STAIR_MIN_FRACTION = 0.14
 #: On a staircase surface a section counts as notched only where its contour lies at least
@@ -952,9 +955,10 @@ def staircase(mesh: TriMesh, faces: np.ndarray | None = None, tol_deg: float = S
     normal lies within ``tol_deg`` of one direction ``+-axis`` (unit). The directions tried are
     the normals of ``n_axes`` faces drawn with probability proportional to their area (a fixed
     seed: the same mesh gives the same answer). A smooth wall spreads its normals (fraction
-    below 0.12 on every development surface); a binary mask's marching-cubes surface puts a
-    large part of its area on flat terraces (0.14-0.42): on a thick-slice grid the axis is the
-    slice direction, on an isotropic one a grid axis or a diagonal facet's normal."""
+    at most 0.132 on every development surface, :data:`STAIR_MIN_FRACTION`); a binary mask's
+    marching-cubes surface puts a large part of its area on flat terraces (0.141-0.414): on a
+    thick-slice grid the axis is the slice direction, on an isotropic one a grid axis or a
+    diagonal facet's normal."""
     _, u, a = _face_normals(mesh, faces)
     if a.sum() <= 0:
         return 0.0, np.array([0.0, 0.0, 1.0])
