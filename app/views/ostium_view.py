@@ -60,6 +60,7 @@ class OstiumPanel(Panel):
         self.atrium = None
         self.plane = None       # (origin (3,), normal (3,)) of the widget now
         self.proposal = None    # the automatic proposal (origin, normal)
+        self._proposed = None   # (Plane with the proposal's meta, "automatic" | "from your click ..."): judged on its cut
         self.laa = None         # the previewed LAA (TriMesh)
         self.measurements = None
         self.widget = None
@@ -193,7 +194,7 @@ class OstiumPanel(Panel):
         v.clear()
         self.widget = None
         self.plotter_widgets_clear()
-        self.atrium, self.laa, self.plane, self.proposal = None, None, None, None
+        self.atrium, self.laa, self.plane, self.proposal, self._proposed = None, None, None, None, None
         self._laa_actor = self._contour_actor = self._plane_actor = None
         self.history, self.hpos, self.scan = [], -1, None
         self._set_state("")
@@ -251,22 +252,20 @@ class OstiumPanel(Panel):
             from laa_core.surface import propose_plane
 
             progress(0.1, "finding the appendage")
-            plane = propose_plane(atrium, apex=apex)
-            meta = plane.meta or {}
-            return (np.asarray(plane.origin, float), np.asarray(plane.normal, float),
-                    meta.get("confidence"), meta.get("reason", ""))
+            return propose_plane(atrium, apex=apex)
 
-        def done(res):
+        def done(plane):
             if gen != self._load_gen or pid != self.patient_id:
                 return
-            o, n, conf, reason = res
+            o, n = np.asarray(plane.origin, float), np.asarray(plane.normal, float)
             self.proposal = (o, n)
             where = "from your click on the LAA tip" if apex is not None else "automatic"
-            self.source_label.setText(f"Proposal {where} (confidence {conf:.2f}): {reason}."
-                                      + ("" if conf >= 0.6 else " Unsure: check it on the CT slices, or use "
-                                         "'Propose from the LAA tip'."))
+            self._proposed = (plane, where)
+            conf = (plane.meta or {}).get("confidence", 0.0)
+            self.source_label.setText(f"Proposal {where} (confidence {conf:.2f} before its cut is judged): "
+                                      f"{(plane.meta or {}).get('reason', '')}.")
             if then_apply:
-                self.set_plane(o, n, how=f"automatic ({where}, confidence {conf:.2f})")
+                self.set_plane(o, n, how=f"automatic ({where}), judging the cut…")
 
         def failed(msg):
             if gen == self._load_gen and self.atrium is not None:
@@ -416,7 +415,7 @@ class OstiumPanel(Panel):
             return laa, measure_laa(laa, plane)
 
         job = ThreadJob("Ostium preview", work, kind="preview")
-        job.finished.connect(lambda res, g=gen: self._on_preview(g, res))
+        job.finished.connect(lambda res, g=gen, pl=(origin, normal): self._on_preview(g, res, pl))
         job.failed.connect(lambda msg, g=gen: self._on_preview_failed(g, msg))
         self._preview_jobs = [j for j in self._preview_jobs if j.active] + [job]
         job.start()
@@ -451,11 +450,14 @@ class OstiumPanel(Panel):
         self.source_label.setText("Proposing from the LAA tip…")
         return self.propose(apex=np.asarray(point, float))
 
-    def _on_preview(self, gen, res):
+    def _on_preview(self, gen, res, plane):
         if gen != self._gen:
             return
         laa, m = res
         self.laa, self.measurements = laa, m
+        if self._proposed is not None and np.allclose(plane[0], self._proposed[0].origin) \
+                and np.allclose(plane[1], self._proposed[0].normal):
+            self._judge_proposal(m)
         p = self.viewer.plotter
         for a in (self._laa_actor, self._contour_actor):
             if a is not None:
@@ -467,6 +469,29 @@ class OstiumPanel(Panel):
         self._show_measurements(m)
         self.preview_status.setText(f"LAA preview: {laa.n_verts} vertices.")
         self.viewer.render()
+
+    def _judge_proposal(self, m):
+        """Say what the import would say of the proposal, now that its cut is measured (``m``):
+        :func:`laa_core.surface.ostium.assess_cut`, as ``laa-studio import-atrium`` judges it."""
+        from laa_core.surface.ostium import assess_cut
+
+        plane, where = self._proposed
+        v = assess_cut(plane, m)
+        if v["refused"]:
+            what = "The automatic proposal" if where == "automatic" else f"The proposal {where}"
+            self.source_label.setText(f"{what} is refused: {v['reason']}. Click 'Propose from the LAA tip…' and "
+                                      "then the appendage's tip, or move the plane onto the neck by its handles.")
+            how = f"{what[4:]} refused: give the LAA tip or move the plane"
+        else:
+            self.source_label.setText(f"Proposal {where} (confidence {v['confidence']:.2f}): {v['reason']}."
+                                      + (" Unsure: check it on the CT slices, or use 'Propose from the LAA "
+                                         "tip'." if v["unsure"] else ""))
+            how = f"automatic ({where}, confidence {v['confidence']:.2f})"
+        self._set_state(how)
+        o, n, old = self.history[self.hpos] if self.hpos >= 0 else (None, None, "")
+        if o is not None and np.allclose(o, plane.origin) and np.allclose(n, plane.normal) \
+                and old.startswith("automatic"):
+            self.history[self.hpos] = (o, n, how)
 
     def _on_preview_failed(self, gen, msg):
         if gen != self._gen:

@@ -130,3 +130,33 @@ def test_ostium_preview_measures_what_accept_stores(make_window, phantom_project
         assert panel.measurements[key] == pytest.approx(stored[key], rel=1e-9), key
     with Project.open(tmp_path / "p") as pr:
         assert pr.get_mesh("R1", "laa").n_verts == panel.laa.n_verts
+
+
+@pytest.mark.parametrize("refuse", [False, True])
+def test_ostium_tab_judges_the_proposal_as_the_import_does(make_window, phantom_project_parts, tmp_path, qtbot,
+                                                          monkeypatch, refuse):
+    """A proposal made in the tab is judged on its measured cut as ``import-atrium`` judges it
+    (``assess_cut``): the same confidence, and a refusal says so and why (the tab used to show a
+    refused proposal as "automatic, confidence 0.42" with the import's reasons left out)."""
+    import laa_core.surface.ostium as ostium
+    from laa_core.cohort.store import Project
+    from laa_core.pipeline import import_atrium
+
+    _, atrium, _ = phantom_project_parts
+    if refuse:  # every automatic cut of this phantom then has too wide an ostium for the import
+        monkeypatch.setattr(ostium, "AUTO_MAX_DMAX_MM", 5.0)
+    with Project.create(tmp_path / "p") as pr:
+        pid = pr.add_patient(patient_id="PH3")
+        pr.set_mesh(pid, "atrium", atrium)
+    win, panel = open_ostium_tab(make_window, tmp_path / "p", pid, qtbot)
+    wait_for(qtbot, lambda: "judging" not in panel.state_label.text(), 30, "the proposal's verdict")
+    state, said = panel.state_label.text(), panel.source_label.text()
+    if refuse:
+        with pytest.raises(ostium.SurfaceError, match="refused"):
+            import_atrium(tmp_path / "q", "PH3", atrium)
+        assert state == "Plane: automatic proposal refused: give the LAA tip or move the plane"
+        assert said.startswith("The automatic proposal is refused:") and "its ostium would be" in said
+    else:
+        res = import_atrium(tmp_path / "q", "PH3", atrium)
+        assert state == f"Plane: automatic (automatic, confidence {res['confidence']:.2f})"
+        assert res["reason"] in said
