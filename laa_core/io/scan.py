@@ -117,7 +117,6 @@ def load_scan(path: str | Path, series_uid: str | None = None, salt: str | None 
         except RuntimeError as exc:
             raise ScanError(f"cannot read {path.name}: the file is damaged or not a {_suffix(path)} image "
                             f"({str(exc).strip().splitlines()[-1][:120]})") from None
-        _check_complete(path, img)
         img = _as_hu_volume(img, path.name)
         meta = _geometry_meta(img)
         meta.update(source_format=_suffix(path).lstrip("."), modality=None, series_description=None,
@@ -133,8 +132,10 @@ def load_scan(path: str | Path, series_uid: str | None = None, salt: str | None 
 
 
 def _read_volume(path: Path) -> sitk.Image:
-    """``sitk.ReadImage(path)``, except for ``x.nii.gz`` beside an ``x.nii``: niftilib then reads
-    ``x.nii`` (another file) without a word, so the file is read through a link of its own."""
+    """``sitk.ReadImage(path)`` once the header passed :func:`_check_header` and the file holds
+    every pixel byte (:func:`_check_complete`), so that a damaged header never makes SimpleITK
+    allocate (and zero-fill) a volume the file does not hold. A ``x.nii.gz`` beside an ``x.nii``
+    is read through a link of its own (niftilib would read ``x.nii``, another file, without a word)."""
     if _suffix(path) == ".nii.gz" and path.with_name(path.name[:-3]).exists():
         with tempfile.TemporaryDirectory(prefix="laa-scan-") as d:
             link = Path(d) / "scan.nii.gz"
@@ -142,19 +143,77 @@ def _read_volume(path: Path) -> sitk.Image:
                 link.symlink_to(path.resolve())
             except OSError:  # no symlinks here (some Windows set-ups): a copy
                 shutil.copyfile(path, link)
-            return sitk.ReadImage(str(link))
-    return sitk.ReadImage(str(path))
+            return _checked_read(link, path)
+    return _checked_read(path, path)
 
 
-def _check_complete(path: Path, img: sitk.Image) -> None:
-    """Raise ScanError when an uncompressed volume file is shorter than its header and pixel data.
+def _checked_read(source: Path, path: Path) -> sitk.Image:
+    """Read ``source`` (the file ``path``, or a link to it) after checking its header."""
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(str(source))
+    reader.ReadImageInformation()
+    size, ncomp = reader.GetSize(), reader.GetNumberOfComponents()
+    itemsize = sitk.GetArrayViewFromImage(sitk.Image([1] * len(size), reader.GetPixelID(), ncomp)).itemsize
+    _check_header(path, size, reader.GetSpacing())
+    _check_complete(path, int(np.prod(size, dtype=np.float64)) * ncomp * itemsize)
+    return reader.Execute()
+
+
+#: Largest voxel edge (mm) of a CT LAA Studio reads (thick-slice CT: up to about 10 mm).
+MAX_SPACING_MM = 20.0
+#: Largest field of view along any axis (mm): a whole-body CT is under 2 m.
+MAX_EXTENT_MM = 2000.0
+#: Most voxels of one volume (2048 x 2048 x 1024; a cardiac CT has about 512 x 512 x 400).
+MAX_VOXELS = 2048 * 2048 * 1024
+
+
+def _check_geometry(size, spacing, name: str) -> None:
+    """Raise ScanError unless the voxel size ``spacing`` (mm per axis) is finite, positive and at
+    most :data:`MAX_SPACING_MM`, the field of view ``size * spacing`` at most :data:`MAX_EXTENT_MM`
+    per axis and the voxel count at most :data:`MAX_VOXELS` (a damaged header, or an image in
+    other units: the volumes and diameters measured on it would be wrong)."""
+    sp = np.asarray(spacing, dtype=float)
+    shown = ", ".join(f"{v:g}" for v in sp)
+    if not np.all(np.isfinite(sp)) or np.any(sp <= 0):
+        raise ScanError(f"{name} has voxel size ({shown}) mm: every voxel edge must be a positive number of "
+                        "mm; the header is damaged, write the file again from the original scan")
+    if sp.max() > MAX_SPACING_MM:
+        raise ScanError(f"{name} has voxel size ({shown}) mm: over {MAX_SPACING_MM:g} mm is not a CT (is its "
+                        "voxel size in micrometres, or the header damaged?)")
+    n = float(np.prod(np.asarray(size, dtype=float)))
+    if n > MAX_VOXELS:
+        raise ScanError(f"{name} has {' x '.join(str(int(s)) for s in size)} voxels ({n:.3g}): far more than a "
+                        "CT volume; the header is damaged, write the file again from the original scan")
+    extent = sp * np.asarray(size, dtype=float)
+    if extent.max() > MAX_EXTENT_MM:
+        raise ScanError(f"{name} covers ({', '.join(f'{v:.0f}' for v in extent)}) mm: over "
+                        f"{MAX_EXTENT_MM / 1000:g} m is not a CT (is its voxel size in micrometres, or the "
+                        "header damaged?)")
+
+
+def _check_header(path: Path, size, spacing) -> None:
+    """Check a volume file's geometry as read from its header (:func:`_check_geometry`; a negative
+    voxel edge is a flipped axis, as ITK reads it). For a NIfTI, also the voxel size it stores
+    (``pixdim``): where that is 0 or not a number, ITK reads the voxel edge as 1 mm without a word."""
+    if _suffix(path) in (".nii", ".nii.gz"):
+        opener = gzip.open if _suffix(path) == ".nii.gz" else open
+        with opener(path, "rb") as fh:
+            head = fh.read(348)
+        for order in "<>":
+            if len(head) == 348 and struct.unpack(order + "i", head[:4])[0] == 348:
+                ndim = min(3, max(1, struct.unpack(order + "h", head[40:42])[0]))
+                pixdim = struct.unpack(order + "7f", head[80:108])[:ndim]
+                _check_geometry(size[:ndim], [abs(v) for v in pixdim], path.name)
+    _check_geometry(size, [abs(v) for v in spacing], path.name)
+
+
+def _check_complete(path: Path, need: int) -> None:
+    """Raise ScanError when a volume file holds fewer than ``need`` bytes of pixels after its header.
 
     (SimpleITK reads some truncated files without complaint and pads them.)
     """
     with path.open("rb") as fh:
         head = fh.read(4096)
-    need = int(np.prod(img.GetSize())) * img.GetNumberOfComponentsPerPixel() * \
-        np.dtype(sitk.GetArrayViewFromImage(img).dtype).itemsize
     if head[:2] == b"\x1f\x8b":  # gzip (.nii.gz): SimpleITK zero-fills a truncated stream
         size = check_gzip_complete(path)
         if _suffix(path) == ".nii.gz":
@@ -267,6 +326,7 @@ def _load_dicom(folder: Path, series_uid: str | None, salt) -> Scan:
     except RuntimeError as exc:
         raise ScanError(f"cannot read the DICOM series in {folder}: a file is truncated or damaged "
                         f"({str(exc).strip().splitlines()[-1][:120]})") from None
+    _check_geometry(img.GetSize(), img.GetSpacing(), str(folder))
     img = _as_hu_volume(img, str(folder))
     h = headers[0]
     ident = deid.identifying_values(h, free_text=False) + [str(h.get("PatientName", ""))]

@@ -389,3 +389,70 @@ def test_a_slice_that_lost_its_series_uid_is_not_left_out_silently(tmp_path):
     assert sorted(x.n_slices for x in list_dicom_series(tmp_path / "s")) == [1, 5]
     with pytest.raises(ScanError, match="1 DICOM file.* cannot be read .first: slice_0005.dcm"):
         load_scan(tmp_path / "s", series_uid=uid)
+
+
+# ------------------------------------------------------------------------------ header geometry
+def _nifti_with(path, pixdim=None, dims=None, sform=True, compress=False):
+    """An int16 CT .nii (or .nii.gz) whose header fields are then overwritten: ``pixdim`` (voxel
+    edges, mm), ``dims`` (the sizes, the pixel bytes stay those of 12 x 10 x 6), ``sform=False``
+    clears the sform and qform codes (then the voxel size comes from pixdim alone)."""
+    import struct
+
+    plain = path.with_name("plain.nii")
+    sitk.WriteImage(_ct(), str(plain))
+    d = bytearray(plain.read_bytes())
+    for i, v in enumerate(pixdim or []):
+        struct.pack_into("<f", d, 80 + 4 * i, v)
+    for i, v in enumerate(dims or []):
+        struct.pack_into("<h", d, 42 + 2 * i, v)
+    if not sform:
+        struct.pack_into("<hh", d, 252, 0, 0)
+    path.write_bytes(gzip.compress(bytes(d)) if compress else bytes(d))
+    plain.unlink()
+    return path
+
+
+@pytest.mark.parametrize("sform", [True, False])
+@pytest.mark.parametrize("bad", [0.0, float("nan")])
+def test_a_nifti_voxel_size_of_zero_or_nan_is_refused_not_read_as_1_mm(tmp_path, bad, sform):
+    # ITK read these as 1 mm voxels without a word: every volume and diameter would be wrong.
+    for compress in (False, True):
+        f = _nifti_with(tmp_path / ("a.nii.gz" if compress else "a.nii"), pixdim=[bad, 0.8, 1.0],
+                        sform=sform, compress=compress)
+        with pytest.raises(ScanError, match="voxel size .* positive number of mm"):
+            load_scan(f)
+
+
+def test_a_negative_nifti_voxel_edge_is_a_flipped_axis_and_loads(tmp_path):
+    scan = load_scan(_nifti_with(tmp_path / "a.nii", pixdim=[-0.8, 0.8, 1.0], sform=False))
+    assert scan.meta["spacing_mm"] == [0.8, 0.8, 1.0]
+
+
+def test_voxel_sizes_and_fields_of_view_no_ct_has_are_refused(tmp_path):
+    # 1000 mm voxels (a file in micrometres): the segmenter resampled that to a volume of km.
+    with pytest.raises(ScanError, match=r"voxel size \(1000, 1000, 1000\) mm: over 20 mm"):
+        load_scan(_nifti_with(tmp_path / "um.nii", pixdim=[1000.0, 1000.0, 1000.0]))
+    img = _ct()
+    img.SetSpacing((0.8, 0.8, 19.0))                       # 19 mm: thick, but a voxel edge a CT can have
+    sitk.WriteImage(img, str(tmp_path / "thick.nrrd"))
+    assert load_scan(tmp_path / "thick.nrrd").meta["spacing_mm"] == [0.8, 0.8, 19.0]
+    big = sitk.Image([300, 2, 2], sitk.sitkInt16)
+    big.SetSpacing((10.0, 1.0, 1.0))                       # 3 m along x
+    sitk.WriteImage(big, str(tmp_path / "wide.nrrd"))
+    with pytest.raises(ScanError, match=r"covers \(3000, 2, 2\) mm: over 2 m"):
+        load_scan(tmp_path / "wide.nrrd")
+    text = (tmp_path / "thick.nrrd").read_bytes().replace(b"(0.80000000000000004,0,0)", b"(0,0,0)")
+    assert text != (tmp_path / "thick.nrrd").read_bytes()
+    (tmp_path / "zero.nrrd").write_bytes(text)
+    with pytest.raises(ScanError, match=r"zero.nrrd (has voxel size|.*damaged)"):
+        load_scan(tmp_path / "zero.nrrd")
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_a_header_with_huge_sizes_is_refused_before_any_voxel_is_allocated(tmp_path, compress, monkeypatch):
+    f = _nifti_with(tmp_path / ("big.nii.gz" if compress else "big.nii"), dims=[30000, 30000, 30000],
+                    pixdim=[0.01, 0.01, 0.01], compress=compress)
+    monkeypatch.setattr(sitk.ImageFileReader, "Execute",
+                        lambda self: pytest.fail("the pixels were read for a header the file cannot hold"))
+    with pytest.raises(ScanError, match=r"30000 x 30000 x 30000 voxels .*header is damaged"):
+        load_scan(f)
