@@ -53,6 +53,30 @@ def _project(project, create: bool = False):
         p.close()
 
 
+#: A label image that marks more than this fraction of the scan's voxels as atrium is not an atrium
+#: segmentation (a mask of all ones, an inverted mask): its surface would be the scan's box.
+MAX_LABEL_FRACTION = 0.9
+
+
+def check_labels(mask, name: str = "the scan", warnings=()) -> None:
+    """Raise :class:`PipelineError` unless the label image ``mask`` (sitk, 0 background, 1 atrial
+    body, 2 appendage) holds an atrium: at least one voxel labelled 1 or 2, and at most
+    :data:`MAX_LABEL_FRACTION` of all voxels. ``name`` is the scan the labels are of;
+    ``warnings`` (the scan's, e.g. intensities that are not HU) are added to the message."""
+    import SimpleITK as sitk
+
+    arr = sitk.GetArrayViewFromImage(mask)
+    fg = np.isin(arr, (1, 2))
+    frac = float(fg.mean()) if fg.size else 0.0
+    why = "".join(f"; {w}" for w in warnings)
+    if not fg.any():
+        raise PipelineError(f"no left atrium was found in {name} (the segmentation is empty): it needs a "
+                            f"contrast-enhanced cardiac CT in Hounsfield units{why}")
+    if frac > MAX_LABEL_FRACTION:
+        raise PipelineError(f"the segmentation of {name} marks {100 * frac:.0f} % of the scan as atrium: that "
+                            f"is not an atrium (an inverted or all-ones mask){why}")
+
+
 def _ensure_patient(project, pid: str, meta: dict | None = None) -> str:
     if pid in project.patient_ids():
         return pid
@@ -146,6 +170,9 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
     user-corrected mask); default :func:`laa_core.segmentation.segment` on ``device``.
     ``series_uid``: the DICOM series to load when the folder holds several.
     ``progress(fraction, message)`` reports the steps.
+    A segmentation with no atrium (or nearly all of the scan, :func:`check_labels`), a surface
+    that cannot be made, and a cancel during segmentation raise before the project is opened:
+    nothing is stored and an existing patient keeps its scan and mask.
     """
     from laa_core.io.scan import load_scan
     from laa_core.surface import mask_to_mesh
@@ -157,22 +184,25 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
 
     report(0.0, "loading the scan")
     scan = load_scan(scan_path, series_uid=series_uid)
+    # Segment and mesh before the project is touched: a scan with no atrium (or a cancel) leaves
+    # no half patient, and an existing patient's scan and mask are replaced only by a usable pair.
+    report(0.1, "segmenting the left atrium")
+    if segmenter is None:
+        from laa_core.segmentation import segment
+
+        def sub(f, msg):
+            report(0.1 + 0.6 * f, f"segmentation: {msg}")
+
+        mask = segment(scan.image, device=device, progress=sub, cancel=cancel)
+    else:
+        mask = segmenter(scan.image)
+    check_labels(mask, Path(scan_path).name, scan.meta.get("warnings", []))
+    report(0.7, "making the surface")
+    atrium = mask_to_mesh(mask)
     with _project(project, create=True) as p:
         pid = _ensure_patient(p, pid, meta={"scan": scan.meta})
         p.set_scan(pid, scan.image)
-        report(0.1, "segmenting the left atrium")
-        if segmenter is None:
-            from laa_core.segmentation import segment
-
-            def sub(f, msg):
-                report(0.1 + 0.6 * f, f"segmentation: {msg}")
-
-            mask = segment(scan.image, device=device, progress=sub, cancel=cancel)
-        else:
-            mask = segmenter(scan.image)
         p.set_mask(pid, "model", mask)
-        report(0.7, "making the surface")
-        atrium = mask_to_mesh(mask)
         report(0.8, "proposing the ostium plane and clipping")
         notes = []
         if apex is None:
@@ -201,8 +231,8 @@ def accept_mask(project, pid: str, mask) -> dict:
     ``mask``: a uint8 label ``sitk.Image`` (1 atrial body, 2 appendage) in the stored scan's
     geometry. Stores the mask as kind ``user``, marks the patient reviewed and replaces the
     atrium surface (:func:`laa_core.surface.mask_to_mesh`). Returns
-    ``{"patient_id", "atrium": TriMesh}``. An empty mask raises :class:`PipelineError`
-    before anything is stored.
+    ``{"patient_id", "atrium": TriMesh}``. An empty mask, or one that marks nearly the whole
+    scan (:func:`check_labels`), raises :class:`PipelineError` before anything is stored.
     """
     import SimpleITK as sitk
 
@@ -210,6 +240,7 @@ def accept_mask(project, pid: str, mask) -> dict:
 
     if not sitk.GetArrayViewFromImage(mask).any():
         raise PipelineError(f"the mask of patient {pid} is empty: segment or paint the atrium first")
+    check_labels(mask, f"patient {pid}'s scan")
     with _project(project) as p:
         p.set_mask(pid, "user", mask)
         p.set_reviewed(pid, True)

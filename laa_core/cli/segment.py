@@ -79,12 +79,14 @@ def _segment(args) -> int:
 
     from laa_core.cohort.store import protected_paths
     from laa_core.io.files import atomic_write, check_output
+    from laa_core.pipeline import check_labels
 
     check_output(args.out, force=args.force, protected=protected_paths(out=args.out))
     scan = load_scan(args.scan, series_uid=args.series)
     mask = segment(scan.image, device=args.device, progress=_progress(args.quiet), weights=args.weights)
     if not args.quiet:
         print(file=sys.stderr)
+    check_labels(mask, Path(args.scan).name, scan.meta.get("warnings", []))  # no empty label file
     atomic_write(args.out, lambda tmp: sitk.WriteImage(mask, str(tmp), useCompression=True))
     a = sitk.GetArrayFromImage(mask)
     vox_ml = float(np.prod(mask.GetSpacing())) / 1000

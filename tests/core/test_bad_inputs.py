@@ -485,3 +485,67 @@ def test_import_atrium_replace_says_what_is_recomputed_and_does_it(tmp_path, cap
     with Project.open(root) as p:
         left = [(r["source"], r["target"]) for r in p.pair_results()]
     assert left == [("LAA-0001", "LAA-0002"), ("LAA-0002", "LAA-0001")]   # PAT-1's 4 are gone
+
+
+# ----------------------------------------------------------------------------- empty segmentations
+def _noise_ct(tmp_path, name="noise.nii.gz", value=None):
+    """A 24 x 24 x 20 volume of 1 mm voxels: noise in HU, or every voxel ``value``."""
+    import SimpleITK as sitk
+
+    arr = (np.random.default_rng(0).normal(size=(20, 24, 24)) * 300).clip(-1000, 2000).astype(np.int16)
+    if value is not None:
+        arr[:] = value
+    path = tmp_path / name
+    sitk.WriteImage(sitk.GetImageFromArray(arr), str(path), True)
+    return path
+
+
+def _labels_like(image, value):
+    import SimpleITK as sitk
+
+    lab = sitk.Image(image.GetSize(), sitk.sitkUInt8) + int(value)
+    lab.CopyInformation(image)
+    return lab
+
+
+@pytest.mark.parametrize("value, words", [(0, "no left atrium was found in noise.nii.gz"),
+                                          (1, "marks 100 % of the scan as atrium")])
+def test_an_empty_or_all_ones_segmentation_stores_nothing_and_replaces_nothing(tmp_path, value, words):
+    # import_ct stored the scan and the empty mask first: a new patient was left half imported,
+    # and an existing patient's scan and mask were overwritten by the refused import.
+    from laa_core.pipeline import PipelineError, import_ct
+
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_scan(pid, load_scan(_noise_ct(tmp_path, "old.nii.gz")).image)
+    before = store_checksum(root)
+    ct = _noise_ct(tmp_path)
+    for who in ("NEW-1", pid):
+        with pytest.raises(PipelineError, match=words):
+            import_ct(root, ct, who, segmenter=lambda img: _labels_like(img, value))
+        assert store_checksum(root) == before, who
+    with Project.open(root) as p:
+        assert "NEW-1" not in p.patient_ids() and p.check() == []
+
+
+def test_accept_mask_refuses_a_mask_of_the_whole_scan(tmp_path):
+    from laa_core.pipeline import PipelineError, accept_mask
+
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_scan(pid, load_scan(_noise_ct(tmp_path)).image)
+        scan = p.get_scan(pid)
+    before = store_checksum(root)
+    with pytest.raises(PipelineError, match="marks 100 %"):
+        accept_mask(root, pid, _labels_like(scan, 1))
+    assert store_checksum(root) == before
+
+
+def test_segment_cli_writes_no_label_file_when_no_atrium_is_found(tmp_path, capsys):
+    # It wrote an empty label file and exited 0 ({"atrium_ml": 0.0}).
+    ct = _noise_ct(tmp_path, "flat.nii.gz", value=0)
+    rc, out, err = run(capsys, ["segment", ct, "--out", tmp_path / "seg.nii.gz", "--quiet"])
+    one_error(rc, err, "no left atrium was found in flat.nii.gz", "do not look like a contrast CT")
+    assert not (tmp_path / "seg.nii.gz").exists()
