@@ -212,9 +212,8 @@ def _landmarks(text: str, result: dict | None) -> int | None:
 
 def _place(args) -> int:
     from laa_core.analysis import place
+    from laa_core.cli.project import _check
     from laa_core.cohort import jobs
-    from laa_core.io.mesh import load_mesh
-    from laa_core.io.mesh_check import check_mesh, fit_face_budget
 
     jobs.check_device(args.device)
     if args.json_out not in (None, "-"):
@@ -222,10 +221,9 @@ def _place(args) -> int:
     with _open(args.dir) as project:
         latest = project.latest_clustering()
     landmarks = _landmarks(args.landmarks, latest)
-    mesh = load_mesh(args.mesh)
-    mesh, _ = check_mesh(mesh, repair=True)
-    mesh, note = fit_face_budget(mesh)
-    if note:
+    # The checks of 'project add': a mesh in metres or x1000, or a whole atrium, is refused here too.
+    mesh, notes = _check(args.mesh, repair=True)
+    for note in notes:
         print(f"note: {args.mesh.name}: {note}", file=sys.stderr)
     quiet = args.json_out == "-"
 

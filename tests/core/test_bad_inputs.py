@@ -6,6 +6,7 @@ import json
 import logging
 import os
 import sqlite3
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -549,3 +550,27 @@ def test_segment_cli_writes_no_label_file_when_no_atrium_is_found(tmp_path, caps
     rc, out, err = run(capsys, ["segment", ct, "--out", tmp_path / "seg.nii.gz", "--quiet"])
     one_error(rc, err, "no left atrium was found in flat.nii.gz", "do not look like a contrast CT")
     assert not (tmp_path / "seg.nii.gz").exists()
+
+
+# ----------------------------------------------------------------------------- place: the LAA checks
+def test_place_refuses_the_meshes_project_add_refuses(tmp_path, capsys, monkeypatch):
+    # place only repaired the mesh: an LAA in metres (0.03 mm across), one scaled x1000 and a whole
+    # atrium were placed in a cluster, 'confidence 1.000', where 'project add' refuses each of them.
+    from laa_core.io.mesh import TriMesh
+
+    root = cohort_project(tmp_path / "p", n=6)
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", STANDIN)
+    assert run(capsys, ["distances", root, "--preset", "test", "--workers", "1"])[0] == 0
+    assert run(capsys, ["cluster", root, "--k", "2", "--runs", "5"])[0] == 0
+    before = store_checksum(root)
+    laa = cup(radius=9.5)
+    bad = {"metres.ply": (TriMesh(laa.verts / 1000.0, laa.faces), "metres"),
+           "x1000.ply": (TriMesh(laa.verts * 1000.0, laa.faces), "x1000"),
+           "atrium.vtp": (load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp"), "whole atrium")}
+    for name, (mesh, words) in bad.items():
+        path = save_mesh(mesh, tmp_path / name)
+        for argv in (["place", root, path], ["project", "add", root, path]):
+            line = one_error(*run(capsys, argv)[::2], words)
+            assert name in line, line
+    assert run(capsys, ["place", root, good_ply(tmp_path, radius=9.5)])[0] == 0
+    assert store_checksum(root) == before
