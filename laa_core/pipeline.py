@@ -77,6 +77,18 @@ def check_labels(mask, name: str = "the scan", warnings=()) -> None:
                             f"is not an atrium (an inverted or all-ones mask){why}")
 
 
+def check_apex(apex):
+    """``apex`` (a given LAA tip, mm) as a (3,) float array, or None; raises :class:`PipelineError`
+    unless it is three finite numbers. Checked before anything is stored or segmented: a typo in
+    the tip must not replace a patient's atrium."""
+    if apex is None:
+        return None
+    a = np.asarray(apex, dtype=np.float64).reshape(-1)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise PipelineError(f"the LAA tip (apex) must be three finite numbers x y z in mm, got {list(apex)}")
+    return a
+
+
 def _ensure_patient(project, pid: str, meta: dict | None = None) -> str:
     if pid in project.patient_ids():
         return pid
@@ -134,6 +146,7 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appen
 
     from laa_core.surface.plausibility import prepare_atrium
 
+    apex = check_apex(apex)
     name = ""
     if not isinstance(mesh, TriMesh):
         name = Path(mesh).name
@@ -182,6 +195,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
         if progress:
             progress(float(f), msg)
 
+    apex = check_apex(apex)
     report(0.0, "loading the scan")
     scan = load_scan(scan_path, series_uid=series_uid)
     # Segment and mesh before the project is touched: a scan with no atrium (or a cancel) leaves

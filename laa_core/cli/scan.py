@@ -120,9 +120,10 @@ def _say_recompute(dir_, pid: str, before: int) -> None:
 
 def _import_ct(args) -> int:
     from laa_core.cohort.jobs import check_device
-    from laa_core.pipeline import import_ct
+    from laa_core.pipeline import check_apex, import_ct
 
     check_device(args.device)
+    check_apex(args.apex)  # a typo in --apex is refused before 'replacing ...' is said
     before = _guard_existing(args.dir, args.id, args.replace, "scan, segmentation, atrium, ostium plane, LAA "
                                                                 "and measurements")
 
@@ -141,8 +142,9 @@ def _import_ct(args) -> int:
 
 def _import_atrium(args) -> int:
     from laa_core.io.mesh import load_mesh
-    from laa_core.pipeline import import_atrium
+    from laa_core.pipeline import check_apex, import_atrium
 
+    check_apex(args.apex)
     mesh = load_mesh(args.mesh)  # a damaged file is refused before the project is touched
     before = _guard_existing(args.dir, args.id, args.replace, "atrium, ostium plane, LAA and measurements")
     _print_result(import_atrium(args.dir, args.id, mesh, apex=args.apex), args.json)

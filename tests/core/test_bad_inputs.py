@@ -574,3 +574,29 @@ def test_place_refuses_the_meshes_project_add_refuses(tmp_path, capsys, monkeypa
             assert name in line, line
     assert run(capsys, ["place", root, good_ply(tmp_path, radius=9.5)])[0] == 0
     assert store_checksum(root) == before
+
+
+# ----------------------------------------------------------------------------- a typo in --apex
+@pytest.mark.parametrize("apex", [["nan", "0", "0"], ["0", "inf", "0"]])
+def test_a_non_finite_apex_replaces_nothing(tmp_path, capsys, apex):
+    # import-atrium stored (with --replace: replaced) the atrium before the tip was checked, and
+    # said 'the atrium is stored ... place it with laa-studio clip'; the old LAA, plane and
+    # distances then belonged to another atrium. A new patient was created from the typo.
+    from laa_core.io.mesh import TriMesh
+    from laa_core.pipeline import PipelineError, import_atrium
+
+    atrium = Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp"
+    m = load_mesh(atrium)
+    other = save_mesh(TriMesh((m.verts - m.verts.mean(0)) * 1.1 + m.verts.mean(0), m.faces), tmp_path / "big.ply")
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_mesh(pid, "atrium", m)
+    before = store_checksum(root)
+    for argv in (["import-atrium", root, other, "--id", pid, "--replace", "--apex", *apex],
+                 ["import-atrium", root, other, "--id", "NEW-1", "--apex", *apex]):
+        one_error(*run(capsys, argv)[::2], "three finite numbers")
+        assert store_checksum(root) == before, argv
+    with pytest.raises(PipelineError, match="three finite numbers"):
+        import_atrium(root, pid, other, apex=[float(a) for a in apex])
+    assert store_checksum(root) == before
