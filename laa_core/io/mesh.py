@@ -169,6 +169,8 @@ def _read_meshio(path: Path):
         except (ValueError, IndexError, KeyError, EOFError, UnicodeDecodeError, meshio.ReadError) as exc:
             raise MeshError(f"the file is truncated or damaged ({_first_line(exc)})") from None
     pts = np.asarray(m.points, dtype=np.float64)
+    if pts.size == 0:  # e.g. an ASCII STL of "solid x / endsolid x"
+        raise MeshError("the file holds no vertices (an empty mesh); export the mesh again")
     if pts.ndim != 2 or pts.shape[1] not in (2, 3):
         raise MeshError(f"the points have shape {pts.shape}; 3-D points are needed")
     if pts.shape[1] == 2:

@@ -31,3 +31,12 @@ def test_unknown_suffix(tmp_path):
     p.write_text("1 2 3")
     with pytest.raises(MeshError, match="unsupported"):
         load_mesh(p)
+
+
+@pytest.mark.parametrize("name, text", [("empty.stl", "solid x\nendsolid x\n"),
+                                        ("empty.off", "OFF\n0 0 0\n")])
+def test_a_mesh_file_without_vertices_says_so(tmp_path, name, text):
+    # An empty ASCII STL was 'the points have shape (0,); 3-D points are needed'.
+    (tmp_path / name).write_text(text)
+    with pytest.raises(MeshError, match=f"{name}: (the file holds no vertices|the mesh has no faces)"):
+        load_mesh(tmp_path / name)
