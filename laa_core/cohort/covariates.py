@@ -499,7 +499,9 @@ def import_csv(project, path, define=(), skip_unknown: bool = False, settings: d
             continue
         seen[pid] = i
         for j, f in cols:
-            cell = row[j] if j < len(row) else ""
+            if j >= len(row):  # a row cut short: its missing cells keep the stored values (",," clears)
+                continue
+            cell = row[j]
             try:
                 value = parse_value(f, cell, decimal_comma=delim != ",")
             except ValueError as exc:

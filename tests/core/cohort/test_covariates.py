@@ -158,6 +158,17 @@ def test_partial_files_semicolons_decimal_commas_and_a_bom(proj, tmp_path):
     assert cov.get_values(proj, "P3")["age"] == 80.0        # no row: untouched
 
 
+def test_a_row_cut_short_keeps_the_values_of_its_missing_cells(proj, tmp_path):
+    # The missing cells of a short row were read as empty cells: 'LAA-0001,60' (a line cut short,
+    # or a column added in a text editor) cleared the patient's stored sex without a word.
+    cov.set_values(proj, "P1", {"age": 50, "sex": "male", "af_type": "paroxysmal"})
+    s = cov.import_csv(proj, _write(tmp_path / "short.csv", "patient_id,age,sex,af_type\nP1,60\nP2,70,,\n"))
+    assert s.rows == 2
+    assert cov.get_values(proj, "P1") == {"age": 60.0, "sex": "male", "af_type": "paroxysmal"}
+    cov.import_csv(proj, _write(tmp_path / "clear.csv", "patient_id,age,sex,af_type\nP1,60,,\n"))
+    assert cov.get_values(proj, "P1") == {"age": 60.0}          # empty cells clear
+
+
 @pytest.mark.parametrize("text, match", [
     ("patient_id,age\nP1,70\nP9,60\n", r"row 3: unknown patient ID 'P9'"),
     ("patient_id,age\nP1,70\nP2,150\n", r"row 3 \(patient P2\): age is out of range: must be a number from 0 to 120"),
