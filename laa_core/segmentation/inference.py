@@ -53,7 +53,14 @@ def _load(path: str, device: str):
         raise SegmentationError(f"no segmentation weights at {path}; run 'laa-studio train-segmenter' "
                                 "or set LAA_SEGMENTER_WEIGHTS") from None
     except Exception as exc:  # a corrupt or foreign file
-        raise SegmentationError(f"cannot read segmentation weights {path} ({exc}); retrain with "
+        # torch's own text advises weights_only=False (running the file's code): only logged.
+        import logging
+
+        logging.getLogger(__name__).info("weights file not loaded: %s: %s", type(exc).__name__,
+                                         str(exc).strip()[:300])
+        raise SegmentationError(f"cannot read segmentation weights {Path(path).name}: not a weights file of "
+                                "'laa-studio train-segmenter' (damaged, another network, or another program's "
+                                "file); use the shipped weights (leave out --weights) or retrain with "
                                 "'laa-studio train-segmenter'") from None
     return model.to(device).eval()
 

@@ -182,3 +182,22 @@ def test_site_labelled_cts_are_read_and_checked(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(TrainingError, match="_image"):
         _site_samples(tmp_path / "empty")
+
+
+def test_a_foreign_or_damaged_weights_file_is_one_clear_message(tmp_path):
+    # torch's message was shown: it advised loading with weights_only=False (running the file's
+    # code); a state dict of another network gave 'Error(s) in loading state_dict', one without a
+    # config gave "'config'".
+    import torch
+
+    from laa_core.segmentation.inference import load_model
+
+    (tmp_path / "text.pt").write_bytes(b"garbage")
+    torch.save({"config": {"channels": [4]}, "state_dict": {}}, tmp_path / "other_net.pt")
+    torch.save({"x": 1}, tmp_path / "no_config.pt")
+    for name in ("text.pt", "other_net.pt", "no_config.pt"):
+        with pytest.raises(SegmentationError) as err:
+            load_model(tmp_path / name, "cpu")
+        msg = str(err.value)
+        assert f"{name}: not a weights file of 'laa-studio train-segmenter'" in msg, msg
+        assert "weights_only" not in msg and "state_dict" not in msg and "\n" not in msg
