@@ -380,6 +380,22 @@ def _num(v):
         return None
 
 
+def _valid_spacing(v) -> bool:
+    """True for a DICOM PixelSpacing of two finite numbers > 0 (mm)."""
+    try:
+        return v is not None and len(v) == 2 and all(np.isfinite(float(x)) and float(x) > 0 for x in v)
+    except (TypeError, ValueError):
+        return False
+
+
+def _valid_position(v) -> bool:
+    """True for a DICOM ImagePositionPatient of three finite numbers (mm)."""
+    try:
+        return v is not None and len(v) == 3 and all(np.isfinite(float(x)) for x in v)
+    except (TypeError, ValueError):
+        return False
+
+
 def _check_slices(headers, files):
     """Raise ScanError for mixed slice sizes/orientations or unevenly spaced slices."""
     sizes = {(int(h.get("Rows", 0)), int(h.get("Columns", 0))) for h in headers}
@@ -391,7 +407,17 @@ def _check_slices(headers, files):
     if len(ori) > 1:
         raise ScanError("the series mixes slice orientations: it is not one volume (a localiser or "
                         "reformat is mixed in); export the CT as one series")
+    # Without these GDCM reads 1 mm voxels and guesses the slice order without a word.
+    n_bad = sum(1 for h in headers if not _valid_spacing(h.get("PixelSpacing")))
+    if n_bad:
+        raise ScanError(f"{n_bad} of {len(headers)} slices give no valid pixel spacing (PixelSpacing missing, "
+                        "0 or not a number): the voxel size is unknown; export the CT again from the scanner "
+                        "or PACS")
     pos = [h.get("ImagePositionPatient") for h in headers]
+    n_bad = sum(1 for p in pos if not _valid_position(p))
+    if len(headers) >= 2 and n_bad:
+        raise ScanError(f"{n_bad} of {len(headers)} slices have no position (ImagePositionPatient): their "
+                        "order and spacing are unknown; export the CT again from the scanner or PACS")
     if len(headers) >= 3 and all(p is not None for p in pos):
         o = np.asarray(next(iter(ori)), float)
         n = np.cross(o[:3], o[3:])

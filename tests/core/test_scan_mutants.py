@@ -456,3 +456,25 @@ def test_a_header_with_huge_sizes_is_refused_before_any_voxel_is_allocated(tmp_p
                         lambda self: pytest.fail("the pixels were read for a header the file cannot hold"))
     with pytest.raises(ScanError, match=r"30000 x 30000 x 30000 voxels .*header is damaged"):
         load_scan(f)
+
+
+def _drop(f, *names):
+    ds = pydicom.dcmread(f)
+    for n in names:
+        delattr(ds, n)
+    ds.save_as(f)
+
+
+@pytest.mark.parametrize("case, edit, match", [
+    ("PixelSpacing 0", lambda f: _move(f, PixelSpacing=["0", "0"]), "8 of 8 slices give no valid pixel spacing"),
+    ("no PixelSpacing", lambda f: _drop(f, "PixelSpacing"), "8 of 8 slices give no valid pixel spacing"),
+    ("no position", lambda f: _drop(f, "ImagePositionPatient"), "8 of 8 slices have no position"),
+])
+def test_dicom_slices_without_a_voxel_size_or_position_are_refused(tmp_path, case, edit, match):
+    # GDCM read a missing or 0 PixelSpacing as 1 mm without a word (the true 0.8 mm: every volume
+    # 1.6 times too large), and guessed the order of slices without a position.
+    files = write_dicom_series(_ct(size=(8, 6, 8)), tmp_path / "d")
+    for f in files:
+        edit(f)
+    with pytest.raises(ScanError, match=match):
+        load_scan(tmp_path / "d")
