@@ -87,6 +87,8 @@ def _segment(args) -> int:
     if not args.quiet:
         print(file=sys.stderr)
     check_labels(mask, Path(args.scan).name, scan.meta.get("warnings", []))  # no empty label file
+    for w in scan.meta.get("warnings", []):  # (a refusal above carries them in its one line)
+        print(f"warning: {w}", file=sys.stderr)
     atomic_write(args.out, lambda tmp: sitk.WriteImage(mask, str(tmp), useCompression=True))
     a = sitk.GetArrayFromImage(mask)
     vox_ml = float(np.prod(mask.GetSpacing())) / 1000

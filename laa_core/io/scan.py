@@ -337,7 +337,7 @@ def _load_dicom(folder: Path, series_uid: str | None, salt) -> Scan:
                 series_pseudonym=deid.pseudonym(chosen.uid, salt, prefix="series-"),
                 n_slices=len(files), kvp=_num(h.get("KVP")), slice_thickness_mm=_num(h.get("SliceThickness")),
                 convolution_kernel=deid.safe_description(str(h.get("ConvolutionKernel", "")) or None, ident),
-                warnings=_hu_warnings(img))
+                warnings=_modality_warnings(h) + _hu_warnings(img))
     return Scan(img, meta)
 
 
@@ -458,6 +458,15 @@ def _geometry_meta(img: sitk.Image) -> dict:
             "origin_mm": [round(float(o), 4) for o in img.GetOrigin()],
             "direction": [round(float(d), 6) for d in img.GetDirection()],
             "pixel_type": img.GetPixelIDTypeAsString()}
+
+
+def _modality_warnings(h) -> list[str]:
+    """A warning when the DICOM header names a modality other than CT (an MR, PET or secondary
+    capture: the segmenter and the HU checks assume a contrast CT)."""
+    modality = str(h.get("Modality", "") or "").strip().upper()
+    if modality and modality != "CT":
+        return [f"the series is modality {modality}, not CT: LAA Studio segments contrast CT in Hounsfield units"]
+    return []
 
 
 def _hu_warnings(img: sitk.Image) -> list[str]:

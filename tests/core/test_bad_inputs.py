@@ -600,3 +600,24 @@ def test_a_non_finite_apex_replaces_nothing(tmp_path, capsys, apex):
     with pytest.raises(PipelineError, match="three finite numbers"):
         import_atrium(root, pid, other, apex=[float(a) for a in apex])
     assert store_checksum(root) == before
+
+
+def test_segment_cli_prints_the_scans_warnings(tmp_path, capsys, monkeypatch):
+    # 'segment' never showed the scan's warnings (intensities that are not HU, another modality).
+    from laa_core.segmentation import inference
+
+    ct = _noise_ct(tmp_path, "flat.nii.gz", value=0)
+    monkeypatch.setattr(inference, "segment", lambda image, **kw: _cube(image))
+    rc, out, err = run(capsys, ["segment", ct, "--out", tmp_path / "seg.nii.gz", "--quiet"])
+    assert rc == 0, err
+    assert "warning: intensities 0..0 do not look like a contrast CT" in err
+
+
+def _cube(image):
+    import SimpleITK as sitk
+
+    arr = np.zeros(sitk.GetArrayViewFromImage(image).shape, np.uint8)
+    arr[5:15, 5:15, 5:15] = 1
+    lab = sitk.GetImageFromArray(arr)
+    lab.CopyInformation(image)
+    return lab

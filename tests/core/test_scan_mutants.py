@@ -478,3 +478,13 @@ def test_dicom_slices_without_a_voxel_size_or_position_are_refused(tmp_path, cas
         edit(f)
     with pytest.raises(ScanError, match=match):
         load_scan(tmp_path / "d")
+
+
+def test_a_series_of_another_modality_is_warned_about(tmp_path):
+    # An MR series loaded without a word (its values can look like HU).
+    files = write_dicom_series(_ct(size=(8, 6, 5)), tmp_path / "mr")
+    for f in files:
+        _move(f, Modality="MR")
+    assert any("modality MR, not CT" in w for w in load_scan(tmp_path / "mr").meta["warnings"])
+    write_dicom_series(_ct(size=(8, 6, 5)), tmp_path / "ct")
+    assert load_scan(tmp_path / "ct").meta["warnings"] == []
