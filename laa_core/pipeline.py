@@ -327,6 +327,8 @@ def export(project, pid: str, what: str, out, force: bool = False) -> Path:
                 clean.EraseMetaData(key)
             atomic_write(out, lambda tmp: sitk.WriteImage(clean, str(tmp), True))
         else:
+            if out.suffix.lower() != ".json":  # JSON in an .stl would be taken for a (damaged) mesh
+                raise PipelineError(f"{out.name}: the {what} {'is' if what == 'plane' else 'are'} written as .json; give a .json file name")
             data = p.get_plane(pid) if what == "plane" else p.get_measurements(pid)
             if data is None:
                 raise PipelineError(f"patient {pid} has no {what} yet")

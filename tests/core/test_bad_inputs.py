@@ -621,3 +621,18 @@ def _cube(image):
     lab = sitk.GetImageFromArray(arr)
     lab.CopyInformation(image)
     return lab
+
+
+def test_plane_and_measurements_are_exported_as_json_only(tmp_path, capsys):
+    # export --what measurements --out m.stl wrote JSON into m.stl without a word.
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        p.set_measurements("LAA-0001", {"volume_ml": 1.5})
+    before = store_checksum(root)
+    for name in ("m.stl", "m.nii.gz", "m.txt"):
+        one_error(*run(capsys, ["export", root, "--id", "LAA-0001", "--what", "measurements", "--out",
+                                tmp_path / name])[::2], f"{name}: the measurements are written as .json")
+        assert not (tmp_path / name).exists()
+    rc, out, _ = run(capsys, ["export", root, "--id", "LAA-0001", "--what", "measurements", "--out", tmp_path / "m.JSON"])
+    assert rc == 0 and json.loads((tmp_path / "m.JSON").read_text())["volume_ml"] == 1.5
+    assert store_checksum(root) == before
