@@ -73,7 +73,7 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
         patient = project.get_patient(pid)
     except ValueError:
         raise ReportError(f"no patient {pid} in the project at {getattr(project, 'root', '')}; "
-                          "`laa-studio list` shows the IDs") from None
+                          f"'laa-studio project list {getattr(project, 'root', 'DIR')}' shows the IDs") from None
     mesh = project.get_mesh(pid, "laa")
     if mesh is None:
         raise ReportError(f"patient {pid} has no LAA mesh; clip the LAA first (`laa-studio clip`)")

@@ -636,3 +636,23 @@ def test_plane_and_measurements_are_exported_as_json_only(tmp_path, capsys):
     rc, out, _ = run(capsys, ["export", root, "--id", "LAA-0001", "--what", "measurements", "--out", tmp_path / "m.JSON"])
     assert rc == 0 and json.loads((tmp_path / "m.JSON").read_text())["volume_ml"] == 1.5
     assert store_checksum(root) == before
+
+
+def test_every_command_a_message_suggests_exists(tmp_path, capsys):
+    # The patient report said "`laa-studio list` shows the IDs": there is no such command
+    # ('laa-studio project list DIR').
+    import re
+
+    from laa_core.cli import command_names
+
+    repo = Path(__file__).parents[2]
+    names = command_names()
+    actions = {"create", "add", "check", "backup", "list"}
+    for f in sorted((repo / "laa_core").rglob("*.py")) + sorted((repo / "app").rglob("*.py")):
+        for cmd, sub in re.findall(r"laa-studio ([a-z][a-z-]+)(?: ([a-z][a-z-]+))?", f.read_text()):
+            assert cmd in names, (f.name, cmd)
+            if cmd == "project":
+                assert sub in actions, (f.name, sub)
+    root = cohort_project(tmp_path / "p", n=2)
+    line = one_error(*run(capsys, ["report", root, "--patient", "NOPE", "--out", tmp_path / "r.pdf"])[::2])
+    assert f"'laa-studio project list {root}' shows the IDs" in line, line
