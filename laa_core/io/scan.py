@@ -443,6 +443,13 @@ def _as_hu_volume(img: sitk.Image, name: str) -> sitk.Image:
         raise ScanError(f"{name} has size {img.GetSize()}: a single slice (2-D image); a 3-D CT volume is needed")
     pid = img.GetPixelID()
     if pid in (sitk.sitkFloat32, sitk.sitkFloat64):
+        # A NaN voxel spreads through the network's convolutions: the whole segmentation came out empty.
+        arr = sitk.GetArrayViewFromImage(img)
+        n_bad = sum(int(np.count_nonzero(~np.isfinite(arr[k]))) for k in range(arr.shape[0]))
+        if n_bad:
+            raise ScanError(f"{name} has {n_bad} voxels that are NaN or infinite (of {arr.size}): the file is "
+                            "damaged, or marks voxels outside the field of view that way; write them as -1000 "
+                            "HU (air) and import again")
         return sitk.Cast(img, sitk.sitkFloat32) if pid == sitk.sitkFloat64 else img
     if pid == sitk.sitkInt16:
         return img

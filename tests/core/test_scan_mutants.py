@@ -488,3 +488,16 @@ def test_a_series_of_another_modality_is_warned_about(tmp_path):
     assert any("modality MR, not CT" in w for w in load_scan(tmp_path / "mr").meta["warnings"])
     write_dicom_series(_ct(size=(8, 6, 5)), tmp_path / "ct")
     assert load_scan(tmp_path / "ct").meta["warnings"] == []
+
+
+@pytest.mark.parametrize("suffix", [".nrrd", ".mha"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_nan_or_infinite_voxels_are_refused(tmp_path, suffix, bad):
+    # They loaded; a NaN block in a real CT made the network's whole segmentation empty, and the
+    # user was told the scan had no atrium.
+    arr = sitk.GetArrayFromImage(_ct(dtype=np.float32)).astype(np.float32)
+    arr[2, 3, 4:7] = bad
+    img = sitk.GetImageFromArray(arr)
+    sitk.WriteImage(img, str(tmp_path / f"a{suffix}"))
+    with pytest.raises(ScanError, match=rf"a{suffix} has 3 voxels that are NaN or infinite"):
+        load_scan(tmp_path / f"a{suffix}")
