@@ -158,6 +158,10 @@ class _Progress:
             self.callback(self.done, self.total, self.eta(), message)
 
 
+#: Most local worker processes per CPU core (``run_distances``): more only fill the memory.
+MAX_WORKERS_PER_CORE = 4
+
+
 def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=None, preset="laa",
                   progress=None, cancel=None, match_fn=None, retry_failed: bool = False,
                   threads_per_worker: int | None = None) -> dict:
@@ -182,6 +186,12 @@ def run_distances(project_dir, workers: int = 2, device: str = "cpu", scheduler=
     if workers < 1:
         raise ProjectError(f"workers must be at least 1 (got {workers})")
     if scheduler is None:
+        cores = os.cpu_count() or 1
+        if workers > MAX_WORKERS_PER_CORE * cores:
+            # each worker is a process with its own copy of torch and the engine (hundreds of MB)
+            raise ProjectError(f"--workers {workers} is more than {MAX_WORKERS_PER_CORE} per core of this "
+                               f"machine's {cores}: each worker is a process of its own; use at most "
+                               f"{MAX_WORKERS_PER_CORE * cores} (or --scheduler for a cluster)")
         check_device(device)
     elif device not in ("cpu", "cuda") and not str(device).startswith("cuda:"):
         raise ProjectError(f"device {device!r} unknown; use 'cpu' or 'cuda'")

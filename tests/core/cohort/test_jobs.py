@@ -132,6 +132,12 @@ def test_empty_and_single_patient_projects_and_bad_arguments(tmp_path):
         run_distances(root, match_fn=fake_match)
     with pytest.raises(ProjectError, match="workers"):
         run_distances(root, workers=0, match_fn=fake_match)
+    # a typo (--workers 1000) started a process per pair in flight, each with its own torch
+    import os
+
+    too_many = 4 * (os.cpu_count() or 1) + 1
+    with pytest.raises(ProjectError, match=f"--workers {too_many} is more than 4 per core"):
+        run_distances(root, workers=too_many, match_fn=fake_match)
     with pytest.raises(ProjectError, match="device"):
         run_distances(root, device="tpu", match_fn=fake_match)
     with pytest.raises(ProjectError, match="not an LAA Studio project"):
