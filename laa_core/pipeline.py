@@ -184,8 +184,8 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
     ``series_uid``: the DICOM series to load when the folder holds several.
     ``progress(fraction, message)`` reports the steps.
     A segmentation with no atrium (or nearly all of the scan, :func:`check_labels`), a surface
-    that cannot be made, and a cancel during segmentation raise before the project is opened:
-    nothing is stored and an existing patient keeps its scan and mask.
+    that cannot be made, and a cancel during segmentation raise before anything is stored:
+    an existing patient keeps its scan and mask (a new project folder is created, empty).
     """
     from laa_core.io.scan import load_scan
     from laa_core.surface import mask_to_mesh
@@ -198,22 +198,24 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
     apex = check_apex(apex)
     report(0.0, "loading the scan")
     scan = load_scan(scan_path, series_uid=series_uid)
-    # Segment and mesh before the project is touched: a scan with no atrium (or a cancel) leaves
-    # no half patient, and an existing patient's scan and mask are replaced only by a usable pair.
-    report(0.1, "segmenting the left atrium")
-    if segmenter is None:
-        from laa_core.segmentation import segment
+    with _project(project, create=True) as p:  # opened first: a damaged project is refused at once
+        if getattr(p, "read_only", False):
+            raise PipelineError(f"the project {p.root} is read-only; copy it to a writable folder to import a CT")
+        # Segment and mesh before anything is stored: a scan with no atrium (or a cancel) leaves no
+        # half patient, and an existing patient's scan and mask are replaced only by a usable pair.
+        report(0.1, "segmenting the left atrium")
+        if segmenter is None:
+            from laa_core.segmentation import segment
 
-        def sub(f, msg):
-            report(0.1 + 0.6 * f, f"segmentation: {msg}")
+            def sub(f, msg):
+                report(0.1 + 0.6 * f, f"segmentation: {msg}")
 
-        mask = segment(scan.image, device=device, progress=sub, cancel=cancel)
-    else:
-        mask = segmenter(scan.image)
-    check_labels(mask, Path(scan_path).name, scan.meta.get("warnings", []))
-    report(0.7, "making the surface")
-    atrium = mask_to_mesh(mask)
-    with _project(project, create=True) as p:
+            mask = segment(scan.image, device=device, progress=sub, cancel=cancel)
+        else:
+            mask = segmenter(scan.image)
+        check_labels(mask, Path(scan_path).name, scan.meta.get("warnings", []))
+        report(0.7, "making the surface")
+        atrium = mask_to_mesh(mask)
         pid = _ensure_patient(p, pid, meta={"scan": scan.meta})
         p.set_scan(pid, scan.image)
         p.set_mask(pid, "model", mask)

@@ -656,3 +656,17 @@ def test_every_command_a_message_suggests_exists(tmp_path, capsys):
     root = cohort_project(tmp_path / "p", n=2)
     line = one_error(*run(capsys, ["report", root, "--patient", "NOPE", "--out", tmp_path / "r.pdf"])[::2])
     assert f"'laa-studio project list {root}' shows the IDs" in line, line
+
+
+def test_import_ct_into_a_damaged_project_is_refused_before_segmenting(tmp_path):
+    from laa_core.pipeline import import_ct
+
+    root = cohort_project(tmp_path / "p", n=2)
+    for side in ("-wal", "-shm"):
+        (root / f"{DB_NAME}{side}").unlink(missing_ok=True)
+    (root / DB_NAME).write_bytes(b"these are notes, not a database\n" * 50)
+    before = file_checksum(root)
+    with pytest.raises(Exception, match="restore"):
+        import_ct(root, _noise_ct(tmp_path), "NEW-1",
+                  segmenter=lambda img: pytest.fail("segmented for a project that cannot store the result"))
+    assert file_checksum(root) == before
