@@ -6,6 +6,7 @@ import json
 import logging
 import os
 import sqlite3
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -485,3 +486,187 @@ def test_import_atrium_replace_says_what_is_recomputed_and_does_it(tmp_path, cap
     with Project.open(root) as p:
         left = [(r["source"], r["target"]) for r in p.pair_results()]
     assert left == [("LAA-0001", "LAA-0002"), ("LAA-0002", "LAA-0001")]   # PAT-1's 4 are gone
+
+
+# ----------------------------------------------------------------------------- empty segmentations
+def _noise_ct(tmp_path, name="noise.nii.gz", value=None):
+    """A 24 x 24 x 20 volume of 1 mm voxels: noise in HU, or every voxel ``value``."""
+    import SimpleITK as sitk
+
+    arr = (np.random.default_rng(0).normal(size=(20, 24, 24)) * 300).clip(-1000, 2000).astype(np.int16)
+    if value is not None:
+        arr[:] = value
+    path = tmp_path / name
+    sitk.WriteImage(sitk.GetImageFromArray(arr), str(path), True)
+    return path
+
+
+def _labels_like(image, value):
+    import SimpleITK as sitk
+
+    lab = sitk.Image(image.GetSize(), sitk.sitkUInt8) + int(value)
+    lab.CopyInformation(image)
+    return lab
+
+
+@pytest.mark.parametrize("value, words", [(0, "no left atrium was found in noise.nii.gz"),
+                                          (1, "marks 100 % of the scan as atrium")])
+def test_an_empty_or_all_ones_segmentation_stores_nothing_and_replaces_nothing(tmp_path, value, words):
+    # import_ct stored the scan and the empty mask first: a new patient was left half imported,
+    # and an existing patient's scan and mask were overwritten by the refused import.
+    from laa_core.pipeline import PipelineError, import_ct
+
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_scan(pid, load_scan(_noise_ct(tmp_path, "old.nii.gz")).image)
+    before = store_checksum(root)
+    ct = _noise_ct(tmp_path)
+    for who in ("NEW-1", pid):
+        with pytest.raises(PipelineError, match=words):
+            import_ct(root, ct, who, segmenter=lambda img: _labels_like(img, value))
+        assert store_checksum(root) == before, who
+    with Project.open(root) as p:
+        assert "NEW-1" not in p.patient_ids() and p.check() == []
+
+
+def test_accept_mask_refuses_a_mask_of_the_whole_scan(tmp_path):
+    from laa_core.pipeline import PipelineError, accept_mask
+
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_scan(pid, load_scan(_noise_ct(tmp_path)).image)
+        scan = p.get_scan(pid)
+    before = store_checksum(root)
+    with pytest.raises(PipelineError, match="marks 100 %"):
+        accept_mask(root, pid, _labels_like(scan, 1))
+    assert store_checksum(root) == before
+
+
+def test_segment_cli_writes_no_label_file_when_no_atrium_is_found(tmp_path, capsys):
+    # It wrote an empty label file and exited 0 ({"atrium_ml": 0.0}).
+    ct = _noise_ct(tmp_path, "flat.nii.gz", value=0)
+    rc, out, err = run(capsys, ["segment", ct, "--out", tmp_path / "seg.nii.gz", "--quiet"])
+    one_error(rc, err, "no left atrium was found in flat.nii.gz", "do not look like a contrast CT")
+    assert not (tmp_path / "seg.nii.gz").exists()
+
+
+# ----------------------------------------------------------------------------- place: the LAA checks
+def test_place_refuses_the_meshes_project_add_refuses(tmp_path, capsys, monkeypatch):
+    # place only repaired the mesh: an LAA in metres (0.03 mm across), one scaled x1000 and a whole
+    # atrium were placed in a cluster, 'confidence 1.000', where 'project add' refuses each of them.
+    from laa_core.io.mesh import TriMesh
+
+    root = cohort_project(tmp_path / "p", n=6)
+    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", STANDIN)
+    assert run(capsys, ["distances", root, "--preset", "test", "--workers", "1"])[0] == 0
+    assert run(capsys, ["cluster", root, "--k", "2", "--runs", "5"])[0] == 0
+    before = store_checksum(root)
+    laa = cup(radius=9.5)
+    bad = {"metres.ply": (TriMesh(laa.verts / 1000.0, laa.faces), "metres"),
+           "x1000.ply": (TriMesh(laa.verts * 1000.0, laa.faces), "x1000"),
+           "atrium.vtp": (load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp"), "whole atrium")}
+    for name, (mesh, words) in bad.items():
+        path = save_mesh(mesh, tmp_path / name)
+        for argv in (["place", root, path], ["project", "add", root, path]):
+            line = one_error(*run(capsys, argv)[::2], words)
+            assert name in line, line
+    assert run(capsys, ["place", root, good_ply(tmp_path, radius=9.5)])[0] == 0
+    assert store_checksum(root) == before
+
+
+# ----------------------------------------------------------------------------- a typo in --apex
+@pytest.mark.parametrize("apex", [["nan", "0", "0"], ["0", "inf", "0"]])
+def test_a_non_finite_apex_replaces_nothing(tmp_path, capsys, apex):
+    # import-atrium stored (with --replace: replaced) the atrium before the tip was checked, and
+    # said 'the atrium is stored ... place it with laa-studio clip'; the old LAA, plane and
+    # distances then belonged to another atrium. A new patient was created from the typo.
+    from laa_core.io.mesh import TriMesh
+    from laa_core.pipeline import PipelineError, import_atrium
+
+    atrium = Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp"
+    m = load_mesh(atrium)
+    other = save_mesh(TriMesh((m.verts - m.verts.mean(0)) * 1.1 + m.verts.mean(0), m.faces), tmp_path / "big.ply")
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_mesh(pid, "atrium", m)
+    before = store_checksum(root)
+    for argv in (["import-atrium", root, other, "--id", pid, "--replace", "--apex", *apex],
+                 ["import-atrium", root, other, "--id", "NEW-1", "--apex", *apex]):
+        one_error(*run(capsys, argv)[::2], "three finite numbers")
+        assert store_checksum(root) == before, argv
+    with pytest.raises(PipelineError, match="three finite numbers"):
+        import_atrium(root, pid, other, apex=[float(a) for a in apex])
+    assert store_checksum(root) == before
+
+
+def test_segment_cli_prints_the_scans_warnings(tmp_path, capsys, monkeypatch):
+    # 'segment' never showed the scan's warnings (intensities that are not HU, another modality).
+    from laa_core.segmentation import inference
+
+    ct = _noise_ct(tmp_path, "flat.nii.gz", value=0)
+    monkeypatch.setattr(inference, "segment", lambda image, **kw: _cube(image))
+    rc, out, err = run(capsys, ["segment", ct, "--out", tmp_path / "seg.nii.gz", "--quiet"])
+    assert rc == 0, err
+    assert "warning: intensities 0..0 do not look like a contrast CT" in err
+
+
+def _cube(image):
+    import SimpleITK as sitk
+
+    arr = np.zeros(sitk.GetArrayViewFromImage(image).shape, np.uint8)
+    arr[5:15, 5:15, 5:15] = 1
+    lab = sitk.GetImageFromArray(arr)
+    lab.CopyInformation(image)
+    return lab
+
+
+def test_plane_and_measurements_are_exported_as_json_only(tmp_path, capsys):
+    # export --what measurements --out m.stl wrote JSON into m.stl without a word.
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        p.set_measurements("LAA-0001", {"volume_ml": 1.5})
+    before = store_checksum(root)
+    for name in ("m.stl", "m.nii.gz", "m.txt"):
+        one_error(*run(capsys, ["export", root, "--id", "LAA-0001", "--what", "measurements", "--out",
+                                tmp_path / name])[::2], f"{name}: the measurements are written as .json")
+        assert not (tmp_path / name).exists()
+    rc, out, _ = run(capsys, ["export", root, "--id", "LAA-0001", "--what", "measurements", "--out", tmp_path / "m.JSON"])
+    assert rc == 0 and json.loads((tmp_path / "m.JSON").read_text())["volume_ml"] == 1.5
+    assert store_checksum(root) == before
+
+
+def test_every_command_a_message_suggests_exists(tmp_path, capsys):
+    # The patient report said "`laa-studio list` shows the IDs": there is no such command
+    # ('laa-studio project list DIR').
+    import re
+
+    from laa_core.cli import command_names
+
+    repo = Path(__file__).parents[2]
+    names = command_names()
+    actions = {"create", "add", "check", "backup", "list"}
+    for f in sorted((repo / "laa_core").rglob("*.py")) + sorted((repo / "app").rglob("*.py")):
+        for cmd, sub in re.findall(r"laa-studio ([a-z][a-z-]+)(?: ([a-z][a-z-]+))?", f.read_text()):
+            assert cmd in names, (f.name, cmd)
+            if cmd == "project":
+                assert sub in actions, (f.name, sub)
+    root = cohort_project(tmp_path / "p", n=2)
+    line = one_error(*run(capsys, ["report", root, "--patient", "NOPE", "--out", tmp_path / "r.pdf"])[::2])
+    assert f"'laa-studio project list {root}' shows the IDs" in line, line
+
+
+def test_import_ct_into_a_damaged_project_is_refused_before_segmenting(tmp_path):
+    from laa_core.pipeline import import_ct
+
+    root = cohort_project(tmp_path / "p", n=2)
+    for side in ("-wal", "-shm"):
+        (root / f"{DB_NAME}{side}").unlink(missing_ok=True)
+    (root / DB_NAME).write_bytes(b"these are notes, not a database\n" * 50)
+    before = file_checksum(root)
+    with pytest.raises(Exception, match="restore"):
+        import_ct(root, _noise_ct(tmp_path), "NEW-1",
+                  segmenter=lambda img: pytest.fail("segmented for a project that cannot store the result"))
+    assert file_checksum(root) == before

@@ -389,3 +389,115 @@ def test_a_slice_that_lost_its_series_uid_is_not_left_out_silently(tmp_path):
     assert sorted(x.n_slices for x in list_dicom_series(tmp_path / "s")) == [1, 5]
     with pytest.raises(ScanError, match="1 DICOM file.* cannot be read .first: slice_0005.dcm"):
         load_scan(tmp_path / "s", series_uid=uid)
+
+
+# ------------------------------------------------------------------------------ header geometry
+def _nifti_with(path, pixdim=None, dims=None, sform=True, compress=False):
+    """An int16 CT .nii (or .nii.gz) whose header fields are then overwritten: ``pixdim`` (voxel
+    edges, mm), ``dims`` (the sizes, the pixel bytes stay those of 12 x 10 x 6), ``sform=False``
+    clears the sform and qform codes (then the voxel size comes from pixdim alone)."""
+    import struct
+
+    plain = path.with_name("plain.nii")
+    sitk.WriteImage(_ct(), str(plain))
+    d = bytearray(plain.read_bytes())
+    for i, v in enumerate(pixdim or []):
+        struct.pack_into("<f", d, 80 + 4 * i, v)
+    for i, v in enumerate(dims or []):
+        struct.pack_into("<h", d, 42 + 2 * i, v)
+    if not sform:
+        struct.pack_into("<hh", d, 252, 0, 0)
+    path.write_bytes(gzip.compress(bytes(d)) if compress else bytes(d))
+    plain.unlink()
+    return path
+
+
+@pytest.mark.parametrize("sform", [True, False])
+@pytest.mark.parametrize("bad", [0.0, float("nan")])
+def test_a_nifti_voxel_size_of_zero_or_nan_is_refused_not_read_as_1_mm(tmp_path, bad, sform):
+    # ITK read these as 1 mm voxels without a word: every volume and diameter would be wrong.
+    for compress in (False, True):
+        f = _nifti_with(tmp_path / ("a.nii.gz" if compress else "a.nii"), pixdim=[bad, 0.8, 1.0],
+                        sform=sform, compress=compress)
+        with pytest.raises(ScanError, match="voxel size .* positive number of mm"):
+            load_scan(f)
+
+
+def test_a_negative_nifti_voxel_edge_is_a_flipped_axis_and_loads(tmp_path):
+    scan = load_scan(_nifti_with(tmp_path / "a.nii", pixdim=[-0.8, 0.8, 1.0], sform=False))
+    assert scan.meta["spacing_mm"] == [0.8, 0.8, 1.0]
+
+
+def test_voxel_sizes_and_fields_of_view_no_ct_has_are_refused(tmp_path):
+    # 1000 mm voxels (a file in micrometres): the segmenter resampled that to a volume of km.
+    with pytest.raises(ScanError, match=r"voxel size \(1000, 1000, 1000\) mm: over 20 mm"):
+        load_scan(_nifti_with(tmp_path / "um.nii", pixdim=[1000.0, 1000.0, 1000.0]))
+    img = _ct()
+    img.SetSpacing((0.8, 0.8, 19.0))                       # 19 mm: thick, but a voxel edge a CT can have
+    sitk.WriteImage(img, str(tmp_path / "thick.nrrd"))
+    assert load_scan(tmp_path / "thick.nrrd").meta["spacing_mm"] == [0.8, 0.8, 19.0]
+    big = sitk.Image([300, 2, 2], sitk.sitkInt16)
+    big.SetSpacing((10.0, 1.0, 1.0))                       # 3 m along x
+    sitk.WriteImage(big, str(tmp_path / "wide.nrrd"))
+    with pytest.raises(ScanError, match=r"covers \(3000, 2, 2\) mm: over 2 m"):
+        load_scan(tmp_path / "wide.nrrd")
+    text = (tmp_path / "thick.nrrd").read_bytes().replace(b"(0.80000000000000004,0,0)", b"(0,0,0)")
+    assert text != (tmp_path / "thick.nrrd").read_bytes()
+    (tmp_path / "zero.nrrd").write_bytes(text)
+    with pytest.raises(ScanError, match=r"zero.nrrd (has voxel size|.*damaged)"):
+        load_scan(tmp_path / "zero.nrrd")
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_a_header_with_huge_sizes_is_refused_before_any_voxel_is_allocated(tmp_path, compress, monkeypatch):
+    f = _nifti_with(tmp_path / ("big.nii.gz" if compress else "big.nii"), dims=[30000, 30000, 30000],
+                    pixdim=[0.01, 0.01, 0.01], compress=compress)
+    monkeypatch.setattr(sitk.ImageFileReader, "Execute",
+                        lambda self: pytest.fail("the pixels were read for a header the file cannot hold"))
+    with pytest.raises(ScanError, match=r"30000 x 30000 x 30000 voxels .*header is damaged"):
+        load_scan(f)
+
+
+def _drop(f, *names):
+    ds = pydicom.dcmread(f)
+    for n in names:
+        delattr(ds, n)
+    ds.save_as(f)
+
+
+@pytest.mark.parametrize("case, edit, match", [
+    ("PixelSpacing 0", lambda f: _move(f, PixelSpacing=["0", "0"]), "8 of 8 slices give no valid pixel spacing"),
+    ("no PixelSpacing", lambda f: _drop(f, "PixelSpacing"), "8 of 8 slices give no valid pixel spacing"),
+    ("no position", lambda f: _drop(f, "ImagePositionPatient"), "8 of 8 slices have no position"),
+])
+def test_dicom_slices_without_a_voxel_size_or_position_are_refused(tmp_path, case, edit, match):
+    # GDCM read a missing or 0 PixelSpacing as 1 mm without a word (the true 0.8 mm: every volume
+    # 1.6 times too large), and guessed the order of slices without a position.
+    files = write_dicom_series(_ct(size=(8, 6, 8)), tmp_path / "d")
+    for f in files:
+        edit(f)
+    with pytest.raises(ScanError, match=match):
+        load_scan(tmp_path / "d")
+
+
+def test_a_series_of_another_modality_is_warned_about(tmp_path):
+    # An MR series loaded without a word (its values can look like HU).
+    files = write_dicom_series(_ct(size=(8, 6, 5)), tmp_path / "mr")
+    for f in files:
+        _move(f, Modality="MR")
+    assert any("modality MR, not CT" in w for w in load_scan(tmp_path / "mr").meta["warnings"])
+    write_dicom_series(_ct(size=(8, 6, 5)), tmp_path / "ct")
+    assert load_scan(tmp_path / "ct").meta["warnings"] == []
+
+
+@pytest.mark.parametrize("suffix", [".nrrd", ".mha"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_nan_or_infinite_voxels_are_refused(tmp_path, suffix, bad):
+    # They loaded; a NaN block in a real CT made the network's whole segmentation empty, and the
+    # user was told the scan had no atrium.
+    arr = sitk.GetArrayFromImage(_ct(dtype=np.float32)).astype(np.float32)
+    arr[2, 3, 4:7] = bad
+    img = sitk.GetImageFromArray(arr)
+    sitk.WriteImage(img, str(tmp_path / f"a{suffix}"))
+    with pytest.raises(ScanError, match=rf"a{suffix} has 3 voxels that are NaN or infinite"):
+        load_scan(tmp_path / f"a{suffix}")
