@@ -140,7 +140,9 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appen
     ``mesh``: a :class:`TriMesh` or a mesh file path (closed atrium with appendage, mm).
     ``apex``: optional (3,) mm point on the LAA tip (else detected automatically).
     When no plane can be proposed, the atrium stays stored and a :class:`SurfaceError`
-    says to place the plane by hand (``laa-studio clip``).
+    says to place the plane by hand (``laa-studio clip``); an LAA, ostium plane, measurements
+    and distances the patient had are removed then (:meth:`Project.clear_laa`; they were cut
+    from the atrium this one replaces) and the message says so.
     """
     from laa_core.surface import propose_plane
 
@@ -156,6 +158,7 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appen
     notes += more
     with _project(project, create=True) as p:
         pid = _ensure_patient(p, pid)
+        had_laa = pid in p.mesh_shas("laa")
         p.set_mesh(pid, "atrium", mesh)
         try:
             plane = propose_plane(mesh, apex=apex, appendage_points=appendage_points)
@@ -163,8 +166,13 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appen
         except SurfaceError as exc:
             hint = ("give the LAA tip (--apex X Y Z, or one click on it in the Ostium tab)" if apex is None
                     else "place it with 'laa-studio clip --origin x y z --normal x y z'")
+            gone = ""
+            if had_laa:  # cut from the atrium just replaced: it must not stay beside the new one
+                n = p.clear_laa(pid)
+                gone = (f"; its old LAA, ostium plane and measurements" + (f" and {n} pair distances" if n else "")
+                        + " were removed (they were cut from the atrium this one replaces)")
             raise SurfaceError(f"patient {pid}: the atrium is stored but no ostium plane was proposed "
-                               f"({exc}); {hint}") from None
+                               f"({exc}){gone}; {hint}") from None
     out["warnings"] = notes + out["warnings"] + list(out["laa"].meta.get("warnings", []))
     out["apex"] = list(plane.meta.get("apex", [])) if plane.meta else []
     out["apex_source"] = plane.meta.get("apex_source", "") if plane.meta else ""

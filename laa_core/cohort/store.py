@@ -821,6 +821,22 @@ class Project:
                 c.execute("DELETE FROM pairs WHERE source = ? OR target = ?", (pid, pid))
         self._remove_files(stale + ([old[0]["file"]] if old else []))
 
+    def clear_laa(self, pid: str) -> int:
+        """Delete the patient's LAA mesh, ostium plane, measurements and pair results (its atrium,
+        scan and masks stay), in one transaction: what was cut from an atrium that has been
+        replaced. Returns the number of pair results deleted."""
+        self._writable_or_raise()
+        self._require(pid)
+        files = [r[0] for r in self._q("SELECT file FROM meshes WHERE patient_id = ? AND kind = 'laa' UNION ALL "
+                                       "SELECT path_file FROM pairs WHERE source = ? OR target = ?", (pid, pid, pid))]
+        with self._tx() as c:
+            c.execute("DELETE FROM meshes WHERE patient_id = ? AND kind = 'laa'", (pid,))
+            c.execute("DELETE FROM planes WHERE patient_id = ?", (pid,))
+            c.execute("DELETE FROM measurements WHERE patient_id = ?", (pid,))
+            n = c.execute("DELETE FROM pairs WHERE source = ? OR target = ?", (pid, pid)).rowcount
+        self._remove_files(files)
+        return n
+
     def get_mesh(self, pid: str, kind: str = "laa") -> TriMesh | None:
         """The stored mesh, or None when there is none."""
         if kind not in MESH_KINDS:

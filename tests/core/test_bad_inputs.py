@@ -602,6 +602,44 @@ def test_a_non_finite_apex_replaces_nothing(tmp_path, capsys, apex):
     assert store_checksum(root) == before
 
 
+def test_a_refused_ostium_on_replace_removes_what_was_cut_from_the_old_atrium(tmp_path, capsys):
+    # import-atrium --replace stored the new atrium, and when its ostium was refused the patient's
+    # old plane, LAA, measurements and distances stayed beside an atrium they were not cut from
+    # (the cohort went on comparing an LAA of the replaced atrium). Now they are removed, and said.
+    import pyvista as pv
+
+    from laa_core.io.mesh import TriMesh
+
+    m = load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp")
+    s = pv.Sphere(radius=25.0, theta_resolution=60, phi_resolution=60).triangulate()
+    ball = save_mesh(TriMesh(np.asarray(s.points, float) + m.verts.mean(0), s.faces.reshape(-1, 4)[:, 1:]),
+                     tmp_path / "ball.ply")  # a body with no protrusion: no appendage to propose
+    root = cohort_project(tmp_path / "p", n=3)
+    with Project.open(root) as p:
+        pid, other, third = p.patient_ids()
+        p.set_mesh(pid, "atrium", m)
+        p.set_plane(pid, m.verts.mean(0), (1.0, 0.0, 0.0))
+        p.set_measurements(pid, {"volume_ml": 3.0})
+        for a, b in ((pid, other), (other, pid), (other, third)):
+            p.save_pair(a, b, "K", {"distance": 1.0})
+        kept_laa = p.get_mesh(other, "laa").n_verts
+    rc, _, err = run(capsys, ["import-atrium", root, ball, "--id", pid, "--replace"])
+    assert rc == 2 and "replacing its atrium, ostium plane, LAA and measurements" in err
+    line = error_lines(err)[-1]
+    assert "the atrium is stored but no ostium plane was proposed" in line
+    assert "its old LAA, ostium plane and measurements and 2 pair distances were removed" in line
+    with Project.open(root) as p:
+        assert p.get_mesh(pid, "atrium").n_verts == s.n_points
+        assert p.get_mesh(pid, "laa") is None and p.get_plane(pid) is None and p.get_measurements(pid) is None
+        assert [(r["source"], r["target"]) for r in p.pair_results()] == [(other, third)]
+        assert p.get_mesh(other, "laa").n_verts == kept_laa  # the others keep theirs
+        assert p.check(deep=True) == []
+    # A new patient: the atrium stays stored for a plane placed by hand; nothing is said removed.
+    rc, _, err = run(capsys, ["import-atrium", root, ball, "--id", "NEW-1"])
+    line = one_error(rc, err, "the atrium is stored but no ostium plane was proposed")
+    assert "removed" not in line
+
+
 def test_segment_cli_prints_the_scans_warnings(tmp_path, capsys, monkeypatch):
     # 'segment' never showed the scan's warnings (intensities that are not HU, another modality).
     from laa_core.segmentation import inference
