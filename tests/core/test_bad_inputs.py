@@ -424,11 +424,17 @@ def test_import_atrium_over_an_existing_patient_needs_replace(tmp_path, capsys):
     assert store_checksum(root) == before
 
 
-def test_place_validates_landmarks(tmp_path, capsys, monkeypatch):
+def _clustered_project(tmp_path, capsys, monkeypatch) -> Path:
+    """A 6-patient project with its distances (stand-in matcher) and a K = 2 clustering."""
     root = cohort_project(tmp_path / "p", n=6)
     monkeypatch.setenv("LAA_STUDIO_MATCH_FN", STANDIN)
     assert run(capsys, ["distances", root, "--preset", "test", "--workers", "1"])[0] == 0
     assert run(capsys, ["cluster", root, "--k", "2", "--runs", "5"])[0] == 0
+    return root
+
+
+def test_place_validates_landmarks(tmp_path, capsys, monkeypatch):
+    root = _clustered_project(tmp_path, capsys, monkeypatch)
     before = store_checksum(root)
     new = good_ply(tmp_path, radius=9.5)
     for bad, words in (("0", ("too few", "at least 3")), ("-5", ("too few",)), ("2", ("too few",)),
@@ -558,10 +564,7 @@ def test_place_refuses_the_meshes_project_add_refuses(tmp_path, capsys, monkeypa
     # atrium were placed in a cluster, 'confidence 1.000', where 'project add' refuses each of them.
     from laa_core.io.mesh import TriMesh
 
-    root = cohort_project(tmp_path / "p", n=6)
-    monkeypatch.setenv("LAA_STUDIO_MATCH_FN", STANDIN)
-    assert run(capsys, ["distances", root, "--preset", "test", "--workers", "1"])[0] == 0
-    assert run(capsys, ["cluster", root, "--k", "2", "--runs", "5"])[0] == 0
+    root = _clustered_project(tmp_path, capsys, monkeypatch)
     before = store_checksum(root)
     laa = cup(radius=9.5)
     bad = {"metres.ply": (TriMesh(laa.verts / 1000.0, laa.faces), "metres"),
