@@ -82,19 +82,24 @@ def cohort_rows(preset, n_per_family, n_verts, seed=5):
 
     cohort = make_cohort(n_per_family, seed=seed, n_verts=n_verts)
     n = len(cohort)
-    D, res, cpu = np.zeros((n, n)), [], []
+    D, res, cpu, pairs = np.zeros((n, n)), [], [], []
     for i, j in itertools.permutations(range(n), 2):
         c0 = time.process_time()
         r = match(cohort[i][2], cohort[j][2], preset=preset)
         cpu.append(time.process_time() - c0)
         D[i, j] = r.distance
         res.append(r.varifold)
+        ai = r.params["align_info"]  # the alignment starts' first-stage objectives (Preset.prune_starts)
+        pairs.append({"i": i, "j": j, "distance": r.distance, "cpu_s": cpu[-1], "load": os.getloadavg()[0],
+                      **{k: ai.get(k) for k in ("start_first_losses", "start_losses", "start_evaluations",
+                                                "start_chosen", "start_pruned") if k in ai},
+                      "stage_evaluations": [s["evaluations"] for s in r.params["stages"]]})
     asym = [abs(D[i, j] - D[j, i]) / (0.5 * (D[i, j] + D[j, i])) for i, j in itertools.combinations(range(n), 2)]
     print(f"  cohort {n} shapes: asymmetry mean {np.mean(asym):.3f} max {np.max(asym):.3f}, residual median "
           f"{np.median(res):.4f} max {np.max(res):.4f}, cpu {np.mean(cpu):.1f} s/pair", flush=True)
     return {"n": n, "asymmetry_mean": float(np.mean(asym)), "asymmetry_max": float(np.max(asym)),
             "residual_median": float(np.median(res)), "residual_max": float(np.max(res)),
-            "cpu_s_mean": float(np.mean(cpu)), "D": D.tolist()}
+            "cpu_s_mean": float(np.mean(cpu)), "D": D.tolist(), "pairs": pairs}
 
 
 def timing_rows(preset, sizes=(1000, 3000)):

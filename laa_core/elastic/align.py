@@ -7,7 +7,7 @@ import numpy as np
 import torch
 
 from .multires import decimate
-from .varifold import face_features, kernel_sum
+from .varifold import Columns, face_features, kernel_sum
 
 
 def area_moments(verts: np.ndarray, faces: np.ndarray):
@@ -65,7 +65,7 @@ def rigid_align(src_v, src_f, tgt_v, tgt_f, sigma_rel=0.25, n_iter=30, dtype=tor
 
     cy, fy = face_features(tvt, tF)
     cs, fs = face_features(svt, sF)
-    tts, sss = {}, {}
+    tts, sss, cols = {}, {}, {}
 
     def residual(R, t, sigma):
         if sigma not in tts:
@@ -73,10 +73,11 @@ def rigid_align(src_v, src_f, tgt_v, tgt_f, sigma_rel=0.25, n_iter=30, dtype=tor
                 tts[sigma] = kernel_sum(cy, fy, cy, fy, sigma, symmetric=True)
                 # <S, S> does not change under a rigid motion (distances and normal angles are kept)
                 sss[sigma] = kernel_sum(cs, fs, cs, fs, sigma, symmetric=True)
+                cols[sigma] = Columns(cy, fy, sigma)  # the target's column side, made once per width
         tt, ss = tts[sigma], sss[sigma]
         x = svt @ R.T + t
         cx, fx = face_features(x, sF)
-        return (ss - 2 * kernel_sum(cx, fx, cy, fy, sigma) + tt) / tt
+        return (ss - 2 * kernel_sum(cx, fx, cy, fy, sigma, columns=cols[sigma]) + tt) / tt
 
     sig = sigma_rel * diam
     with torch.no_grad():

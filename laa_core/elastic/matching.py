@@ -30,7 +30,7 @@ from .precondition import MAX_DENSE, StepBasis
 from .presets import get_preset, preset_key
 from .prolong import MetricProlongation
 from .result import MatchResult, _json_safe  # noqa: F401  (torch-free, shared with the stand-in)
-from .varifold import CUTOFF, face_features, kernel_sum, row_blocks
+from .varifold import CUTOFF, Columns, face_features, kernel_sum, row_blocks
 
 log = logging.getLogger(__name__)
 
@@ -131,7 +131,7 @@ def _target_data(tv, tf, sigma, kind, sigma_n, dtype, dev, cutoff=CUTOFF):
     F = torch.as_tensor(tf, device=dev)
     cy, fy = face_features(y, F, kind)
     tt = kernel_sum(cy, fy, cy, fy, sigma, kind, sigma_n, cutoff=cutoff, symmetric=True)
-    return cy, fy, tt
+    return cy, fy, tt, Columns(cy, fy, sigma, kind)  # the target's column side, made once per stage
 
 
 def _endpoint(path_end, F, kind, fid):
@@ -161,27 +161,45 @@ def _objective(q0, F, interior, D, coeffs, target, sigma, lam, kind, sigma_n, fi
     else:
         path = q0.unsqueeze(0) + D
     e = path_energy(path, F, coeffs, interior)
-    cy, fy, tt = target
+    cy, fy, tt, cols = target
     cx, fx = _endpoint(path[-1], F, kind, fid)
     ss = kernel_sum(cx, fx, cx, fx, sigma, kind, sigma_n, cutoff=cutoff, symmetric=True, blocks=blocks)
-    st = kernel_sum(cx, fx, cy, fy, sigma, kind, sigma_n, cutoff=cutoff, blocks=blocks)
+    st = kernel_sum(cx, fx, cy, fy, sigma, kind, sigma_n, cutoff=cutoff, blocks=blocks, columns=cols)
     g = (ss - 2 * st + tt) / tt
     loss = e + lam * g
     if source is not None:
-        (c0, f0, s00), sigma_s, blocks_s = source
+        (c0, f0, s00, cols0), sigma_s, blocks_s = source
         cx, fx = _endpoint(path[0], F, kind, fid)
         aa = kernel_sum(cx, fx, cx, fx, sigma_s, kind, sigma_n, cutoff=cutoff, symmetric=True, blocks=blocks_s)
-        ab = kernel_sum(cx, fx, c0, f0, sigma_s, kind, sigma_n, cutoff=cutoff, blocks=blocks_s)
+        ab = kernel_sum(cx, fx, c0, f0, sigma_s, kind, sigma_n, cutoff=cutoff, blocks=blocks_s, columns=cols0)
         loss = loss + lam * (aa - 2 * ab + s00) / s00
     return loss, e, g
 
 
-def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, basis=None, fid=None,
-               source_sigma=None):
+def _drive(steps):
+    """Run a generator of :func:`_stage_steps` / ``run_steps`` to its end; returns its return value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
+def _run_stage(*args, **kwargs):
+    """:func:`_stage_steps` run to its end: returns (D, info dict, energy list)."""
+    return _drive(_stage_steps(*args, **kwargs))
+
+
+def _stage_steps(q0, F, D0, target, stage, sigma, preset, check_cancel, report, basis=None, fid=None,
+                 source_sigma=None):
     """L-BFGS on displacements D (T, n, 3), or on the variables of ``basis`` (a
     :class:`~laa_core.elastic.precondition.StepBasis`) when given; ``fid``: see :func:`_objective`.
     ``source_sigma`` (mm): the start is free too (Preset.source_free), D0 and D are (T+1, n, 3),
-    pulled toward q0's surface at that kernel width. Returns (D, info dict, energy list)."""
+    pulled toward q0's surface at that kernel width.
+
+    A generator: after each chunk of ``_CHUNK`` L-BFGS iterations it yields {"iterations", "evaluations",
+    "loss"} (so that several runs can be interleaved and compared, Preset.prune_starts); it returns
+    (D, info dict, energy list). Pausing between chunks changes nothing in the computation."""
     interior = interior_vertex_mask(F, q0.shape[0])
     coeffs, kind, sn, cut = preset.coeffs, preset.kernel, preset.sigma_n, preset.kernel_cutoff
     to_disp = basis.to_disp if basis is not None else (lambda X: X)
@@ -193,7 +211,8 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
         if source_sigma is not None:
             c0, f0 = _endpoint(q0, F, kind, fid)
             s00 = kernel_sum(c0, f0, c0, f0, source_sigma, kind, sn, cutoff=cut, symmetric=True)
-            source = ((c0, f0, s00), source_sigma, row_blocks(_endpoint(q0 + D0[0], F, kind, fid)[0]))
+            source = ((c0, f0, s00, Columns(c0, f0, source_sigma, kind)), source_sigma,
+                      row_blocks(_endpoint(q0 + D0[0], F, kind, fid)[0]))
 
     def make_opt(lr=1.0):
         return torch.optim.LBFGS([D], lr=lr, max_iter=_CHUNK, history_size=preset.history_size,
@@ -244,6 +263,7 @@ def _run_stage(q0, F, D0, target, stage, sigma, preset, check_cancel, report, ba
         with torch.no_grad():
             good = D.detach().clone()
         report(iters / stage.max_iter)
+        yield {"iterations": iters, "evaluations": len(curve), "loss": cur}
         if done < n:  # L-BFGS stopped by itself (no further progress possible)
             converged = True
             break
@@ -337,8 +357,12 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
     last_k = len(p.stages) - 1
     decimated = {}  # decimations of the *unaligned* source (rigid motions commute with them) and the target
 
-    def run(ks, start, state, quiet=False):
-        """Run the stages ``ks`` from ``state`` (dict), source moved by ``start`` = (R, t)."""
+    def run(*args, **kwargs):
+        return _drive(run_steps(*args, **kwargs))
+
+    def run_steps(ks, start, state, quiet=False):
+        """Run the stages ``ks`` from ``state`` (dict), source moved by ``start`` = (R, t); a generator
+        (it yields after each L-BFGS chunk, see :func:`_stage_steps`) that returns the new state."""
         R_, t_ = start
         st_ = dict(state)
         st_["stages"], st_["curve"] = list(state["stages"]), list(state["curve"])
@@ -388,7 +412,12 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
             else:
                 d = prev_path - prev_mesh[0]  # offsets from the previous stage's source mesh (its start's too)
                 if prev_mesh[0] is not qv:
-                    if st.prolong_strength is not None:
+                    if st.prolong_start_strength is not None and p.source_free and st.prolong_strength is not None:
+                        # the start's offset (a slide over the source) and the steps from it filtered apart
+                        d0 = MetricProlongation(qv, qf, *prev_mesh, st.prolong_start_strength)(d[0])
+                        steps = MetricProlongation(qv, qf, *prev_mesh, st.prolong_strength)(d - d[:1])
+                        d = steps + d0[None]
+                    elif st.prolong_strength is not None:
                         d = MetricProlongation(qv, qf, *prev_mesh, st.prolong_strength)(d)
                     else:
                         idx, w = transfer_matrix(qv, *prev_mesh)
@@ -412,11 +441,22 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
                     say(base + wk * frac, f"stage {k + 1}/{len(p.stages)}")
 
             s_src = stage_sigma(st.sigma, ds, p, [(qv, qf), (yv, yf)] + fid_mesh) if free else None
-            D, info, c = _run_stage(q0, F, D0, tgt, st, sigma, p, check_cancel, report, basis, fid, s_src)
+            steps = _stage_steps(q0, F, D0, tgt, st, sigma, p, check_cancel, report, basis, fid, s_src)
+            paused_w = paused_c = 0.0  # time spent outside this run while it was paused (interleaved starts)
+            while True:
+                try:
+                    step = next(steps)
+                except StopIteration as end:
+                    D, info, c = end.value
+                    break
+                w1, c1 = time.perf_counter(), time.process_time()
+                yield step
+                paused_w, paused_c = paused_w + time.perf_counter() - w1, paused_c + time.process_time() - c1
             st_["done_w"] += wk
             info.update(stage=k + 1, n_verts=int(qv.shape[0]), n_faces=int(qf.shape[0]),
                         target_faces=int(yf.shape[0]), sigma_mm=float(sigma), lam=st.lam, time_steps=st.time_steps,
-                        seconds=round(time.perf_counter() - t0, 3), cpu_seconds=round(time.process_time() - c0, 3))
+                        seconds=round(time.perf_counter() - t0 - paused_w, 3),
+                        cpu_seconds=round(time.process_time() - c0 - paused_c, 3))
             st_["stages"].append(info)
             st_["curve"] += c
             st_["total_iter"] += info["iterations"]
@@ -431,18 +471,49 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
     state0 = {"done_w": 0.05, "prev_mesh": None, "prev_path": None, "stages": [], "curve": [], "total_iter": 0,
               "converged": True, "loss": float("inf")}
     # multi-start on the coarsest stage: each kept alignment candidate runs the first stage; the
-    # lowest objective goes on (local optima of the alignment make d(A,B) and d(B,A) disagree)
+    # lowest objective goes on (local optima of the alignment make d(A,B) and d(B,A) disagree).
+    # With Preset.prune_starts / prune_keep, every start first runs Preset.prune_after L-BFGS chunks; a start
+    # whose objective is then more than prune_starts x the best one's is dropped, and only the prune_keep best
+    # are kept; they run to their end
+    # (each start's computation is its own: a start that is kept gives bitwise the result it gives unpruned)
     coarse = [0] if last_k > 0 and len(starts) > 1 else []
+    gens = [run_steps(coarse, start, {**state0, "moved": {}}, quiet=n_start > 0) for n_start, start in enumerate(starts)]
+    done_states, first, evals = [None] * len(starts), [float("inf")] * len(starts), [0] * len(starts)
+    for i, g in enumerate(gens):
+        for _ in range(max(int(p.prune_after), 1) if len(starts) > 1 else 0):
+            try:
+                step = next(g)
+                first[i], evals[i] = float(step["loss"]), int(step["evaluations"])
+            except StopIteration as end:
+                done_states[i] = end.value
+                first[i] = float(end.value["loss"])
+                break
+    keep = list(range(len(starts)))
+    pruning = len(starts) > 1 and (p.prune_starts is not None or p.prune_keep is not None)
+    if pruning:
+        ref = min(first)
+        keep = [i for i in sorted(keep, key=lambda i: first[i])
+                if p.prune_starts is None or first[i] <= p.prune_starts * ref][:p.prune_keep or len(starts)]
     best, tried = None, []
-    for n_start, start in enumerate(starts):
-        state = run(coarse, start, {**state0, "moved": {}}, quiet=n_start > 0)
+    for i, start in enumerate(starts):
+        if i not in keep:
+            gens[i].close()
+            tried.append(first[i])  # the objective when dropped (above the best's then, so above its end)
+            continue
+        state = done_states[i] if done_states[i] is not None else _drive(gens[i])
         tried.append(float(state["loss"]))
+        if coarse and state["stages"]:
+            evals[i] = int(state["stages"][-1]["evaluations"])
         if best is None or state["loss"] < best[0]["loss"]:
             best = (state, start)
     state, (R, t) = best
     if len(starts) > 1:
         align_info["start_losses"] = tried
         align_info["start_chosen"] = int(np.argmin(tried))
+        align_info["start_first_losses"] = first  # after Preset.prune_after chunks of the first stage
+        align_info["start_evaluations"] = evals  # of the first stage, per start (a dropped one: until dropped)
+        if pruning:
+            align_info["start_pruned"] = [i for i in range(len(starts)) if i not in keep]
         state["done_w"] = max(state["done_w"], 0.05 + sum(weights[k] * 0.93 for k in coarse))
     state = run([k for k in range(len(p.stages)) if k not in coarse], (R, t), state)
     sv = sv_in @ R.T + t

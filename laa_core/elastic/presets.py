@@ -105,6 +105,10 @@ class Stage:
     #: after a stage that had the start free at a narrow kernel (0.10 in ``laa_sym2``): after the 0.25 stage
     #: alone the start stays 0.5-1.3 mm off the source (docs/ELASTIC.md §9, Session 8)
     fixed_start: bool = False
+    #: with ``Preset.source_free`` and ``prolong_strength``: the start's offset from the source (a slide over
+    #: it) is prolonged through the filter at this strength, the steps of the path from the start at
+    #: ``prolong_strength`` (None: the whole path at ``prolong_strength``; session 11)
+    prolong_start_strength: float | None = None
 
 
 @dataclass(frozen=True)
@@ -138,6 +142,15 @@ class Preset:
     #: stage's relative width (of the *source's* diameter), so the source's triangulation may slide over
     #: the source (a reparametrisation) as the endpoint's does over the target (matching._objective)
     source_free: bool = False
+    #: with several alignment starts (``align_starts``): after ``prune_after`` L-BFGS chunks (of 10
+    #: iterations) of the first stage, drop a start whose objective is above ``prune_starts`` x the best
+    #: start's then (None: every start runs the stage to its end). A start that is kept runs exactly as
+    #: without pruning, so the result changes only if a dropped start would have won (session 11,
+    #: docs/ELASTIC.md §9)
+    prune_starts: float | None = None
+    prune_after: int = 1
+    #: likewise: keep at most this many starts (the lowest objectives after ``prune_after`` chunks; None: all)
+    prune_keep: int | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)

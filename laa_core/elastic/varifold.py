@@ -89,17 +89,48 @@ def _kd_order(c: torch.Tensor, size: int):
     return perm, slices
 
 
-def _augment(xs: torch.Tensor, ys: torch.Tensor):
+def _augment_cols(ys: torch.Tensor, y2: torch.Tensor | None = None):
+    """The column side (M, 5) of :func:`_augment`: [y, 1, |y|^2] (``y2``: |y|^2 (M, 1) if known)."""
+    if y2 is None:
+        y2 = (ys * ys).sum(1, keepdim=True)
+    return torch.cat([ys, torch.ones_like(y2), y2], 1)
+
+
+def _augment(xs: torch.Tensor, ys: torch.Tensor | None = None, ya: torch.Tensor | None = None):
     """Rows (N, 5) and (M, 5) whose products are -|x_i - y_j|^2: [2x, -|x|^2, -1] . [y, 1, |y|^2].
 
     One matrix product then gives the kernel's exponent with no (N, M) temporaries (an
     ``addmm`` on a broadcast sum of the squared norms built and copied two more N x M matrices:
-    ~40 % of the kernel's time).
+    ~40 % of the kernel's time). ``ya``: the column side already made (:func:`_augment_cols`);
+    ``ys is xs`` (the same tensor): |x|^2 is computed once for both sides.
     """
-    x2, y2 = (xs * xs).sum(1, keepdim=True), (ys * ys).sum(1, keepdim=True)
+    x2 = (xs * xs).sum(1, keepdim=True)
     xa = torch.cat([2 * xs, -x2, -torch.ones_like(x2)], 1)
-    ya = torch.cat([ys, torch.ones_like(y2), y2], 1)
+    if ya is None:
+        ya = _augment_cols(ys, x2 if ys is xs else None)
     return xa, ya
+
+
+def _column_features(fys: torch.Tensor, ys: torch.Tensor) -> torch.Tensor:
+    """[f | f (x) y] (M, 4 k) per column: the unoriented block's value and gradient are one product with it."""
+    kf = fys.shape[1]
+    return torch.cat([fys, (fys.unsqueeze(2) * ys.unsqueeze(1)).reshape(ys.shape[0], 3 * kf)], 1)
+
+
+class Columns:
+    """The column side of :func:`kernel_sum` for a fixed mesh (e.g. the target of a stage), made once.
+
+    cy (M, 3), fy (M, k) from :func:`face_features`; sigma (mm); kind as in :func:`kernel_sum`. Holds the
+    scaled centres, their augmented rows and (unoriented) the product features, computed by the same
+    operations as :func:`kernel_sum` would on each call: passing ``columns=`` gives bitwise the same sums.
+    """
+
+    def __init__(self, cy: torch.Tensor, fy: torch.Tensor, sigma: float, kind: str = "unoriented"):
+        with torch.no_grad():
+            self.cy, self.fy, self.sigma, self.kind = cy, fy, float(sigma), kind
+            self.ys = cy / self.sigma
+            self.ya = _augment_cols(self.ys)
+            self.yfeat = _column_features(fy, self.ys) if kind == "unoriented" else None
 
 
 def _position_kernel(xab, yac):
@@ -171,17 +202,24 @@ def _row_chunks(xs: torch.Tensor, slices, ys: torch.Tensor, cutoff: float, M: in
 
 
 def kernel_sum(cx, fx, cy, fy, sigma: float, kind: str = "unoriented", sigma_n: float = 0.5,
-               cutoff: float = CUTOFF, symmetric: bool = False, blocks=None) -> torch.Tensor:
+               cutoff: float = CUTOFF, symmetric: bool = False, blocks=None, columns=None) -> torch.Tensor:
     """<X, Y> = sum_ij exp(-|cx_i - cy_j|^2/sigma^2) k(fx_i, fy_j), a scalar, computed in blocks.
 
     cx (N, 3), fx (N, k), cy (M, 3), fy (M, k) from :func:`face_features`; sigma in mm.
     ``symmetric=True`` declares X is Y (the same tensors) and halves the work of the gradient.
     ``blocks``: the rows' blocks from :func:`row_blocks`, reused (e.g. computed once for a
     mesh that moves little between calls; the sum is the same up to round-off, only its
-    speed depends on how compact the blocks are). Differentiable (first order) in all four tensors.
+    speed depends on how compact the blocks are). ``columns``: a :class:`Columns` of (cy, fy) at this
+    sigma and kind, made once for a mesh that does not move (no gradient then flows to cy, fy).
+    Differentiable (first order) in all four tensors.
     """
+    if columns is not None:
+        if columns.cy is not cy or columns.fy is not fy or columns.sigma != float(sigma) or columns.kind != kind:
+            raise ValueError("kernel_sum: columns= was made for other column tensors, sigma or kind")
+        if symmetric:
+            raise ValueError("kernel_sum: columns= is for a fixed second mesh, not the symmetric self term")
     return _KernelSum.apply(cx, fx, cy, fy, float(sigma), kind, float(sigma_n), float(cutoff), bool(symmetric),
-                            blocks)
+                            blocks, columns)
 
 
 def row_blocks(cx: torch.Tensor, size: int | None = None):
@@ -191,29 +229,32 @@ def row_blocks(cx: torch.Tensor, size: int | None = None):
 
 class _KernelSum(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, cx, fx, cy, fy, sigma, kind, sigma_n, cutoff, symmetric, blocks):
+    def forward(ctx, cx, fx, cy, fy, sigma, kind, sigma_n, cutoff, symmetric, blocks, columns=None):
         need_x = ctx.needs_input_grad[0] or ctx.needs_input_grad[1]
-        need_y = (ctx.needs_input_grad[2] or ctx.needs_input_grad[3]) and not symmetric
+        need_y = (ctx.needs_input_grad[2] or ctx.needs_input_grad[3]) and not symmetric and columns is None
         N, M = cx.shape[0], cy.shape[0]
         with torch.no_grad():
-            ys, fys = cy / sigma, fy
-            if N * M <= SMALL:  # small problems: one dense block, no sorting
-                px = torch.arange(N, device=cx.device)
+            fys = fy
+            ys = columns.ys if columns is not None else cy / sigma
+            dense = N * M <= SMALL
+            if dense:  # small problems: one dense block, no sorting (and no gathers: the rows in their order)
+                px = None
                 chunks = [(slice(0, N), None)]
+                xs, fxs = (ys, fys) if symmetric else (cx / sigma, fx)
             else:
                 px, sx = blocks if blocks is not None else _kd_order(cx, BLOCK)
                 chunks = _row_chunks(cx[px] / sigma, sx, ys, cutoff, M)
-            xs, fxs = cx[px] / sigma, fx[px]
-            xa, ya = _augment(xs, ys)
+                xs, fxs = cx[px] / sigma, fx[px]
+            xa, ya = _augment(xs, ys, columns.ya if columns is not None else None)
             row_sums = []
-            gcx = torch.zeros_like(xs) if need_x else None
-            gfx = torch.zeros_like(fxs) if need_x else None
+            gcx = torch.zeros_like(xs) if need_x and not dense else None  # dense: the one block's gradient
+            gfx = torch.zeros_like(fxs) if need_x and not dense else None
             gcy = torch.zeros_like(ys) if need_y else None
             gfy = torch.zeros_like(fys) if need_y else None
             if kind == "unoriented":  # [f | f (x) c] per point: the unoriented block is one product
                 kf = fys.shape[1]
-                yfeat = torch.cat([fys, (fys.unsqueeze(2) * ys.unsqueeze(1)).reshape(M, 3 * kf)], 1)
-                xfeat = torch.cat([fxs, (fxs.unsqueeze(2) * xs.unsqueeze(1)).reshape(N, 3 * kf)], 1) if need_y else None
+                yfeat = columns.yfeat if columns is not None else _column_features(fys, ys)
+                xfeat = _column_features(fxs, xs) if need_y else None
             for s, cols in chunks:
                 xb, xab, fxb = xs[s], xa[s], fxs[s]
                 yac = ya if cols is None else ya[cols]
@@ -229,8 +270,12 @@ class _KernelSum(torch.autograd.Function):
                     wr = (fxb * Kf).sum(1)
                     row_sums.append(wr.sum(dtype=torch.float64))
                     if need_x:
-                        gcx[s] += -2.0 * (xb * wr.unsqueeze(1) - (fxb.unsqueeze(2) * Kfy).sum(1))
-                        gfx[s] += Kf
+                        dx = -2.0 * (xb * wr.unsqueeze(1) - (fxb.unsqueeze(2) * Kfy).sum(1))
+                        if dense:
+                            gcx, gfx = dx, Kf
+                        else:
+                            gcx[s] += dx
+                            gfx[s] += Kf
                     if need_y:
                         Zt = K.T @ xfeat[s]
                         Kt, Ktx = Zt[:, :k], Zt[:, k:].reshape(-1, k, 3)
@@ -243,6 +288,8 @@ class _KernelSum(torch.autograd.Function):
                 wr = W.sum(1)
                 row_sums.append(wr.sum(dtype=torch.float64))
                 if need_x:
+                    if dense:
+                        gcx, gfx = torch.zeros_like(xs), torch.zeros_like(fxs)
                     gcx[s] += -2.0 * (xb * wr.unsqueeze(1) - W @ yc)
                     gfx[s, :1] += KE @ fyc[:, :1]
                     gfx[s, 1:] += (2 / sigma_n ** 2) * (W @ fyc[:, 1:])
@@ -252,14 +299,19 @@ class _KernelSum(torch.autograd.Function):
                     dfy = torch.cat([KE.T @ fxb[:, :1], (2 / sigma_n ** 2) * (W.T @ fxb[:, 1:])], 1)
                     _add_rows(gcy, cols, dy)
                     _add_rows(gfy, cols, dfy)
-            total = torch.stack(row_sums).sum() if row_sums else torch.zeros((), dtype=torch.float64, device=cx.device)
+            if len(row_sums) == 1:
+                total = row_sums[0]
+            else:
+                total = torch.stack(row_sums).sum() if row_sums else torch.zeros((), dtype=torch.float64, device=cx.device)
             grads = [None, None, None, None]
             # coordinates were divided by sigma: d/dc = (1/sigma) d/d(c/sigma)
             if need_x:
                 scale = 2.0 if symmetric else 1.0
-                ix = torch.empty_like(px)
-                ix[px] = torch.arange(N, device=cx.device)
-                grads[0], grads[1] = (scale / sigma) * gcx[ix], scale * gfx[ix]
+                if px is not None:  # back to the rows' own order
+                    ix = torch.empty_like(px)
+                    ix[px] = torch.arange(N, device=cx.device)
+                    gcx, gfx = gcx[ix], gfx[ix]
+                grads[0], grads[1] = (scale / sigma) * gcx, scale * gfx
             if need_y:
                 grads[2], grads[3] = gcy / sigma, gfy
         ctx.grads = grads
@@ -268,7 +320,7 @@ class _KernelSum(torch.autograd.Function):
     @staticmethod
     def backward(ctx, go):
         out = [None if g is None else go * g for g in ctx.grads]
-        return (*out, None, None, None, None, None, None)
+        return (*out, None, None, None, None, None, None, None)
 
 
 def varifold_inner(qx, fx_faces, qy, fy_faces, sigma, kind="unoriented", sigma_n=0.5):
