@@ -412,12 +412,7 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
             else:
                 d = prev_path - prev_mesh[0]  # offsets from the previous stage's source mesh (its start's too)
                 if prev_mesh[0] is not qv:
-                    if st.prolong_start_strength is not None and p.source_free and st.prolong_strength is not None:
-                        # the start's offset (a slide over the source) and the steps from it filtered apart
-                        d0 = MetricProlongation(qv, qf, *prev_mesh, st.prolong_start_strength)(d[0])
-                        steps = MetricProlongation(qv, qf, *prev_mesh, st.prolong_strength)(d - d[:1])
-                        d = steps + d0[None]
-                    elif st.prolong_strength is not None:
+                    if st.prolong_strength is not None:
                         d = MetricProlongation(qv, qf, *prev_mesh, st.prolong_strength)(d)
                     else:
                         idx, w = transfer_matrix(qv, *prev_mesh)

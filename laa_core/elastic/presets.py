@@ -23,6 +23,9 @@ Presets:
 - ``laa_sym2``: ``laa_sym`` with the start free on the coarse stages only (``Stage.fixed_start`` on the
   fine ones): asymmetry 0.044-0.048 on the three cohorts, the same fit, ~80-85 % (1k) / ~75 % (3k) of
   ``laa_sym``'s CPU (session 8, docs/ELASTIC.md §9); optional, not the default.
+- ``laa_sym3``: ``laa_sym2`` with the alignment starts pruned after one chunk of stage 1 (the same distances
+  wherever the winning start is kept, ~1/3 fewer stage-1 evaluations; session 11, docs/ELASTIC.md §9);
+  optional, not the default.
 - ``laa_v3``: the default of sessions 4-5 (key efc2c5bcc1e3): ``laa`` without the filter and
   the looser stop, kept so that its results can be reproduced and compared.
 - ``laa_v2``: the first converging schedule (session 3), kept so that its results can be
@@ -105,10 +108,6 @@ class Stage:
     #: after a stage that had the start free at a narrow kernel (0.10 in ``laa_sym2``): after the 0.25 stage
     #: alone the start stays 0.5-1.3 mm off the source (docs/ELASTIC.md §9, Session 8)
     fixed_start: bool = False
-    #: with ``Preset.source_free`` and ``prolong_strength``: the start's offset from the source (a slide over
-    #: it) is prolonged through the filter at this strength, the steps of the path from the start at
-    #: ``prolong_strength`` (None: the whole path at ``prolong_strength``; session 11)
-    prolong_start_strength: float | None = None
 
 
 @dataclass(frozen=True)
@@ -265,6 +264,12 @@ PRESETS["laa_sym"] = replace(PRESETS["laa_s7"], name="laa_sym", source_free=True
 _SYM = PRESETS["laa_sym"].stages
 PRESETS["laa_sym2"] = replace(PRESETS["laa_sym"], name="laa_sym2",
                               stages=_SYM[:2] + tuple(replace(s, fixed_start=True) for s in _SYM[2:]))
+
+#: session 11 (docs/ELASTIC.md §9): ``laa_sym2`` with the alignment starts pruned after one L-BFGS chunk of stage 1:
+#: a start above 1.5x the best one's objective then is dropped, and at most the two best go on. A kept start runs
+#: bitwise as in ``laa_sym2``; on the 36 cohort pairs of seeds 5/23/71 and the timing pair no winner is dropped,
+#: so those distances are ``laa_sym2``'s, at ~1/3 fewer stage-1 evaluations. Optional, not the default
+PRESETS["laa_sym3"] = replace(PRESETS["laa_sym2"], name="laa_sym3", prune_starts=1.5, prune_keep=2)
 
 
 def get_preset(name_or_dict="laa") -> Preset:

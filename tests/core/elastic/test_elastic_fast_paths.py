@@ -125,7 +125,10 @@ def test_prune_keys():
     assert preset_key("laa") == "aec9a1b2576e"
     assert preset_key("laa_sym2") == "2bd44aef4459"
     assert preset_key({"base": "laa_sym2", "prune_starts": 1.5}) != preset_key("laa_sym2")
-    assert get_preset("laa").prune_starts is None
+    assert preset_key("laa_sym3") == "80d096abbb9e"  # session 11: laa_sym2 + prune_starts 1.5, prune_keep 2
+    p3, p2 = get_preset("laa_sym3"), get_preset("laa_sym2")
+    assert (p3.prune_starts, p3.prune_keep, p3.stages) == (1.5, 2, p2.stages)
+    assert get_preset("laa").prune_starts is None and get_preset("laa").prune_keep is None
 
 
 def test_a_kept_start_runs_exactly_as_unpruned_and_a_dropped_one_never_won():
