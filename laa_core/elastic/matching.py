@@ -469,7 +469,8 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
     # lowest objective goes on (local optima of the alignment make d(A,B) and d(B,A) disagree).
     # With Preset.prune_starts / prune_keep, every start first runs Preset.prune_after L-BFGS chunks; a start
     # whose objective is then more than prune_starts x the best one's is dropped, and only the prune_keep best
-    # are kept; they run to their end
+    # are kept (and those within prune_tie x the prune_keep-th best's: a near tie is not ranked); they run to
+    # their end
     # (each start's computation is its own: a start that is kept gives bitwise the result it gives unpruned)
     coarse = [0] if last_k > 0 and len(starts) > 1 else []
     gens = [run_steps(coarse, start, {**state0, "moved": {}}, quiet=n_start > 0) for n_start, start in enumerate(starts)]
@@ -487,8 +488,10 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
     pruning = len(starts) > 1 and (p.prune_starts is not None or p.prune_keep is not None)
     if pruning:
         ref = min(first)
-        keep = [i for i in sorted(keep, key=lambda i: first[i])
-                if p.prune_starts is None or first[i] <= p.prune_starts * ref][:p.prune_keep or len(starts)]
+        keep = [i for i in sorted(keep, key=lambda i: first[i]) if p.prune_starts is None or first[i] <= p.prune_starts * ref]
+        if p.prune_keep is not None and len(keep) > p.prune_keep:  # a start tied with the k-th best is not ranked
+            kth = first[keep[p.prune_keep - 1]]
+            keep = keep[:p.prune_keep] + [i for i in keep[p.prune_keep:] if first[i] <= p.prune_tie * kth]
     best, tried = None, []
     for i, start in enumerate(starts):
         if i not in keep:

@@ -148,8 +148,11 @@ class Preset:
     #: docs/ELASTIC.md §9)
     prune_starts: float | None = None
     prune_after: int = 1
-    #: likewise: keep at most this many starts (the lowest objectives after ``prune_after`` chunks; None: all)
+    #: likewise: keep at most this many starts (the lowest objectives after ``prune_after`` chunks; None: all),
+    #: and also those whose objective is within ``prune_tie`` x the ``prune_keep``-th lowest (a near tie is not
+    #: ranked: one chunk does not order starts a few per cent apart, docs/ELASTIC.md §9 Session 11)
     prune_keep: int | None = None
+    prune_tie: float = 1.0
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -266,10 +269,12 @@ PRESETS["laa_sym2"] = replace(PRESETS["laa_sym"], name="laa_sym2",
                               stages=_SYM[:2] + tuple(replace(s, fixed_start=True) for s in _SYM[2:]))
 
 #: session 11 (docs/ELASTIC.md §9): ``laa_sym2`` with the alignment starts pruned after one L-BFGS chunk of stage 1:
-#: a start above 1.5x the best one's objective then is dropped, and at most the two best go on. A kept start runs
-#: bitwise as in ``laa_sym2``; on the 36 cohort pairs of seeds 5/23/71 and the timing pair no winner is dropped,
-#: so those distances are ``laa_sym2``'s, at ~1/3 fewer stage-1 evaluations. Optional, not the default
-PRESETS["laa_sym3"] = replace(PRESETS["laa_sym2"], name="laa_sym3", prune_starts=1.5, prune_keep=2)
+#: a start above 1.5x the best one's objective then is dropped, and of the others the two best go on, with any
+#: start within 5 % of the second best's (a near tie). A kept start runs bitwise as in ``laa_sym2``; on the 36
+#: cohort pairs of seeds 5/23/71 and the 1k / 3k timing pairs no winner is dropped, so those distances are
+#: ``laa_sym2``'s, at ~27 % fewer stage-1 evaluations on the cohort pairs (none on the timing pairs, whose three
+#: starts are within 3 % after the first chunk). Optional, not the default
+PRESETS["laa_sym3"] = replace(PRESETS["laa_sym2"], name="laa_sym3", prune_starts=1.5, prune_keep=2, prune_tie=1.05)
 
 
 def get_preset(name_or_dict="laa") -> Preset:

@@ -125,9 +125,9 @@ def test_prune_keys():
     assert preset_key("laa") == "aec9a1b2576e"
     assert preset_key("laa_sym2") == "2bd44aef4459"
     assert preset_key({"base": "laa_sym2", "prune_starts": 1.5}) != preset_key("laa_sym2")
-    assert preset_key("laa_sym3") == "80d096abbb9e"  # session 11: laa_sym2 + prune_starts 1.5, prune_keep 2
+    assert preset_key("laa_sym3") == "26772201984c"  # session 11: laa_sym2 + prune 1.5, keep 2, tie 1.05
     p3, p2 = get_preset("laa_sym3"), get_preset("laa_sym2")
-    assert (p3.prune_starts, p3.prune_keep, p3.stages) == (1.5, 2, p2.stages)
+    assert (p3.prune_starts, p3.prune_keep, p3.prune_tie, p3.stages) == (1.5, 2, 1.05, p2.stages)
     assert get_preset("laa").prune_starts is None and get_preset("laa").prune_keep is None
 
 
@@ -173,3 +173,19 @@ def test_keeping_the_two_best_starts_runs_them_as_unpruned():
     assert bi["start_evaluations"][dropped] < ai["start_evaluations"][dropped]
     if int(np.argmin(final)) in order[:2]:  # the winner was kept: the whole match is the unpruned one
         assert two.distance == full.distance
+
+
+def test_a_start_tied_with_the_kept_ones_is_not_dropped():
+    """``prune_tie``: with ``prune_keep`` = 1 a start whose first-chunk objective is within 5 % of the best's is
+    kept too (one chunk does not rank near ties: the 3k timing pair's winner was third by 0.3 % after it), a start
+    far behind is still dropped; with both near-tied starts kept the match is the unpruned one."""
+    src, tgt = _pair()
+    full = matching.match(src, tgt, preset="test")
+    first = full.params["align_info"]["start_first_losses"]
+    order = [int(i) for i in np.argsort(first)]
+    assert first[order[1]] <= 1.05 * first[order[0]] < first[order[2]]  # two near-tied starts, one far behind
+    strict = matching.match(src, tgt, preset={"base": "test", "prune_keep": 1})
+    assert strict.params["align_info"]["start_pruned"] == sorted(order[1:])
+    tied = matching.match(src, tgt, preset={"base": "test", "prune_keep": 1, "prune_tie": 1.05})
+    assert tied.params["align_info"]["start_pruned"] == [order[2]]
+    assert tied.distance == full.distance and np.array_equal(tied.path, full.path)
