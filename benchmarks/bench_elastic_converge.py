@@ -1,8 +1,8 @@
 """Does relaxed matching converge? Known-correspondence pairs, cohort asymmetry, CPU time.
 
 For each preset (default: ``laa`` (the default since session 6), ``laa_sym`` (session 7, the source end
-free too) and ``laa_sym2`` (session 8, the start free on the 500-face stages only); ``laa_v1`` was the
-preset when issue 13 was filed), one table:
+free too), ``laa_sym2`` (session 8, the start free on the 500-face stages only) and ``laa_sym3`` (session 11,
+``laa_sym2`` with pruned alignment starts); ``laa_v1`` was the preset when issue 13 was filed), one table:
 
 - known pairs (laa_core.elastic.known_pairs: capsule bends 30/90/120°, twist 60°, stretch,
   growing lobe; synthetic LAAs under smooth known maps; the source re-meshed): endpoint to
@@ -10,7 +10,8 @@ preset when issue 13 was filed), one table:
   to the parametrised geodesic (both ends fixed on the known correspondence, same T,
   optimised by L-BFGS in float64 — not the straight line);
 - a small synthetic cohort (laa_core.synthetic.make_cohort, both directions, alignment on):
-  mean directed asymmetry |d(A,B) − d(B,A)| / mean, median residual;
+  mean directed asymmetry |d(A,B) − d(B,A)| / mean, median residual; per pair the alignment starts'
+  first-stage objectives after one chunk and at the end, and their evaluations (for Preset.prune_starts);
 - CPU seconds per pair (time.process_time, one torch thread) at 1k and 3k vertices.
 
 The machine is shared (2 cores, several engineers): CPU time, not wall time, is reported.
@@ -149,7 +150,7 @@ def table(results) -> str:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--presets", nargs="+", default=["laa", "laa_sym", "laa_sym2"])
+    ap.add_argument("--presets", nargs="+", default=["laa", "laa_sym", "laa_sym2", "laa_sym3"])
     ap.add_argument("--merge", action="store_true", help="keep the other presets' rows of --out, reuse its references")
     ap.add_argument("--n-verts", type=int, default=1000, help="vertices of the known pairs and the cohort")
     ap.add_argument("--pairs", nargs="*", default=None, help="only these known pairs (names)")

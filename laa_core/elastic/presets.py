@@ -24,8 +24,8 @@ Presets:
   fine ones): asymmetry 0.044-0.048 on the three cohorts, the same fit, ~80-85 % (1k) / ~75 % (3k) of
   ``laa_sym``'s CPU (session 8, docs/ELASTIC.md §9); optional, not the default.
 - ``laa_sym3``: ``laa_sym2`` with the alignment starts pruned after one chunk of stage 1 (the same distances
-  wherever the winning start is kept, ~1/3 fewer stage-1 evaluations; session 11, docs/ELASTIC.md §9);
-  optional, not the default.
+  wherever the winning start is kept, ~27 % fewer stage-1 evaluations on the cohort pairs; session 11,
+  docs/ELASTIC.md §9); optional, not the default.
 - ``laa_v3``: the default of sessions 4-5 (key efc2c5bcc1e3): ``laa`` without the filter and
   the looser stop, kept so that its results can be reproduced and compared.
 - ``laa_v2``: the first converging schedule (session 3), kept so that its results can be
