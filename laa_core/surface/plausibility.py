@@ -18,10 +18,15 @@ from laa_core.surface.topology import boundary_loops, cap_holes, signed_volume
 
 #: Bounding-box diagonals (mm) of a left atrium surface (with vein stubs) and of an LAA;
 #: outside ``*_WARN`` a warning, outside ``*_REFUSE`` a refusal (units: m, cm, um, x1000).
+#: The LAA's lower bound: the 47 LAAs cut from the nine shared atria (reader's and automatic
+#: planes, and their copies scaled x0.8), the CT fixture and 12 phantoms (their true planes)
+#: are 26-69 mm across (1.0-17.7 mL); every cut the ostium benchmarks (sets 1-7) kept has an
+#: ostium or a depth of at least 15.8 mm. In cm they are 2.6-6.9 "mm" across: below 10 mm is
+#: refused (a cm mesh of any appendage up to 100 mm across).
 ATRIUM_WARN = (50.0, 300.0)
 ATRIUM_REFUSE = (15.0, 1000.0)
 LAA_WARN = (12.0, 90.0)
-LAA_REFUSE = (4.0, 400.0)
+LAA_REFUSE = (10.0, 400.0)
 #: An "LAA" larger than this (mL enclosed with its ostium closed) is a whole atrium.
 LAA_MAX_ML = 40.0
 
@@ -153,8 +158,10 @@ def _size_finding(diag: float, what: str, warn, refuse, typical: str) -> list[Fi
                                   f"{typical}; the file is probably in micrometres or scaled x1000 - "
                                   "convert it to mm")]
     if diag < refuse[0]:
+        unit = next((f"in {u} (x{k}: {diag * k:.0f} mm across)" for u, k in (("centimetres", 10), ("metres", 1000))
+                     if warn[0] <= diag * k <= warn[1]), "in metres or centimetres")
         return [Finding("refuse", f"the {what} is only {diag:.2f} mm across: {typical}; the file is "
-                                  "probably in metres or centimetres - convert it to mm")]
+                                  f"probably {unit} - convert it to mm")]
     if not (warn[0] <= diag <= warn[1]):
         return [Finding("warn", f"the {what} is {diag:.0f} mm across, unusual for {typical}: check its units")]
     return []

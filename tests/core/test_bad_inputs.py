@@ -711,3 +711,34 @@ def test_import_ct_into_a_damaged_project_is_refused_before_segmenting(tmp_path)
         import_ct(root, _noise_ct(tmp_path), "NEW-1",
                   segmenter=lambda img: pytest.fail("segmented for a project that cannot store the result"))
     assert file_checksum(root) == before
+
+
+# ----------------------------------------------------------------------------- an LAA in cm
+def _ct_fixture_laa():
+    """The LAA cut from the shipped CT atrium at the reader's plane (69 mm across, 5.9 mL)."""
+    from laa_core.surface import Plane, clip_laa
+
+    ref = json.loads((Path(__file__).parents[2] / "benchmarks" / "ostium_reference.json").read_text())
+    ref = next(c for c in ref["cases"] if c["case"] == "ct_cnn")
+    atrium = load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp")
+    return clip_laa(atrium, Plane(ref["origin"], ref["normal"]))
+
+
+def test_an_laa_in_centimetres_is_refused_and_a_small_one_in_mm_is_not(tmp_path, capsys):
+    # An LAA in cm (2.6-6.9 mm across for the 47 LAAs cut from our atria) was added with only a
+    # warning ('unusual ... check its units') above the 4 mm bound: a cohort member a tenth of
+    # its size, its distances to every other patient meaningless. Here the largest such LAA.
+    from laa_core.io.mesh import TriMesh
+
+    laa = _ct_fixture_laa()
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    cm = save_mesh(TriMesh(laa.verts / 10.0, laa.faces), tmp_path / "laa_cm.ply")
+    line = one_error(*run(capsys, ["project", "add", root, cm])[::2], "laa_cm.ply", "6.90 mm across",
+                     "probably in centimetres (x10: 69 mm across)", "convert it to mm")
+    assert store_checksum(root) == before, line
+    # The smallest legitimate LAA we produce is 26 mm across (kit_ssm_la_01 scaled x0.8): a copy
+    # of the fixture's LAA scaled to 26 mm is added, with no size warning.
+    small = save_mesh(TriMesh(laa.verts * (26.0 / 69.0), laa.faces), tmp_path / "small.ply")
+    rc, out, err = run(capsys, ["project", "add", root, small])
+    assert rc == 0 and "across" not in out + err, out + err
