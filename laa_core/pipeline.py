@@ -89,6 +89,48 @@ def check_apex(apex):
     return a
 
 
+def _apex_text(apex) -> str:
+    return " ".join(f"{x:.6g}" for x in apex)
+
+
+def check_apex_near(apex, atrium: TriMesh) -> None:
+    """Raise :class:`PipelineError` when the given LAA tip ``apex`` ((3,) mm, or None: nothing
+    to check) is farther than :data:`laa_core.surface.ostium.MAX_APEX_GAP_MM` from every vertex
+    of ``atrium``: the limit the ostium search refuses beyond, checked here before the atrium
+    is stored (a typo in the tip must not replace a patient's atrium)."""
+    from laa_core.surface.ostium import MAX_APEX_GAP_MM
+
+    if apex is None or not atrium.n_verts:
+        return
+    gap = float(np.min(np.linalg.norm(atrium.verts - np.asarray(apex, float), axis=1)))
+    if gap > MAX_APEX_GAP_MM:
+        raise PipelineError(f"the LAA tip (apex) {_apex_text(apex)} is {gap:.0f} mm from the atrium surface "
+                            f"(at most {MAX_APEX_GAP_MM:.0f} mm): give a point on the appendage's tip, in the "
+                            "mesh's coordinates (mm); nothing was stored")
+
+
+def check_apex_in_scan(apex, image) -> None:
+    """Raise :class:`PipelineError` when the given LAA tip ``apex`` ((3,) mm, or None) lies
+    farther than :data:`laa_core.surface.ostium.MAX_APEX_GAP_MM` outside the physical box of the
+    scan ``image`` (sitk): no atrium segmented from the scan can be near it. Checked before
+    the CNN runs (minutes) and before anything is stored."""
+    import itertools
+
+    from laa_core.surface.ostium import MAX_APEX_GAP_MM
+
+    if apex is None:
+        return
+    size = image.GetSize()
+    corners = np.array([image.TransformContinuousIndexToPhysicalPoint([c - 0.5 for c in idx])
+                        for idx in itertools.product(*[(0, n) for n in size])])
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    gap = float(np.linalg.norm(np.maximum(0.0, np.maximum(lo - apex, apex - hi))))
+    if gap > MAX_APEX_GAP_MM:
+        raise PipelineError(f"the LAA tip (apex) {_apex_text(apex)} is {gap:.0f} mm outside the scan (which spans "
+                            f"{' '.join(f'{a:.0f}..{b:.0f}' for a, b in zip(lo, hi))} mm in x y z): give a point "
+                            "on the appendage's tip, in the scan's patient coordinates (mm); nothing was stored")
+
+
 def _ensure_patient(project, pid: str, meta: dict | None = None) -> str:
     if pid in project.patient_ids():
         return pid
@@ -156,6 +198,7 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appen
     mesh, notes = _checked_atrium(mesh)
     mesh, more = prepare_atrium(mesh, name)  # refuses metres / x1000; closes holes
     notes += more
+    check_apex_near(apex, mesh)
     with _project(project, create=True) as p:
         pid = _ensure_patient(p, pid)
         had_laa = pid in p.mesh_shas("laa")
@@ -206,6 +249,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
     apex = check_apex(apex)
     report(0.0, "loading the scan")
     scan = load_scan(scan_path, series_uid=series_uid)
+    check_apex_in_scan(apex, scan.image)
     with _project(project, create=True) as p:  # opened first: a damaged project is refused at once
         if getattr(p, "read_only", False):
             raise PipelineError(f"the project {p.root} is read-only; copy it to a writable folder to import a CT")
@@ -224,6 +268,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
         check_labels(mask, Path(scan_path).name, scan.meta.get("warnings", []))
         report(0.7, "making the surface")
         atrium = mask_to_mesh(mask)
+        check_apex_near(apex, atrium)
         pid = _ensure_patient(p, pid, meta={"scan": scan.meta})
         p.set_scan(pid, scan.image)
         p.set_mask(pid, "model", mask)

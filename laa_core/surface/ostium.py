@@ -1047,6 +1047,11 @@ def analysis_surface(atrium: TriMesh, cap_faces: np.ndarray | None = None) -> Tr
     return out
 
 
+#: A given LAA tip (apex) farther than this (mm) from the atrium surface is refused (a typo, or
+#: another coordinate system); :mod:`laa_core.pipeline` checks it before anything is stored.
+MAX_APEX_GAP_MM = 15.0
+
+
 def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
                   appendage_points: np.ndarray | None = None) -> Plane:
     """A proposed ostium plane for the closed atrium surface ``atrium`` (mm).
@@ -1090,7 +1095,7 @@ def propose_plane(atrium: TriMesh, apex=None, max_tilt_deg: float = 15.0,
             raise SurfaceError("the LAA apex must be three finite numbers (x y z, mm)")
         tip = int(np.argmin(np.linalg.norm(atrium.verts - apex, axis=1)))
         gap = float(np.linalg.norm(atrium.verts[tip] - apex))
-        if gap > 15.0:
+        if gap > MAX_APEX_GAP_MM:
             raise SurfaceError(f"the LAA apex is {gap:.0f} mm from the atrium surface: "
                                "give a point on the appendage's tip (same coordinates as the mesh)")
         meta["apex_given"] = apex.tolist()

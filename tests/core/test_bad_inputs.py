@@ -742,3 +742,59 @@ def test_an_laa_in_centimetres_is_refused_and_a_small_one_in_mm_is_not(tmp_path,
     small = save_mesh(TriMesh(laa.verts * (26.0 / 69.0), laa.faces), tmp_path / "small.ply")
     rc, out, err = run(capsys, ["project", "add", root, small])
     assert rc == 0 and "across" not in out + err, out + err
+
+
+# ----------------------------------------------------------------------------- a tip far away
+def test_an_apex_far_from_the_atrium_replaces_nothing(tmp_path, capsys):
+    # --apex 1 km away (finite) was checked only by the ostium search, after import-atrium had
+    # stored the new atrium: with --replace the patient's atrium was replaced and its old LAA,
+    # plane, measurements and distances removed because of a typo in the tip.
+    from laa_core.io.mesh import TriMesh
+    from laa_core.pipeline import PipelineError, import_atrium, import_ct
+
+    m = load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp")
+    other = save_mesh(TriMesh((m.verts - m.verts.mean(0)) * 1.1 + m.verts.mean(0), m.faces), tmp_path / "big.ply")
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_mesh(pid, "atrium", m)
+    before = store_checksum(root)
+    far = [str(m.verts[0, 0] + 1e6), str(m.verts[0, 1]), str(m.verts[0, 2])]
+    for argv in (["import-atrium", root, other, "--id", pid, "--replace", "--apex", *far],
+                 ["import-atrium", root, other, "--id", "NEW-1", "--apex", *far]):
+        rc, _, err = run(capsys, argv)
+        assert rc == 2 and "Traceback" not in err, err
+        line = error_lines(err)[-1]
+        assert "mm from the atrium surface (at most 15 mm)" in line and "nothing was stored" in line, line
+        assert store_checksum(root) == before, argv
+    with pytest.raises(PipelineError, match="mm from the atrium surface"):
+        import_atrium(root, pid, other, apex=[float(a) for a in far])
+    # import_ct: a tip outside the scan is refused before the CNN runs.
+    with pytest.raises(PipelineError, match="mm outside the scan"):
+        import_ct(root, _noise_ct(tmp_path), pid, apex=[1e6, 0.0, 0.0],
+                  segmenter=lambda img: pytest.fail("segmented with a tip outside the scan"))
+    assert store_checksum(root) == before
+
+
+def test_import_ct_refuses_an_apex_far_from_the_segmented_atrium_before_storing(tmp_path):
+    # Inside the scan's box but 15+ mm from the atrium the CNN found: refused before the scan and
+    # mask are stored (the ostium search refused it only after they had been).
+    from laa_core.pipeline import PipelineError, import_ct
+
+    import SimpleITK as sitk
+
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    ct = tmp_path / "ct.nii.gz"  # 40 mm cube of 1 mm voxels from the origin
+    sitk.WriteImage(sitk.GetImageFromArray(np.full((40, 40, 40), 300, np.int16)), str(ct))
+
+    def atrium(image):  # voxels 15..24: the atrium 21 mm or more from the scan's corner
+        arr = np.zeros((40, 40, 40), np.uint8)
+        arr[15:25, 15:25, 15:25] = 1
+        lab = sitk.GetImageFromArray(arr)
+        lab.CopyInformation(image)
+        return lab
+
+    with pytest.raises(PipelineError, match="mm from the atrium surface"):
+        import_ct(root, ct, "NEW-1", apex=[2.0, 2.0, 2.0], segmenter=atrium)
+    assert store_checksum(root) == before
