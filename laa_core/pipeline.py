@@ -176,7 +176,8 @@ def clip_and_store(project, pid: str, atrium: TriMesh, plane, target_edge_mm=Non
             "reason": verdict["reason"]}
 
 
-def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appendage_points=None) -> dict:
+def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appendage_points=None,
+                  on_store=None) -> dict:
     """Store an atrium surface for patient ``pid`` (added if new), then plane, clip, measure.
 
     ``mesh``: a :class:`TriMesh` or a mesh file path (closed atrium with appendage, mm).
@@ -185,6 +186,8 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appen
     says to place the plane by hand (``laa-studio clip``); an LAA, ostium plane, measurements
     and distances the patient had are removed then (:meth:`Project.clear_laa`; they were cut
     from the atrium this one replaces) and the message says so.
+    ``on_store()``: called once, after every check and just before the first write to the
+    project (the CLI says there what an existing patient is about to lose).
     """
     from laa_core.surface import propose_plane
 
@@ -200,6 +203,8 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appen
     notes += more
     check_apex_near(apex, mesh)
     with _project(project, create=True) as p:
+        if on_store is not None:
+            on_store()
         pid = _ensure_patient(p, pid)
         had_laa = pid in p.mesh_shas("laa")
         p.set_mesh(pid, "atrium", mesh)
@@ -223,7 +228,7 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appen
 
 
 def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, cancel=None,
-              apex=None, segmenter=None, series_uid: str | None = None) -> dict:
+              apex=None, segmenter=None, series_uid: str | None = None, on_store=None) -> dict:
     """Load a CT (DICOM folder or volume file), segment, mesh, clip; store all of it for ``pid``.
 
     Without ``apex``, the tip of the appendage label (2) of the segmentation is used when
@@ -237,6 +242,8 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
     A segmentation with no atrium (or nearly all of the scan, :func:`check_labels`), a surface
     that cannot be made, and a cancel during segmentation raise before anything is stored:
     an existing patient keeps its scan and mask (a new project folder is created, empty).
+    ``on_store()``: called once, after those checks and just before the first write to the
+    project (the CLI says there what an existing patient is about to lose).
     """
     from laa_core.io.scan import load_scan
     from laa_core.surface import mask_to_mesh
@@ -269,6 +276,8 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
         report(0.7, "making the surface")
         atrium = mask_to_mesh(mask)
         check_apex_near(apex, atrium)
+        if on_store is not None:
+            on_store()
         pid = _ensure_patient(p, pid, meta={"scan": scan.meta})
         p.set_scan(pid, scan.image)
         p.set_mask(pid, "model", mask)

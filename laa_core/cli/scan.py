@@ -85,28 +85,36 @@ def _pair_count(dir_, pid: str) -> int:
         return sum(1 for r in p.pair_results() if pid in (r["source"], r["target"]))
 
 
-def _guard_existing(dir_, pid: str, replace: bool, what: str) -> int:
-    """Refuse to overwrite an existing patient's data unless ``--replace``; say what is lost.
-    Returns the patient's number of pair results now."""
+def _guard_existing(dir_, pid: str, replace: bool, what: str) -> tuple[int, object]:
+    """Refuse to overwrite an existing patient's data unless ``--replace``. Returns the patient's
+    number of pair results now and a ``say()`` that prints what is lost ("replacing ..."): the
+    pipeline calls it (``on_store``) only once the replacement is going to happen, after every
+    check that could still refuse the import (a refusal replaces nothing)."""
     from laa_core.cohort.store import DB_NAME, Project
 
+    def quiet():
+        pass
+
     if not (Path(dir_) / DB_NAME).is_file():
-        return 0
+        return 0, quiet
     with Project.open(dir_) as p:
         if pid not in p.patient_ids():
-            return 0
+            return 0, quiet
         state = p.get_patient(pid).state
     n_pairs = _pair_count(dir_, pid)
     held = [k for k in ("scan", "mask_model", "mask_user", "atrium", "plane", "laa") if state.get(k)]
     if not held:
-        return n_pairs
+        return n_pairs, quiet
     lost = f"its {what}" + (f"; a changed LAA also deletes its {n_pairs} pair distances (recomputed by "
                             "'laa-studio distances')" if n_pairs else "")
     if not replace:
         raise ValueError(f"patient {pid} already exists (it has: {', '.join(held)}); pass --replace to "
                          f"replace {lost}, or choose another --id")
-    print(f"replacing {lost} of patient {pid}", file=sys.stderr)
-    return n_pairs
+
+    def say():
+        print(f"replacing {lost} of patient {pid}", file=sys.stderr)
+
+    return n_pairs, say
 
 
 def _say_recompute(dir_, pid: str, before: int) -> None:
@@ -118,13 +126,18 @@ def _say_recompute(dir_, pid: str, before: int) -> None:
             file=sys.stderr)
 
 
+def _end_progress_line() -> None:
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+
+
 def _import_ct(args) -> int:
     from laa_core.cohort.jobs import check_device
     from laa_core.pipeline import check_apex, import_ct
 
     check_device(args.device)
-    check_apex(args.apex)  # a typo in --apex is refused before 'replacing ...' is said
-    before = _guard_existing(args.dir, args.id, args.replace, "scan, segmentation, atrium, ostium plane, LAA "
+    check_apex(args.apex)
+    before, say = _guard_existing(args.dir, args.id, args.replace, "scan, segmentation, atrium, ostium plane, LAA "
                                                                 "and measurements")
 
     def progress(f, msg):
@@ -132,7 +145,7 @@ def _import_ct(args) -> int:
             print(f"\r{100 * f:5.1f}% {msg:<60}", end="", file=sys.stderr, flush=True)
 
     res = import_ct(args.dir, args.scan, args.id, device=args.device, progress=progress, apex=args.apex,
-                    series_uid=args.series)
+                    series_uid=args.series, on_store=lambda: (_end_progress_line(), say()))
     if sys.stderr.isatty():
         print(file=sys.stderr)
     _print_result(res, args.json)
@@ -146,8 +159,8 @@ def _import_atrium(args) -> int:
 
     check_apex(args.apex)
     mesh = load_mesh(args.mesh)  # a damaged file is refused before the project is touched
-    before = _guard_existing(args.dir, args.id, args.replace, "atrium, ostium plane, LAA and measurements")
-    _print_result(import_atrium(args.dir, args.id, mesh, apex=args.apex), args.json)
+    before, say = _guard_existing(args.dir, args.id, args.replace, "atrium, ostium plane, LAA and measurements")
+    _print_result(import_atrium(args.dir, args.id, mesh, apex=args.apex, on_store=say), args.json)
     _say_recompute(args.dir, args.id, before)
     return 0
 

@@ -798,3 +798,32 @@ def test_import_ct_refuses_an_apex_far_from_the_segmented_atrium_before_storing(
     with pytest.raises(PipelineError, match="mm from the atrium surface"):
         import_ct(root, ct, "NEW-1", apex=[2.0, 2.0, 2.0], segmenter=atrium)
     assert store_checksum(root) == before
+
+
+# ----------------------------------------------------------------------------- 'replacing ...' only when it happens
+def test_replacing_is_said_only_when_the_replacement_happens(tmp_path, capsys, monkeypatch):
+    # 'replacing its scan, segmentation, ...' was printed before the import's checks, so a refused
+    # import (an empty segmentation, an atrium in cm) said it replaced what it then left alone.
+    import laa_core.segmentation as seg
+    from laa_core.io.mesh import TriMesh
+
+    m = load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp")
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_mesh(pid, "atrium", m)
+        p.set_scan(pid, load_scan(_noise_ct(tmp_path, "old.nii.gz")).image)
+    before = store_checksum(root)
+    monkeypatch.setattr(seg, "segment", lambda image, **kw: _labels_like(image, 0), raising=False)
+    rc, _, err = run(capsys, ["import-ct", root, _noise_ct(tmp_path), "--id", pid, "--replace"])
+    one_error(rc, err, "no left atrium was found")
+    assert "replacing" not in err
+    cm = save_mesh(TriMesh(m.verts / 10.0, m.faces), tmp_path / "atrium_cm.ply")
+    rc, _, err = run(capsys, ["import-atrium", root, cm, "--id", pid, "--replace"])
+    one_error(rc, err, "centimetres")
+    assert "replacing" not in err
+    assert store_checksum(root) == before
+    # A replacement that happens still says so, before its result.
+    big = save_mesh(TriMesh((m.verts - m.verts.mean(0)) * 1.1 + m.verts.mean(0), m.faces), tmp_path / "big.ply")
+    rc, out, err = run(capsys, ["import-atrium", root, big, "--id", pid, "--replace"])
+    assert "replacing its atrium, ostium plane, LAA and measurements of patient" in err, (rc, out, err)
