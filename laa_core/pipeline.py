@@ -75,6 +75,14 @@ def check_labels(mask, name: str = "the scan", warnings=()) -> None:
     if frac > MAX_LABEL_FRACTION:
         raise PipelineError(f"the segmentation of {name} marks {100 * frac:.0f} % of the scan as atrium: that "
                             f"is not an atrium (an inverted or all-ones mask){why}")
+    from laa_core.surface.plausibility import ATRIUM_REFUSE
+
+    idx = np.argwhere(fg)
+    across = float(np.linalg.norm((idx.max(axis=0) - idx.min(axis=0) + 1)[::-1] * np.asarray(mask.GetSpacing())))
+    if across < ATRIUM_REFUSE[0]:  # a speck: its surface would be refused as an atrium in cm
+        raise PipelineError(f"no left atrium was found in {name}: the segmentation marks only {len(idx)} voxels, "
+                            f"{across:.0f} mm across (a left atrium: about 60-200 mm); it needs a "
+                            f"contrast-enhanced cardiac CT in Hounsfield units{why}")
 
 
 def check_apex(apex):
@@ -189,39 +197,51 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appen
     ``on_store()``: called once, after every check and just before the first write to the
     project (the CLI says there what an existing patient is about to lose).
     """
-    from laa_core.surface import propose_plane
-
-    from laa_core.surface.plausibility import prepare_atrium
-
     apex = check_apex(apex)
     name = ""
     if not isinstance(mesh, TriMesh):
         name = Path(mesh).name
         mesh = load_mesh(mesh)
-    mesh, notes = _checked_atrium(mesh)
-    mesh, more = prepare_atrium(mesh, name)  # refuses metres / x1000; closes holes
-    notes += more
+    mesh, notes = _prepared_atrium(mesh, name)
     check_apex_near(apex, mesh)
     with _project(project, create=True) as p:
         if on_store is not None:
             on_store()
         pid = _ensure_patient(p, pid)
-        had_laa = pid in p.mesh_shas("laa")
-        p.set_mesh(pid, "atrium", mesh)
-        try:
-            plane = propose_plane(mesh, apex=apex, appendage_points=appendage_points)
-            out = clip_and_store(p, pid, mesh, plane, target_edge_mm)
-        except SurfaceError as exc:
-            hint = ("give the LAA tip (--apex X Y Z, or one click on it in the Ostium tab)" if apex is None
-                    else "place it with 'laa-studio clip --origin x y z --normal x y z'")
-            gone = ""
-            if had_laa:  # cut from the atrium just replaced: it must not stay beside the new one
-                n = p.clear_laa(pid)
-                gone = (f"; its old LAA, ostium plane and measurements" + (f" and {n} pair distances" if n else "")
-                        + " were removed (they were cut from the atrium this one replaces)")
-            raise SurfaceError(f"patient {pid}: the atrium is stored but no ostium plane was proposed "
-                               f"({exc}){gone}; {hint}") from None
-    out["warnings"] = notes + out["warnings"] + list(out["laa"].meta.get("warnings", []))
+        return _store_atrium(p, pid, mesh, notes, apex, target_edge_mm, appendage_points)
+
+
+def _prepared_atrium(mesh: TriMesh, name: str = "") -> tuple[TriMesh, list[str]]:
+    """The atrium's checks and repairs before it is stored: ``(mesh, notes)``; raises
+    :class:`laa_core.surface.plausibility.ImportCheckError` (metres, x1000, a torn surface)."""
+    from laa_core.surface.plausibility import prepare_atrium
+
+    mesh, notes = _checked_atrium(mesh)
+    mesh, more = prepare_atrium(mesh, name)  # refuses metres / x1000; closes holes
+    return mesh, notes + more
+
+
+def _store_atrium(p, pid: str, mesh: TriMesh, notes: list[str], apex, target_edge_mm, appendage_points) -> dict:
+    """Store the checked atrium ``mesh`` (:func:`_prepared_atrium`) of the existing patient
+    ``pid`` of the open project ``p``, then plane, clip, measure (see :func:`import_atrium`)."""
+    from laa_core.surface import propose_plane
+
+    had_laa = pid in p.mesh_shas("laa")
+    p.set_mesh(pid, "atrium", mesh)
+    try:
+        plane = propose_plane(mesh, apex=apex, appendage_points=appendage_points)
+        out = clip_and_store(p, pid, mesh, plane, target_edge_mm)
+    except SurfaceError as exc:
+        hint = ("give the LAA tip (--apex X Y Z, or one click on it in the Ostium tab)" if apex is None
+                else "place it with 'laa-studio clip --origin x y z --normal x y z'")
+        gone = ""
+        if had_laa:  # cut from the atrium just replaced: it must not stay beside the new one
+            n = p.clear_laa(pid)
+            gone = (f"; its old LAA, ostium plane and measurements" + (f" and {n} pair distances" if n else "")
+                    + " were removed (they were cut from the atrium this one replaces)")
+        raise SurfaceError(f"patient {pid}: the atrium is stored but no ostium plane was proposed "
+                           f"({exc}){gone}; {hint}") from None
+    out["warnings"] = list(notes) + out["warnings"] + list(out["laa"].meta.get("warnings", []))
     out["apex"] = list(plane.meta.get("apex", [])) if plane.meta else []
     out["apex_source"] = plane.meta.get("apex_source", "") if plane.meta else ""
     return out
@@ -247,6 +267,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
     """
     from laa_core.io.scan import load_scan
     from laa_core.surface import mask_to_mesh
+    from laa_core.surface.plausibility import ImportCheckError
     from laa_core.surface.meshing import apex_from_labels, label_points
 
     def report(f, msg):
@@ -274,7 +295,11 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
             mask = segmenter(scan.image)
         check_labels(mask, Path(scan_path).name, scan.meta.get("warnings", []))
         report(0.7, "making the surface")
-        atrium = mask_to_mesh(mask)
+        try:  # the atrium's checks too, before the scan and mask are stored
+            atrium, atrium_notes = _prepared_atrium(mask_to_mesh(mask))
+        except ImportCheckError as exc:
+            raise PipelineError(f"the left atrium segmented from {Path(scan_path).name} cannot be used ({exc}); "
+                                "nothing was stored") from None
         check_apex_near(apex, atrium)
         if on_store is not None:
             on_store()
@@ -288,7 +313,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
             guess = apex_from_labels(mask)
             if guess is not None:
                 try:
-                    out = import_atrium(p, pid, atrium, apex=guess, appendage_points=label_points(mask))
+                    out = _store_atrium(p, pid, atrium, atrium_notes, guess, None, label_points(mask))
                     out["apex_source"] = "appendage label"
                     out["warnings"] = list(scan.meta.get("warnings", [])) + out["warnings"]
                     report(1.0, "done")
@@ -296,7 +321,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
                 except SurfaceError as exc:
                     notes.append(f"the appendage label did not lead to an ostium ({exc}); "
                                  "found the appendage from the surface's shape instead")
-        out = import_atrium(p, pid, atrium, apex=apex)
+        out = _store_atrium(p, pid, atrium, atrium_notes, apex, None, None)
         out["warnings"] = notes + out["warnings"]
         out["warnings"] = list(scan.meta.get("warnings", [])) + out["warnings"]
     report(1.0, "done")

@@ -827,3 +827,37 @@ def test_replacing_is_said_only_when_the_replacement_happens(tmp_path, capsys, m
     big = save_mesh(TriMesh((m.verts - m.verts.mean(0)) * 1.1 + m.verts.mean(0), m.faces), tmp_path / "big.ply")
     rc, out, err = run(capsys, ["import-atrium", root, big, "--id", pid, "--replace"])
     assert "replacing its atrium, ostium plane, LAA and measurements of patient" in err, (rc, out, err)
+
+
+# ----------------------------------------------------------------------------- a speck for an atrium
+@pytest.mark.parametrize("specks, words", [(1, "the segmentation marks only 64 voxels, 7 mm across"),
+                                           (2, "the left atrium segmented from ct.nii.gz cannot be used")])
+def test_a_segmentation_of_a_speck_stores_nothing(tmp_path, specks, words):
+    # import_ct stored the scan and the mask, then the atrium check refused the speck's surface
+    # ('the file is probably in centimetres'): a new patient was left with a scan and no atrium,
+    # an existing one with a new scan and mask beside its old atrium and LAA.
+    import SimpleITK as sitk
+
+    from laa_core.pipeline import PipelineError, import_ct
+
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_scan(pid, load_scan(_noise_ct(tmp_path, "old.nii.gz")).image)
+    before = store_checksum(root)
+    ct = tmp_path / "ct.nii.gz"
+    sitk.WriteImage(sitk.GetImageFromArray(np.full((40, 40, 40), 300, np.int16)), str(ct))
+
+    def seg(image):  # 4 x 4 x 4 voxels (1 mm), and with two: another 30 mm away
+        arr = np.zeros((40, 40, 40), np.uint8)
+        arr[2:6, 2:6, 2:6] = 1
+        if specks == 2:
+            arr[30:33, 30:33, 30:33] = 1
+        lab = sitk.GetImageFromArray(arr)
+        lab.CopyInformation(image)
+        return lab
+
+    for who in ("NEW-1", pid):
+        with pytest.raises(PipelineError, match=words):
+            import_ct(root, ct, who, segmenter=seg)
+        assert store_checksum(root) == before, who
