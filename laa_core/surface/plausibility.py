@@ -24,7 +24,7 @@ from laa_core.surface.topology import boundary_loops, cap_holes, signed_volume
 #: ostium or a depth of at least 15.8 mm. In cm they are 2.6-6.9 "mm" across: below 10 mm is
 #: refused (a cm mesh of any appendage up to 100 mm across).
 ATRIUM_WARN = (50.0, 300.0)
-ATRIUM_REFUSE = (15.0, 1000.0)
+ATRIUM_REFUSE = (30.0, 1000.0)  # the shared atria, the CT's and 8 phantoms: 100-184 mm; in cm 10-18
 LAA_WARN = (12.0, 90.0)
 LAA_REFUSE = (10.0, 400.0)
 #: An "LAA" larger than this (mL enclosed with its ostium closed) is a whole atrium.

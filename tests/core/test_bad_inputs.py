@@ -658,7 +658,7 @@ def _cube(image):
     import SimpleITK as sitk
 
     arr = np.zeros(sitk.GetArrayViewFromImage(image).shape, np.uint8)
-    arr[5:15, 5:15, 5:15] = 1
+    arr[1:19, 2:22, 2:22] = 1  # 34 mm across: at least an atrium's size (ATRIUM_REFUSE)
     lab = sitk.GetImageFromArray(arr)
     lab.CopyInformation(image)
     return lab
@@ -785,12 +785,12 @@ def test_import_ct_refuses_an_apex_far_from_the_segmented_atrium_before_storing(
 
     root = cohort_project(tmp_path / "p", n=2)
     before = store_checksum(root)
-    ct = tmp_path / "ct.nii.gz"  # 40 mm cube of 1 mm voxels from the origin
-    sitk.WriteImage(sitk.GetImageFromArray(np.full((40, 40, 40), 300, np.int16)), str(ct))
+    ct = tmp_path / "ct.nii.gz"  # 60 mm cube of 1 mm voxels from the origin
+    sitk.WriteImage(sitk.GetImageFromArray(np.full((60, 60, 60), 300, np.int16)), str(ct))
 
-    def atrium(image):  # voxels 15..24: the atrium 21 mm or more from the scan's corner
-        arr = np.zeros((40, 40, 40), np.uint8)
-        arr[15:25, 15:25, 15:25] = 1
+    def atrium(image):  # voxels 20..39: the atrium 30 mm from the scan's corner
+        arr = np.zeros((60, 60, 60), np.uint8)
+        arr[20:40, 20:40, 20:40] = 1
         lab = sitk.GetImageFromArray(arr)
         lab.CopyInformation(image)
         return lab
@@ -861,3 +861,17 @@ def test_a_segmentation_of_a_speck_stores_nothing(tmp_path, specks, words):
         with pytest.raises(PipelineError, match=words):
             import_ct(root, ct, who, segmenter=seg)
         assert store_checksum(root) == before, who
+
+
+def test_an_atrium_in_centimetres_is_refused_even_a_large_one(tmp_path, capsys):
+    # The atrium's bound was 15 mm: a large atrium in cm (the asc2018 one, 184 mm, is 18 'mm')
+    # was stored with a warning, then the ostium search failed on it ('the atrium is stored ...').
+    from laa_core.io.mesh import TriMesh
+
+    m = load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp")  # 131 mm across
+    c = m.verts.mean(0)
+    cm = save_mesh(TriMesh(((m.verts - c) * 1.4 + c) / 10.0, m.faces), tmp_path / "atrium_cm.ply")
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    line = one_error(*run(capsys, ["import-atrium", root, cm, "--id", "NEW-1"])[::2], "18.39 mm across", "probably in centimetres (x10: 184 mm across)")
+    assert store_checksum(root) == before, line
