@@ -58,6 +58,10 @@ class PatientPanel(Panel):
                          "<span style='color:#777'>(shown here only, never in reports)</span></p>")
         if getattr(p, "created", None):
             parts.append(f"<p style='color:#555'>added {html.escape(str(p.created))}</p>")
+        scan_warnings = ((getattr(p, "meta", None) or {}).get("scan") or {}).get("warnings") or []
+        if scan_warnings and state.get("scan"):
+            parts.append("<h3 style='color:#a05a00'>Check the scan</h3><ul>"
+                         + "".join(f"<li>{html.escape(str(w))}</li>" for w in scan_warnings) + "</ul>")
         parts.append("<h3>Workflow</h3><table cellpadding='3'>")
         for key, label, how in STEPS:
             ok = bool(state.get(key))

@@ -59,6 +59,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.segmenter_weights: str | None = None
         self.last_error: str | None = None
         self.error_box: QtWidgets.QMessageBox | None = None
+        self.last_warning: str | None = None
+        self.warning_box: QtWidgets.QMessageBox | None = None
         # ask(title, text) -> bool: a yes/no question (tests replace it)
         self.ask = ask or self._ask_dialog
         self._closing = False
@@ -206,6 +208,23 @@ class MainWindow(QtWidgets.QMainWindow):
         box.setWindowModality(QtCore.Qt.WindowModal)
         box.open()
         self.error_box = box
+
+    def show_warning(self, title: str, text: str, warnings) -> None:
+        """A non-blocking message box listing ``warnings`` (the core's sentences) under ``text``;
+        what was done stays done (an import that warns is stored)."""
+        body = text + "".join(f"\n\u2022 {w}" for w in warnings)
+        self.last_warning = body
+        LOG.warning("%s: %s", title, body)
+        self.statusBar().showMessage(f"{title}: {text} {'; '.join(warnings)}", 15000)
+        if self._closing:
+            return
+        if self.warning_box is not None:
+            self.warning_box.close()
+        box = QtWidgets.QMessageBox(QtWidgets.QMessageBox.Warning, title, body, QtWidgets.QMessageBox.Ok, self)
+        box.setObjectName("warning-box")
+        box.setWindowModality(QtCore.Qt.WindowModal)
+        box.open()
+        self.warning_box = box
 
     @contextlib.contextmanager
     def busy_and_report(self, title: str):
@@ -490,7 +509,7 @@ class MainWindow(QtWidgets.QMainWindow):
         return re.sub(r"[^A-Za-z0-9_.-]+", "_", stem).strip("_") or "patient"
 
     @classmethod
-    def _store_import(cls, project, path, patient_id=None, scan=None, meshes=None) -> str:
+    def _store_import(cls, project, path, patient_id=None, scan=None, meshes=None, meta=None) -> str:
         """Store what was imported from ``path`` (a worker thread calls it); returns the patient ID.
 
         ``patient_id`` of an existing patient: its scan / meshes are replaced. Otherwise a new
@@ -499,17 +518,20 @@ class MainWindow(QtWidgets.QMainWindow):
         File and folder names often carry a patient's name, so they never become the ID
         (which reports print); a file's name is kept as the patient's ``name``. A DICOM folder
         gives no name: hospital exports name it after the patient (name, birth date).
+        ``meta``: entries of the patient's ``meta`` to set (e.g. ``{"scan": {"warnings": [...]}}``).
         """
         if patient_id is not None and str(patient_id) in project.patient_ids():
             pid = str(patient_id)
             if scan is not None:
                 project.set_scan(pid, scan)
+            if meta:
+                project.update_patient(pid, meta={**project.get_patient(pid).meta, **meta})
             for kind, mesh in (meshes or {}).items():
                 project.set_mesh(pid, kind, mesh)
             return pid
         label = None if Path(path).is_dir() else cls._file_label(path)
         return str(project.add_patient(patient_id=None if patient_id is None else str(patient_id),
-                                       name=label, scan=scan, meshes=meshes))
+                                       name=label, scan=scan, meshes=meshes, meta=meta))
 
     def _submit_import(self, title: str, work, on_done) -> ThreadJob:
         """Run an import ``work(progress, cancel) -> patient ID`` as a job of the Jobs dock."""
@@ -532,6 +554,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if not self._require_project("Import CT"):
             return None
         project, path = self.project, Path(path)
+        told = {}  # the scan's warnings (another modality, intensities that are not HU)
 
         def work(progress, cancel):
             from laa_core.io.scan import load_scan
@@ -541,7 +564,10 @@ class MainWindow(QtWidgets.QMainWindow):
             if not cancel.commit():
                 raise Cancelled("the CT import was cancelled")
             progress(0.6, "storing the scan")
-            return self._store_import(project, path, patient_id, scan=scan.image)
+            told["warnings"] = warnings = list(scan.meta.get("warnings", []))
+            # kept with the patient (its Patient tab lists them), as the CLI's import-ct keeps them
+            return self._store_import(project, path, patient_id, scan=scan.image,
+                                      meta={"scan": {"warnings": warnings}})
 
         def done(pid):
             self.patient_changed.emit(pid, "scan")
@@ -551,6 +577,9 @@ class MainWindow(QtWidgets.QMainWindow):
             # (file names may hold a patient's name: not logged)
             self.status(f"Imported the CT as patient {pid}; the CNN segments it in the background "
                         "(Jobs dock).")
+            if told.get("warnings"):
+                self.show_warning("Import CT", f"Imported the CT as patient {pid}, but check the scan:",
+                                  told["warnings"])
 
         return self._submit_import("Import CT", work, done)
 

@@ -79,3 +79,46 @@ def test_report_export_never_overwrites_the_project(make_window, cohort_dir, tmp
     out = tmp_path / "r.pdf"
     assert win.export_report(out) and out.read_bytes().startswith(b"%PDF")
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp-")]
+
+
+def test_scan_warnings_are_shown_when_a_ct_is_imported(make_window, tmp_path, artifacts, qtbot, monkeypatch):
+    # The GUI's CT import dropped the scan's warnings (a series of another modality, intensities
+    # that are not HU): the CLI printed them, the window imported the MR and said nothing.
+    from PySide6 import QtWidgets
+
+    from laa_core.io.scan import write_dicom_series
+    from laa_core.segmentation.phantoms import make_phantom
+    from tests.app.gui_helpers import save_shot
+
+    image, _, _ = make_phantom(5, spacing=3.0, source="synthetic")
+    folder = tmp_path / "series"
+    write_dicom_series(image, folder, patient={"Modality": "MR"})
+    win = make_window()
+    monkeypatch.setattr(win, "start_segmentation", lambda pid: None)  # the CNN is not what is tested
+    assert win.new_project(tmp_path / "proj")
+    pid = job_result(qtbot, win.import_ct(folder))
+    assert pid is not None, win.last_error
+    QtWidgets.QApplication.processEvents()
+    words = "the series is modality MR, not CT"
+    assert win.last_warning and words in win.last_warning and pid in win.last_warning
+    box = win.warning_box
+    assert box is not None and box.isVisible() and words in box.text()
+    box.grab().save(str(artifacts / "gui_scan_warning_box.png"))
+    box.accept()
+    # kept with the patient: its Patient tab lists it (also after reopening the project)
+    win.close_project()
+    assert win.open_project(tmp_path / "proj")
+    win.select_patient(pid)
+    win.show_tab("Patient")
+    text = win.panels["Patient"].text.text()
+    assert "Check the scan" in text and words in text
+    save_shot(win, artifacts, "gui_scan_warning_patient_tab")
+    # a scan without warnings shows none
+    ok = tmp_path / "ok"
+    write_dicom_series(image, ok)
+    win.last_warning = None
+    pid2 = job_result(qtbot, win.import_ct(ok))
+    QtWidgets.QApplication.processEvents()
+    assert pid2 is not None and win.last_warning is None
+    win.select_patient(pid2)
+    assert "Check the scan" not in win.panels["Patient"].text.text()
