@@ -32,7 +32,7 @@ def run(args) -> int:
 
     from laa_core.cohort.jobs import check_device
     from laa_core.io.files import atomic_write, check_output
-    from laa_core.io.mesh_check import fit_face_budget
+    from laa_core.io.mesh_check import check_mesh, fit_face_budget
 
     preset = get_preset(args.preset)  # unknown names raise ValueError -> one-line error
     check_device(args.device)
@@ -44,9 +44,12 @@ def run(args) -> int:
         out = check_output(out, force=args.force, protected=protected_paths(out=out))
     meshes = []
     for path in (args.source, args.target):
-        mesh, note = fit_face_budget(load_mesh(path))
-        if note:
-            print(f"note: {Path(path).name}: {note}", file=sys.stderr)
+        # The repairs 'project add' makes (duplicate / degenerate faces, orientation): the matcher
+        # counts a duplicated face twice (a copy of a cup with 50 faces twice: 70 instead of 3.3).
+        mesh, report = check_mesh(load_mesh(path), repair=True, name=Path(path).name)
+        mesh, note = fit_face_budget(mesh)
+        for n in list(report.repairs) + ([note] if note else []):
+            print(f"note: {Path(path).name}: {n}", file=sys.stderr)
         meshes.append(mesh)
     def progress(fraction, message):  # long matches say where they are (stderr; stdout stays the result)
         if sys.stderr.isatty():

@@ -875,3 +875,21 @@ def test_an_atrium_in_centimetres_is_refused_even_a_large_one(tmp_path, capsys):
     before = store_checksum(root)
     line = one_error(*run(capsys, ["import-atrium", root, cm, "--id", "NEW-1"])[::2], "18.39 mm across", "probably in centimetres (x10: 184 mm across)")
     assert store_checksum(root) == before, line
+
+
+# ----------------------------------------------------------------------------- distance: the project's repairs
+def test_distance_cli_repairs_duplicated_faces_as_project_add_does(tmp_path, capsys):
+    # 'laa-studio distance' matched the file as read: a cup with 50 of its faces listed twice was
+    # 70 from a slightly larger cup, the same cup 3.3 (the matcher counts a duplicated face twice),
+    # where 'project add' removes the duplicates first. Now the same repairs, and a note.
+    from laa_core.io.mesh import TriMesh
+
+    a = cup(radius=9.5)
+    clean = save_mesh(a, tmp_path / "clean.ply")
+    dup = save_mesh(TriMesh(a.verts, np.vstack([a.faces, a.faces[:50]])), tmp_path / "dup.ply")
+    target = save_mesh(cup(radius=10.0), tmp_path / "target.ply")
+    rc, out, err = run(capsys, ["distance", clean, target, "--preset", "test"])
+    assert rc == 0, err
+    rc2, out2, err2 = run(capsys, ["distance", dup, target, "--preset", "test"])
+    assert rc2 == 0 and "note: dup.ply: removed 50 duplicate faces" in err2, err2
+    assert float(out2.split()[0]) == pytest.approx(float(out.split()[0]), rel=1e-6)
