@@ -115,12 +115,19 @@ def load_scan(path: str | Path, series_uid: str | None = None, salt: str | None 
         try:
             img = _read_volume(path)
         except RuntimeError as exc:
+            if "orthonormal" in str(exc):
+                raise ScanError(f"cannot read {path.name}: its voxel grid is sheared (its NIfTI sform is not "
+                                "orthogonal and there is no qform), which the reader cannot represent; import "
+                                "the DICOM series instead (a gantry tilt is corrected then) or resample the "
+                                "file to an orthogonal grid") from None
             raise ScanError(f"cannot read {path.name}: the file is damaged or not a {_suffix(path)} image "
                             f"({str(exc).strip().splitlines()[-1][:120]})") from None
         img = _as_hu_volume(img, path.name)
+        img, sheared = unshear(img, path.name)
         meta = _geometry_meta(img)
         meta.update(source_format=_suffix(path).lstrip("."), modality=None, series_description=None,
-                    pseudonym=_file_pseudonym(path, salt), warnings=_hu_warnings(img))
+                    pseudonym=_file_pseudonym(path, salt),
+                    warnings=sheared + _nifti_sform_warnings(path) + _hu_warnings(img))
         return Scan(img, meta)
     import pydicom
 
@@ -328,6 +335,7 @@ def _load_dicom(folder: Path, series_uid: str | None, salt) -> Scan:
                         f"({str(exc).strip().splitlines()[-1][:120]})") from None
     _check_geometry(img.GetSize(), img.GetSpacing(), str(folder))
     img = _as_hu_volume(img, str(folder))
+    img, sheared = unshear(_with_slice_step(img, headers), "the series", "gantry tilt")
     h = headers[0]
     ident = deid.identifying_values(h, free_text=False) + [str(h.get("PatientName", ""))]
     meta = _geometry_meta(img)
@@ -337,7 +345,7 @@ def _load_dicom(folder: Path, series_uid: str | None, salt) -> Scan:
                 series_pseudonym=deid.pseudonym(chosen.uid, salt, prefix="series-"),
                 n_slices=len(files), kvp=_num(h.get("KVP")), slice_thickness_mm=_num(h.get("SliceThickness")),
                 convolution_kernel=deid.safe_description(str(h.get("ConvolutionKernel", "")) or None, ident),
-                warnings=_modality_warnings(h) + _hu_warnings(img))
+                warnings=_modality_warnings(h) + sheared + _hu_warnings(img))
     return Scan(img, meta)
 
 
@@ -429,6 +437,103 @@ def _check_slices(headers, files):
         if dz.max() > 1.5 * np.median(dz):
             raise ScanError(f"the slices are unevenly spaced (gaps up to {dz.max():.2f} mm, usually "
                             f"{np.median(dz):.2f} mm): slices are missing from the series")
+
+
+#: Axes of a voxel grid further from orthogonal than this (largest |cos| between two of them,
+#: about 0.06 deg) are sheared: the volume is resampled onto an orthogonal grid (:func:`unshear`).
+MAX_AXIS_COS = 1e-3
+
+
+def _with_slice_step(img: sitk.Image, headers) -> sitk.Image:
+    """``img`` (read from the DICOM slices whose ``headers`` are in its slice order) with its
+    third axis along the slices' true step. GDCM stacks the slices along the normal of their
+    orientation, at the distance between positions: for a gantry-tilted series, whose positions
+    drift within the slice plane, that stretches and un-shears the volume without a word."""
+    if len(headers) < 2:
+        return img
+    try:
+        pos = np.asarray([[float(v) for v in h.get("ImagePositionPatient")] for h in headers])
+    except (TypeError, ValueError):
+        return img
+    step = (pos[-1] - pos[0]) / (len(pos) - 1)
+    length = float(np.linalg.norm(step))
+    d = np.asarray(img.GetDirection(), float).reshape(3, 3)
+    if length <= 0 or abs(float(step @ d[:, 2])) / length > 1.0 - MAX_AXIS_COS ** 2 / 2:
+        return img
+    out = sitk.Image(img)
+    d[:, 2] = step / length
+    out.SetDirection(d.ravel().tolist())
+    sp = list(img.GetSpacing())
+    out.SetSpacing(sp[:2] + [length])
+    out.SetOrigin(pos[0].tolist())
+    return out
+
+
+def unshear(img: sitk.Image, name: str, cause: str = "sheared voxel grid") -> tuple[sitk.Image, list[str]]:
+    """``(img, [])`` when the axes of ``img`` are orthogonal; else the volume resampled (linear,
+    outside: its lowest value) onto an orthogonal grid of the same in-plane voxel size that
+    covers it, and a warning naming the shear's angle. The segmenter, the slice views and the
+    store take a grid as orthogonal (``cause``: "gantry tilt" for a DICOM series)."""
+    import itertools
+
+    d = np.asarray(img.GetDirection(), float).reshape(3, 3)
+    d = d / np.linalg.norm(d, axis=0)
+    gram = d.T @ d
+    if np.max(np.abs(gram - np.eye(3))) <= MAX_AXIS_COS:
+        return img, []
+    r = d[:, 0]
+    c = d[:, 1] - (d[:, 1] @ r) * r
+    c /= np.linalg.norm(c)
+    w = np.cross(r, c)
+    if w @ d[:, 2] < 0:
+        w = -w
+    frame = np.column_stack([r, c, w])
+    angle = float(np.degrees(np.arccos(np.clip(abs(d[:, 2] @ w), 0.0, 1.0))))
+    sp = np.asarray(img.GetSpacing(), float)
+    spacing = [sp[0], sp[1] * abs(d[:, 1] @ c), sp[2] * abs(d[:, 2] @ w)]
+    size = img.GetSize()
+    corners = np.array([img.TransformContinuousIndexToPhysicalPoint([float(i) for i in idx])
+                        for idx in itertools.product(*[(0, n - 1) for n in size])])
+    origin = np.asarray(img.GetOrigin(), float)
+    local = (corners - origin) @ frame
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    new_size = [int(n) for n in np.floor((hi - lo) / spacing + 1e-6).astype(int) + 1]
+    _check_geometry(new_size, spacing, name)
+    mm = sitk.MinimumMaximumImageFilter()
+    mm.Execute(img)
+    out = sitk.Resample(img, new_size, sitk.Transform(), sitk.sitkLinear, (origin + frame @ lo).tolist(),
+                        spacing, frame.ravel().tolist(), float(mm.GetMinimum()), img.GetPixelID())
+    what = f"a gantry tilt of {angle:.1f} deg" if cause == "gantry tilt" else f"a voxel grid sheared by {angle:.1f} deg"
+    return out, [f"{name} has {what}: it was resampled onto an orthogonal grid ({' x '.join(map(str, new_size))} "
+                 f"voxels of {' x '.join(f'{v:.2f}' for v in spacing)} mm, linear interpolation)"]
+
+
+def _nifti_sform_warnings(path: Path) -> list[str]:
+    """A NIfTI whose sform is sheared but that has a qform too is read through its qform (ITK):
+    the volume's geometry then lacks the shear. Say so."""
+    if _suffix(path) not in (".nii", ".nii.gz"):
+        return []
+    opener = gzip.open if _suffix(path) == ".nii.gz" else open
+    try:
+        with opener(path, "rb") as fh:
+            head = fh.read(348)
+    except OSError:
+        return []
+    for order in "<>":
+        if len(head) == 348 and struct.unpack(order + "i", head[:4])[0] == 348:
+            qcode, scode = struct.unpack(order + "hh", head[252:256])
+            if scode <= 0 or qcode <= 0:
+                return []
+            m = np.asarray(struct.unpack(order + "12f", head[280:328]), float).reshape(3, 4)[:, :3]
+            norms = np.linalg.norm(m, axis=0)
+            if not np.all(norms > 0):
+                return []
+            m = m / norms
+            if np.max(np.abs(m.T @ m - np.eye(3))) > MAX_AXIS_COS:
+                return [f"{path.name} has a sheared sform (e.g. a gantry-tilted CT converted without "
+                        "correction); it was read through its qform, which has no shear, so its geometry may "
+                        "be off: import the DICOM series instead (a gantry tilt is corrected then)"]
+    return []
 
 
 def _as_hu_volume(img: sitk.Image, name: str) -> sitk.Image:
