@@ -483,6 +483,19 @@ class MainWindow(QtWidgets.QMainWindow):
             return False
         return True
 
+    def _require_writable(self, what: str) -> bool:
+        """An open project that can be written: a read-only one (a read-only folder or medium) is
+        refused before a job runs (a CNN or a distance run would compute for minutes, then fail to
+        store anything)."""
+        if not self._require_project(what):
+            return False
+        if getattr(self.project, "read_only", False):
+            self.show_error(what, f"The project {self.project_dir} is read-only (the folder or its database "
+                                  "cannot be written): nothing can be stored in it. Copy it to a writable "
+                                  "folder and open the copy.")
+            return False
+        return True
+
     def import_ct_dialog(self):
         path, _ = QtWidgets.QFileDialog.getOpenFileName(
             self, "Import CT", "", "CT volumes (*.nii *.nii.gz *.mha *.mhd *.nrrd *.dcm);;All (*)")
@@ -551,7 +564,7 @@ class MainWindow(QtWidgets.QMainWindow):
         shown as one message. Then the window shows the patient and starts the CNN.
         Returns the job (its result: the patient ID), or None when no project is open.
         """
-        if not self._require_project("Import CT"):
+        if not self._require_writable("Import CT"):
             return None
         project, path = self.project, Path(path)
         told = {}  # the scan's warnings (another modality, intensities that are not HU)
@@ -588,7 +601,7 @@ class MainWindow(QtWidgets.QMainWindow):
         guesses from its boundary. Checks, repairs and plausibility run before anything is
         stored; Cancel before the store stores nothing. Returns the job (its result: the
         patient ID), or None when no project is open."""
-        if not self._require_project("Import mesh"):
+        if not self._require_writable("Import mesh"):
             return None
         project, path = self.project, Path(path)
         told = {}  # what the work found, for the status line
@@ -770,7 +783,7 @@ class MainWindow(QtWidgets.QMainWindow):
     # ---- jobs -------------------------------------------------------------------------------
     def start_distances(self, preset: str | None = None, workers: int = 2):
         """Run ``laa_core.cohort.jobs.run_distances`` as a background job (resumable)."""
-        if not self._require_project("Distances"):
+        if not self._require_writable("Distances"):
             return None
         if self.jobs.active("distances"):
             self.status("The distance job is already running.")
@@ -811,7 +824,7 @@ class MainWindow(QtWidgets.QMainWindow):
         """
         from app.workers import ProcessJob
 
-        if not self._require_project("Run CNN"):
+        if not self._require_writable("Run CNN"):
             return None
         pid = str(pid)
         running = self.segmentation_job(pid)

@@ -122,3 +122,27 @@ def test_scan_warnings_are_shown_when_a_ct_is_imported(make_window, tmp_path, ar
     assert pid2 is not None and win.last_warning is None
     win.select_patient(pid2)
     assert "Check the scan" not in win.panels["Patient"].text.text()
+
+
+def test_jobs_on_a_read_only_project_are_refused_before_they_run(make_window, ball_project, tmp_path, qtbot,
+                                                                 monkeypatch):
+    # On a read-only project 'Compute pairwise distances' raised out of the menu action ('Unexpected
+    # error', a traceback in the log), and 'Run CNN' segmented for as long as the CNN takes, then
+    # failed to store its mask. Now each is refused at once, with the reason, and nothing runs.
+    from laa_core.cohort import store as store_mod
+    from laa_core.io.mesh import save_mesh
+    from tests.core.cohort.cohort_testkit import cup
+
+    monkeypatch.setattr(store_mod, "_writable", lambda root: False)
+    before = store_checksum(ball_project)
+    win = make_window(project=ball_project)
+    assert win.project.read_only
+    mesh = save_mesh(cup(), tmp_path / "laa.ply")
+    for what, start in (("Distances", lambda: win.start_distances(preset="test", workers=1)),
+                        ("Run CNN", lambda: win.start_segmentation("B1")),
+                        ("Import mesh", lambda: win.import_mesh(mesh, "laa"))):
+        win.last_error = None
+        assert start() is None, what
+        assert "read-only" in _message(win) and "Copy it to a writable folder" in win.last_error, what
+    assert not win.jobs.active() and win.segmentation_job("B1") is None
+    assert store_checksum(ball_project) == before
