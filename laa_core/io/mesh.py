@@ -155,6 +155,22 @@ def _triangles(cells) -> np.ndarray:
     return np.vstack(out)
 
 
+def _ply_vertex_count(path: Path) -> int | None:
+    """The ``element vertex N`` of a PLY header (None when the header does not say)."""
+    with open(path, "rb") as fh:
+        head = fh.read(8192)
+    for line in head.split(b"\n"):
+        words = line.strip().split()
+        if words[:1] == [b"end_header"]:
+            break
+        if len(words) == 3 and words[:2] == [b"element", b"vertex"]:
+            try:
+                return int(words[2])
+            except ValueError:
+                return None
+    return None
+
+
 def _read_meshio(path: Path):
     import warnings
 
@@ -164,6 +180,8 @@ def _read_meshio(path: Path):
         warnings.simplefilter("ignore")
         # the format's own reader: meshio.read() prints and calls sys.exit on a file it cannot read
         reader = {".ply": meshio.ply.read, ".stl": meshio.stl.read, ".off": meshio.off.read}[path.suffix.lower()]
+        if path.suffix.lower() == ".ply" and _ply_vertex_count(path) == 0:  # meshio: "'max_rows' must be at least 1"
+            raise MeshError("the file holds no vertices (an empty mesh); export the mesh again")
         try:
             m = reader(str(path))
         except (ValueError, IndexError, KeyError, EOFError, UnicodeDecodeError, meshio.ReadError) as exc:

@@ -893,3 +893,17 @@ def test_distance_cli_repairs_duplicated_faces_as_project_add_does(tmp_path, cap
     rc2, out2, err2 = run(capsys, ["distance", dup, target, "--preset", "test"])
     assert rc2 == 0 and "note: dup.ply: removed 50 duplicate faces" in err2, err2
     assert float(out2.split()[0]) == pytest.approx(float(out.split()[0]), rel=1e-6)
+
+
+def test_an_empty_ascii_ply_says_it_is_empty(tmp_path, capsys):
+    # Was: "the file is truncated or damaged ('max_rows' must be at least 1.)" (numpy's words).
+    path = tmp_path / "empty.ply"
+    path.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+                    "property float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n")
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    rc, _, err = run(capsys, ["project", "add", root, path])
+    assert rc == 2 and "empty.ply: the file holds no vertices (an empty mesh)" in err and "max_rows" not in err, err
+    with pytest.raises(MeshError, match="holds no vertices"):
+        load_mesh(path)
+    assert store_checksum(root) == before
