@@ -460,6 +460,10 @@ class Project:
         A folder or database that is not writable opens read-only (:attr:`read_only`).
         """
         root = Path(root)
+        if (root / DB_NAME).exists() and not (root / DB_NAME).is_file():
+            raise ProjectError(f"{root / DB_NAME} is a folder, not the project's database: the project is "
+                               f"damaged; restore {DB_NAME} from a backup (or, for a new project, remove the "
+                               "folder and create the project again)")
         if not (root / DB_NAME).is_file():
             raise ProjectError(f"{root} is not an LAA Studio project (no {DB_NAME}); create it with "
                                f"'laa-studio project create {root}'")

@@ -907,3 +907,14 @@ def test_an_empty_ascii_ply_says_it_is_empty(tmp_path, capsys):
     with pytest.raises(MeshError, match="holds no vertices"):
         load_mesh(path)
     assert store_checksum(root) == before
+
+
+def test_a_database_that_is_a_folder_is_named_as_such(tmp_path, capsys):
+    # 'project list' said 'no project.sqlite; create it with ...' and 'project create' then said
+    # 'already holds a project; open it instead'.
+    root = tmp_path / "p"
+    (root / DB_NAME).mkdir(parents=True)
+    for argv in (["project", "list", root], ["import-atrium", root, Path(__file__).parents[1] / "data" /
+                                             "real_ct_atrium.vtp", "--id", "A"]):
+        one_error(*run(capsys, argv)[::2], "project.sqlite is a folder, not the project's database")
+    assert (root / DB_NAME).is_dir() and not any((root / DB_NAME).iterdir())
