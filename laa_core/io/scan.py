@@ -581,11 +581,19 @@ def _modality_warnings(h) -> list[str]:
     return []
 
 
+#: Intensities a CT in HU stays within (air -1024 and padding to -3024; dense metal ~30000).
+HU_RANGE = (-10000.0, 40000.0)
+
+
 def _hu_warnings(img: sitk.Image) -> list[str]:
     mm = sitk.MinimumMaximumImageFilter()
     mm.Execute(img)
     w = []
-    if mm.GetMinimum() > -500 or mm.GetMaximum() < 150:
+    lo, hi = mm.GetMinimum(), mm.GetMaximum()
+    if lo < HU_RANGE[0] or hi > HU_RANGE[1]:
+        w.append(f"intensities {lo:.4g}..{hi:.4g} lie far outside Hounsfield units (a CT: about -1024 to 3071, "
+                 f"extended-range metal under {HU_RANGE[1]:.0f}): the file may hold another quantity or be scaled")
+    elif lo > -500 or hi < 150:
         w.append(f"intensities {mm.GetMinimum():.0f}..{mm.GetMaximum():.0f} do not look like a contrast CT "
                  "in Hounsfield units (air about -1000, contrast blood 250-500)")
     return w

@@ -918,3 +918,19 @@ def test_a_database_that_is_a_folder_is_named_as_such(tmp_path, capsys):
                                              "real_ct_atrium.vtp", "--id", "A"]):
         one_error(*run(capsys, argv)[::2], "project.sqlite is a folder, not the project's database")
     assert (root / DB_NAME).is_dir() and not any((root / DB_NAME).iterdir())
+
+
+def test_a_float_volume_far_outside_hu_is_warned(tmp_path):
+    # A float volume with values of 1e30 (a fill value, another quantity) loaded without a warning:
+    # its minimum was below -500 and its maximum above 150, so it "looked like" HU.
+    import SimpleITK as sitk
+
+    arr = (np.random.default_rng(0).normal(size=(20, 24, 24)) * 300).clip(-1000, 2000).astype(np.float32)
+    arr[0, 0, :5] = 1e30
+    path = tmp_path / "fill.nii.gz"
+    sitk.WriteImage(sitk.GetImageFromArray(arr), str(path))
+    warnings = load_scan(path).meta["warnings"]
+    assert any("1e+30 lie far outside Hounsfield units" in w for w in warnings), warnings
+    ok = tmp_path / "ok.nii.gz"
+    sitk.WriteImage(sitk.GetImageFromArray(arr.clip(-1000, 2000)), str(ok))
+    assert load_scan(ok).meta["warnings"] == []
