@@ -121,6 +121,13 @@ def load_mesh(path) -> TriMesh:
         raise MeshError(f"{path.name}: unsupported mesh format (use one of {', '.join(MESH_SUFFIXES)})")
     if path.stat().st_size == 0:
         raise MeshError(f"{path.name}: the file is empty (0 bytes)")
+    with open(path, "rb") as fh:
+        start = fh.read(4)
+    utf16_le = len(start) == 4 and start[1::2] == b"\x00\x00" and all(32 <= c < 127 or c in b"\t\r\n" for c in start[::2])
+    if start[:2] in (b"\xff\xfe", b"\xfe\xff") or utf16_le:
+        # a text mesh saved as UTF-16 ("Unicode" in Windows editors): the readers find no faces in it
+        raise MeshError(f"{path.name}: the file is UTF-16 text; save it as plain (ASCII or UTF-8) text and "
+                        "import again")
     try:
         if suffix in _MESHIO_SUFFIXES:
             verts, faces = _read_meshio(path)

@@ -934,3 +934,25 @@ def test_a_float_volume_far_outside_hu_is_warned(tmp_path):
     ok = tmp_path / "ok.nii.gz"
     sitk.WriteImage(sitk.GetImageFromArray(arr.clip(-1000, 2000)), str(ok))
     assert load_scan(ok).meta["warnings"] == []
+
+
+@pytest.mark.parametrize("suffix, bom", [(".obj", True), (".obj", False), (".off", True)])
+def test_a_utf16_text_mesh_says_so(tmp_path, capsys, suffix, bom):
+    # Was: 'the mesh has no faces' (OBJ, with VTK's warnings on stderr) for a text mesh saved as UTF-16.
+    text = {".obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n",
+            ".off": "OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 1 2\n3 0 1 3\n3 0 2 3\n3 1 2 3\n"}[suffix]
+    path = tmp_path / f"mesh{suffix}"
+    path.write_bytes(text.encode("utf-16" if bom else "utf-16-le"))
+    with pytest.raises(MeshError, match="the file is UTF-16 text; save it as plain"):
+        load_mesh(path)
+    path.write_text(text)  # the same mesh as plain text reads
+    assert load_mesh(path).n_faces == 4
+
+
+def test_a_binary_stl_with_a_zero_header_is_not_taken_for_utf16(tmp_path):
+    m = cup()
+    path = save_mesh(m, tmp_path / "zero.stl")  # binary STL
+    data = bytearray(path.read_bytes())
+    data[:80] = bytes(80)  # a blank 80-byte header (as some exporters write)
+    path.write_bytes(bytes(data))
+    assert load_mesh(path).n_faces == m.n_faces
