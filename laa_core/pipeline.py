@@ -75,6 +75,14 @@ def check_labels(mask, name: str = "the scan", warnings=()) -> None:
     if frac > MAX_LABEL_FRACTION:
         raise PipelineError(f"the segmentation of {name} marks {100 * frac:.0f} % of the scan as atrium: that "
                             f"is not an atrium (an inverted or all-ones mask){why}")
+    from laa_core.surface.plausibility import ATRIUM_REFUSE
+
+    idx = np.argwhere(fg)
+    across = float(np.linalg.norm((idx.max(axis=0) - idx.min(axis=0) + 1)[::-1] * np.asarray(mask.GetSpacing())))
+    if across < ATRIUM_REFUSE[0]:  # a speck: its surface would be refused as an atrium in cm
+        raise PipelineError(f"no left atrium was found in {name}: the segmentation marks only {len(idx)} voxels, "
+                            f"{across:.0f} mm across (a left atrium: about 60-200 mm); it needs a "
+                            f"contrast-enhanced cardiac CT in Hounsfield units{why}")
 
 
 def check_apex(apex):
@@ -87,6 +95,48 @@ def check_apex(apex):
     if a.shape != (3,) or not np.all(np.isfinite(a)):
         raise PipelineError(f"the LAA tip (apex) must be three finite numbers x y z in mm, got {list(apex)}")
     return a
+
+
+def _apex_text(apex) -> str:
+    return " ".join(f"{x:.6g}" for x in apex)
+
+
+def check_apex_near(apex, atrium: TriMesh) -> None:
+    """Raise :class:`PipelineError` when the given LAA tip ``apex`` ((3,) mm, or None: nothing
+    to check) is farther than :data:`laa_core.surface.ostium.MAX_APEX_GAP_MM` from every vertex
+    of ``atrium``: the limit the ostium search refuses beyond, checked here before the atrium
+    is stored (a typo in the tip must not replace a patient's atrium)."""
+    from laa_core.surface.ostium import MAX_APEX_GAP_MM
+
+    if apex is None or not atrium.n_verts:
+        return
+    gap = float(np.min(np.linalg.norm(atrium.verts - np.asarray(apex, float), axis=1)))
+    if gap > MAX_APEX_GAP_MM:
+        raise PipelineError(f"the LAA tip (apex) {_apex_text(apex)} is {gap:.0f} mm from the atrium surface "
+                            f"(at most {MAX_APEX_GAP_MM:.0f} mm): give a point on the appendage's tip, in the "
+                            "mesh's coordinates (mm); nothing was stored")
+
+
+def check_apex_in_scan(apex, image) -> None:
+    """Raise :class:`PipelineError` when the given LAA tip ``apex`` ((3,) mm, or None) lies
+    farther than :data:`laa_core.surface.ostium.MAX_APEX_GAP_MM` outside the physical box of the
+    scan ``image`` (sitk): no atrium segmented from the scan can be near it. Checked before
+    the CNN runs (minutes) and before anything is stored."""
+    import itertools
+
+    from laa_core.surface.ostium import MAX_APEX_GAP_MM
+
+    if apex is None:
+        return
+    size = image.GetSize()
+    corners = np.array([image.TransformContinuousIndexToPhysicalPoint([c - 0.5 for c in idx])
+                        for idx in itertools.product(*[(0, n) for n in size])])
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    gap = float(np.linalg.norm(np.maximum(0.0, np.maximum(lo - apex, apex - hi))))
+    if gap > MAX_APEX_GAP_MM:
+        raise PipelineError(f"the LAA tip (apex) {_apex_text(apex)} is {gap:.0f} mm outside the scan (which spans "
+                            f"{' '.join(f'{a:.0f}..{b:.0f}' for a, b in zip(lo, hi))} mm in x y z): give a point "
+                            "on the appendage's tip, in the scan's patient coordinates (mm); nothing was stored")
 
 
 def _ensure_patient(project, pid: str, meta: dict | None = None) -> str:
@@ -134,7 +184,8 @@ def clip_and_store(project, pid: str, atrium: TriMesh, plane, target_edge_mm=Non
             "reason": verdict["reason"]}
 
 
-def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appendage_points=None) -> dict:
+def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appendage_points=None,
+                  on_store=None) -> dict:
     """Store an atrium surface for patient ``pid`` (added if new), then plane, clip, measure.
 
     ``mesh``: a :class:`TriMesh` or a mesh file path (closed atrium with appendage, mm).
@@ -143,44 +194,61 @@ def import_atrium(project, pid: str, mesh, apex=None, target_edge_mm=None, appen
     says to place the plane by hand (``laa-studio clip``); an LAA, ostium plane, measurements
     and distances the patient had are removed then (:meth:`Project.clear_laa`; they were cut
     from the atrium this one replaces) and the message says so.
+    ``on_store()``: called once, after every check and just before the first write to the
+    project (the CLI says there what an existing patient is about to lose).
     """
-    from laa_core.surface import propose_plane
-
-    from laa_core.surface.plausibility import prepare_atrium
-
     apex = check_apex(apex)
     name = ""
     if not isinstance(mesh, TriMesh):
         name = Path(mesh).name
         mesh = load_mesh(mesh)
+    mesh, notes = _prepared_atrium(mesh, name)
+    check_apex_near(apex, mesh)
+    with _project(project, create=True) as p:
+        if on_store is not None:
+            on_store()
+        pid = _ensure_patient(p, pid)
+        return _store_atrium(p, pid, mesh, notes, apex, target_edge_mm, appendage_points)
+
+
+def _prepared_atrium(mesh: TriMesh, name: str = "") -> tuple[TriMesh, list[str]]:
+    """The atrium's checks and repairs before it is stored: ``(mesh, notes)``; raises
+    :class:`laa_core.surface.plausibility.ImportCheckError` (metres, x1000, a torn surface)."""
+    from laa_core.surface.plausibility import prepare_atrium
+
     mesh, notes = _checked_atrium(mesh)
     mesh, more = prepare_atrium(mesh, name)  # refuses metres / x1000; closes holes
-    notes += more
-    with _project(project, create=True) as p:
-        pid = _ensure_patient(p, pid)
-        had_laa = pid in p.mesh_shas("laa")
-        p.set_mesh(pid, "atrium", mesh)
-        try:
-            plane = propose_plane(mesh, apex=apex, appendage_points=appendage_points)
-            out = clip_and_store(p, pid, mesh, plane, target_edge_mm)
-        except SurfaceError as exc:
-            hint = ("give the LAA tip (--apex X Y Z, or one click on it in the Ostium tab)" if apex is None
-                    else "place it with 'laa-studio clip --origin x y z --normal x y z'")
-            gone = ""
-            if had_laa:  # cut from the atrium just replaced: it must not stay beside the new one
-                n = p.clear_laa(pid)
-                gone = (f"; its old LAA, ostium plane and measurements" + (f" and {n} pair distances" if n else "")
-                        + " were removed (they were cut from the atrium this one replaces)")
-            raise SurfaceError(f"patient {pid}: the atrium is stored but no ostium plane was proposed "
-                               f"({exc}){gone}; {hint}") from None
-    out["warnings"] = notes + out["warnings"] + list(out["laa"].meta.get("warnings", []))
+    return mesh, notes + more
+
+
+def _store_atrium(p, pid: str, mesh: TriMesh, notes: list[str], apex, target_edge_mm, appendage_points) -> dict:
+    """Store the checked atrium ``mesh`` (:func:`_prepared_atrium`) of the existing patient
+    ``pid`` of the open project ``p``, then plane, clip, measure (see :func:`import_atrium`)."""
+    from laa_core.surface import propose_plane
+
+    had_laa = pid in p.mesh_shas("laa")
+    p.set_mesh(pid, "atrium", mesh)
+    try:
+        plane = propose_plane(mesh, apex=apex, appendage_points=appendage_points)
+        out = clip_and_store(p, pid, mesh, plane, target_edge_mm)
+    except SurfaceError as exc:
+        hint = ("give the LAA tip (--apex X Y Z, or one click on it in the Ostium tab)" if apex is None
+                else "place it with 'laa-studio clip --origin x y z --normal x y z'")
+        gone = ""
+        if had_laa:  # cut from the atrium just replaced: it must not stay beside the new one
+            n = p.clear_laa(pid)
+            gone = (f"; its old LAA, ostium plane and measurements" + (f" and {n} pair distances" if n else "")
+                    + " were removed (they were cut from the atrium this one replaces)")
+        raise SurfaceError(f"patient {pid}: the atrium is stored but no ostium plane was proposed "
+                           f"({exc}){gone}; {hint}") from None
+    out["warnings"] = list(notes) + out["warnings"] + list(out["laa"].meta.get("warnings", []))
     out["apex"] = list(plane.meta.get("apex", [])) if plane.meta else []
     out["apex_source"] = plane.meta.get("apex_source", "") if plane.meta else ""
     return out
 
 
 def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, cancel=None,
-              apex=None, segmenter=None, series_uid: str | None = None) -> dict:
+              apex=None, segmenter=None, series_uid: str | None = None, on_store=None) -> dict:
     """Load a CT (DICOM folder or volume file), segment, mesh, clip; store all of it for ``pid``.
 
     Without ``apex``, the tip of the appendage label (2) of the segmentation is used when
@@ -194,9 +262,12 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
     A segmentation with no atrium (or nearly all of the scan, :func:`check_labels`), a surface
     that cannot be made, and a cancel during segmentation raise before anything is stored:
     an existing patient keeps its scan and mask (a new project folder is created, empty).
+    ``on_store()``: called once, after those checks and just before the first write to the
+    project (the CLI says there what an existing patient is about to lose).
     """
     from laa_core.io.scan import load_scan
     from laa_core.surface import mask_to_mesh
+    from laa_core.surface.plausibility import ImportCheckError
     from laa_core.surface.meshing import apex_from_labels, label_points
 
     def report(f, msg):
@@ -206,6 +277,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
     apex = check_apex(apex)
     report(0.0, "loading the scan")
     scan = load_scan(scan_path, series_uid=series_uid)
+    check_apex_in_scan(apex, scan.image)
     with _project(project, create=True) as p:  # opened first: a damaged project is refused at once
         if getattr(p, "read_only", False):
             raise PipelineError(f"the project {p.root} is read-only; copy it to a writable folder to import a CT")
@@ -223,7 +295,14 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
             mask = segmenter(scan.image)
         check_labels(mask, Path(scan_path).name, scan.meta.get("warnings", []))
         report(0.7, "making the surface")
-        atrium = mask_to_mesh(mask)
+        try:  # the atrium's checks too, before the scan and mask are stored
+            atrium, atrium_notes = _prepared_atrium(mask_to_mesh(mask))
+        except ImportCheckError as exc:
+            raise PipelineError(f"the left atrium segmented from {Path(scan_path).name} cannot be used ({exc}); "
+                                "nothing was stored") from None
+        check_apex_near(apex, atrium)
+        if on_store is not None:
+            on_store()
         pid = _ensure_patient(p, pid, meta={"scan": scan.meta})
         p.set_scan(pid, scan.image)
         p.set_mask(pid, "model", mask)
@@ -234,7 +313,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
             guess = apex_from_labels(mask)
             if guess is not None:
                 try:
-                    out = import_atrium(p, pid, atrium, apex=guess, appendage_points=label_points(mask))
+                    out = _store_atrium(p, pid, atrium, atrium_notes, guess, None, label_points(mask))
                     out["apex_source"] = "appendage label"
                     out["warnings"] = list(scan.meta.get("warnings", [])) + out["warnings"]
                     report(1.0, "done")
@@ -242,7 +321,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
                 except SurfaceError as exc:
                     notes.append(f"the appendage label did not lead to an ostium ({exc}); "
                                  "found the appendage from the surface's shape instead")
-        out = import_atrium(p, pid, atrium, apex=apex)
+        out = _store_atrium(p, pid, atrium, atrium_notes, apex, None, None)
         out["warnings"] = notes + out["warnings"]
         out["warnings"] = list(scan.meta.get("warnings", [])) + out["warnings"]
     report(1.0, "done")

@@ -658,7 +658,7 @@ def _cube(image):
     import SimpleITK as sitk
 
     arr = np.zeros(sitk.GetArrayViewFromImage(image).shape, np.uint8)
-    arr[5:15, 5:15, 5:15] = 1
+    arr[1:19, 2:22, 2:22] = 1  # 34 mm across: at least an atrium's size (ATRIUM_REFUSE)
     lab = sitk.GetImageFromArray(arr)
     lab.CopyInformation(image)
     return lab
@@ -711,3 +711,248 @@ def test_import_ct_into_a_damaged_project_is_refused_before_segmenting(tmp_path)
         import_ct(root, _noise_ct(tmp_path), "NEW-1",
                   segmenter=lambda img: pytest.fail("segmented for a project that cannot store the result"))
     assert file_checksum(root) == before
+
+
+# ----------------------------------------------------------------------------- an LAA in cm
+def _ct_fixture_laa():
+    """The LAA cut from the shipped CT atrium at the reader's plane (69 mm across, 5.9 mL)."""
+    from laa_core.surface import Plane, clip_laa
+
+    ref = json.loads((Path(__file__).parents[2] / "benchmarks" / "ostium_reference.json").read_text())
+    ref = next(c for c in ref["cases"] if c["case"] == "ct_cnn")
+    atrium = load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp")
+    return clip_laa(atrium, Plane(ref["origin"], ref["normal"]))
+
+
+def test_an_laa_in_centimetres_is_refused_and_a_small_one_in_mm_is_not(tmp_path, capsys):
+    # An LAA in cm (2.6-6.9 mm across for the 47 LAAs cut from our atria) was added with only a
+    # warning ('unusual ... check its units') above the 4 mm bound: a cohort member a tenth of
+    # its size, its distances to every other patient meaningless. Here the largest such LAA.
+    from laa_core.io.mesh import TriMesh
+
+    laa = _ct_fixture_laa()
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    cm = save_mesh(TriMesh(laa.verts / 10.0, laa.faces), tmp_path / "laa_cm.ply")
+    line = one_error(*run(capsys, ["project", "add", root, cm])[::2], "laa_cm.ply", "6.90 mm across",
+                     "probably in centimetres (x10: 69 mm across)", "convert it to mm")
+    assert store_checksum(root) == before, line
+    # The smallest legitimate LAA we produce is 26 mm across (kit_ssm_la_01 scaled x0.8): a copy
+    # of the fixture's LAA scaled to 26 mm is added, with no size warning.
+    small = save_mesh(TriMesh(laa.verts * (26.0 / 69.0), laa.faces), tmp_path / "small.ply")
+    rc, out, err = run(capsys, ["project", "add", root, small])
+    assert rc == 0 and "across" not in out + err, out + err
+
+
+# ----------------------------------------------------------------------------- a tip far away
+def test_an_apex_far_from_the_atrium_replaces_nothing(tmp_path, capsys):
+    # --apex 1 km away (finite) was checked only by the ostium search, after import-atrium had
+    # stored the new atrium: with --replace the patient's atrium was replaced and its old LAA,
+    # plane, measurements and distances removed because of a typo in the tip.
+    from laa_core.io.mesh import TriMesh
+    from laa_core.pipeline import PipelineError, import_atrium, import_ct
+
+    m = load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp")
+    other = save_mesh(TriMesh((m.verts - m.verts.mean(0)) * 1.1 + m.verts.mean(0), m.faces), tmp_path / "big.ply")
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_mesh(pid, "atrium", m)
+    before = store_checksum(root)
+    far = [str(m.verts[0, 0] + 1e6), str(m.verts[0, 1]), str(m.verts[0, 2])]
+    for argv in (["import-atrium", root, other, "--id", pid, "--replace", "--apex", *far],
+                 ["import-atrium", root, other, "--id", "NEW-1", "--apex", *far]):
+        rc, _, err = run(capsys, argv)
+        assert rc == 2 and "Traceback" not in err, err
+        line = error_lines(err)[-1]
+        assert "mm from the atrium surface (at most 15 mm)" in line and "nothing was stored" in line, line
+        assert store_checksum(root) == before, argv
+    with pytest.raises(PipelineError, match="mm from the atrium surface"):
+        import_atrium(root, pid, other, apex=[float(a) for a in far])
+    # import_ct: a tip outside the scan is refused before the CNN runs.
+    with pytest.raises(PipelineError, match="mm outside the scan"):
+        import_ct(root, _noise_ct(tmp_path), pid, apex=[1e6, 0.0, 0.0],
+                  segmenter=lambda img: pytest.fail("segmented with a tip outside the scan"))
+    assert store_checksum(root) == before
+
+
+def test_import_ct_refuses_an_apex_far_from_the_segmented_atrium_before_storing(tmp_path):
+    # Inside the scan's box but 15+ mm from the atrium the CNN found: refused before the scan and
+    # mask are stored (the ostium search refused it only after they had been).
+    from laa_core.pipeline import PipelineError, import_ct
+
+    import SimpleITK as sitk
+
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    ct = tmp_path / "ct.nii.gz"  # 60 mm cube of 1 mm voxels from the origin
+    sitk.WriteImage(sitk.GetImageFromArray(np.full((60, 60, 60), 300, np.int16)), str(ct))
+
+    def atrium(image):  # voxels 20..39: the atrium 30 mm from the scan's corner
+        arr = np.zeros((60, 60, 60), np.uint8)
+        arr[20:40, 20:40, 20:40] = 1
+        lab = sitk.GetImageFromArray(arr)
+        lab.CopyInformation(image)
+        return lab
+
+    with pytest.raises(PipelineError, match="mm from the atrium surface"):
+        import_ct(root, ct, "NEW-1", apex=[2.0, 2.0, 2.0], segmenter=atrium)
+    assert store_checksum(root) == before
+
+
+# ----------------------------------------------------------------------------- 'replacing ...' only when it happens
+def test_replacing_is_said_only_when_the_replacement_happens(tmp_path, capsys, monkeypatch):
+    # 'replacing its scan, segmentation, ...' was printed before the import's checks, so a refused
+    # import (an empty segmentation, an atrium in cm) said it replaced what it then left alone.
+    import laa_core.segmentation as seg
+    from laa_core.io.mesh import TriMesh
+
+    m = load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp")
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_mesh(pid, "atrium", m)
+        p.set_scan(pid, load_scan(_noise_ct(tmp_path, "old.nii.gz")).image)
+    before = store_checksum(root)
+    monkeypatch.setattr(seg, "segment", lambda image, **kw: _labels_like(image, 0), raising=False)
+    rc, _, err = run(capsys, ["import-ct", root, _noise_ct(tmp_path), "--id", pid, "--replace"])
+    one_error(rc, err, "no left atrium was found")
+    assert "replacing" not in err
+    cm = save_mesh(TriMesh(m.verts / 10.0, m.faces), tmp_path / "atrium_cm.ply")
+    rc, _, err = run(capsys, ["import-atrium", root, cm, "--id", pid, "--replace"])
+    one_error(rc, err, "centimetres")
+    assert "replacing" not in err
+    assert store_checksum(root) == before
+    # A replacement that happens still says so, before its result.
+    big = save_mesh(TriMesh((m.verts - m.verts.mean(0)) * 1.1 + m.verts.mean(0), m.faces), tmp_path / "big.ply")
+    rc, out, err = run(capsys, ["import-atrium", root, big, "--id", pid, "--replace"])
+    assert "replacing its atrium, ostium plane, LAA and measurements of patient" in err, (rc, out, err)
+
+
+# ----------------------------------------------------------------------------- a speck for an atrium
+@pytest.mark.parametrize("specks, words", [(1, "the segmentation marks only 64 voxels, 7 mm across"),
+                                           (2, "the left atrium segmented from ct.nii.gz cannot be used")])
+def test_a_segmentation_of_a_speck_stores_nothing(tmp_path, specks, words):
+    # import_ct stored the scan and the mask, then the atrium check refused the speck's surface
+    # ('the file is probably in centimetres'): a new patient was left with a scan and no atrium,
+    # an existing one with a new scan and mask beside its old atrium and LAA.
+    import SimpleITK as sitk
+
+    from laa_core.pipeline import PipelineError, import_ct
+
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        p.set_scan(pid, load_scan(_noise_ct(tmp_path, "old.nii.gz")).image)
+    before = store_checksum(root)
+    ct = tmp_path / "ct.nii.gz"
+    sitk.WriteImage(sitk.GetImageFromArray(np.full((40, 40, 40), 300, np.int16)), str(ct))
+
+    def seg(image):  # 4 x 4 x 4 voxels (1 mm), and with two: another 30 mm away
+        arr = np.zeros((40, 40, 40), np.uint8)
+        arr[2:6, 2:6, 2:6] = 1
+        if specks == 2:
+            arr[30:33, 30:33, 30:33] = 1
+        lab = sitk.GetImageFromArray(arr)
+        lab.CopyInformation(image)
+        return lab
+
+    for who in ("NEW-1", pid):
+        with pytest.raises(PipelineError, match=words):
+            import_ct(root, ct, who, segmenter=seg)
+        assert store_checksum(root) == before, who
+
+
+def test_an_atrium_in_centimetres_is_refused_even_a_large_one(tmp_path, capsys):
+    # The atrium's bound was 15 mm: a large atrium in cm (the asc2018 one, 184 mm, is 18 'mm')
+    # was stored with a warning, then the ostium search failed on it ('the atrium is stored ...').
+    from laa_core.io.mesh import TriMesh
+
+    m = load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp")  # 131 mm across
+    c = m.verts.mean(0)
+    cm = save_mesh(TriMesh(((m.verts - c) * 1.4 + c) / 10.0, m.faces), tmp_path / "atrium_cm.ply")
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    line = one_error(*run(capsys, ["import-atrium", root, cm, "--id", "NEW-1"])[::2], "18.39 mm across", "probably in centimetres (x10: 184 mm across)")
+    assert store_checksum(root) == before, line
+
+
+# ----------------------------------------------------------------------------- distance: the project's repairs
+def test_distance_cli_repairs_duplicated_faces_as_project_add_does(tmp_path, capsys):
+    # 'laa-studio distance' matched the file as read: a cup with 50 of its faces listed twice was
+    # 70 from a slightly larger cup, the same cup 3.3 (the matcher counts a duplicated face twice),
+    # where 'project add' removes the duplicates first. Now the same repairs, and a note.
+    from laa_core.io.mesh import TriMesh
+
+    a = cup(radius=9.5)
+    clean = save_mesh(a, tmp_path / "clean.ply")
+    dup = save_mesh(TriMesh(a.verts, np.vstack([a.faces, a.faces[:50]])), tmp_path / "dup.ply")
+    target = save_mesh(cup(radius=10.0), tmp_path / "target.ply")
+    rc, out, err = run(capsys, ["distance", clean, target, "--preset", "test"])
+    assert rc == 0, err
+    rc2, out2, err2 = run(capsys, ["distance", dup, target, "--preset", "test"])
+    assert rc2 == 0 and "note: dup.ply: removed 50 duplicate faces" in err2, err2
+    assert float(out2.split()[0]) == pytest.approx(float(out.split()[0]), rel=1e-6)
+
+
+def test_an_empty_ascii_ply_says_it_is_empty(tmp_path, capsys):
+    # Was: "the file is truncated or damaged ('max_rows' must be at least 1.)" (numpy's words).
+    path = tmp_path / "empty.ply"
+    path.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+                    "property float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n")
+    root = cohort_project(tmp_path / "p", n=2)
+    before = store_checksum(root)
+    rc, _, err = run(capsys, ["project", "add", root, path])
+    assert rc == 2 and "empty.ply: the file holds no vertices (an empty mesh)" in err and "max_rows" not in err, err
+    with pytest.raises(MeshError, match="holds no vertices"):
+        load_mesh(path)
+    assert store_checksum(root) == before
+
+
+def test_a_database_that_is_a_folder_is_named_as_such(tmp_path, capsys):
+    # 'project list' said 'no project.sqlite; create it with ...' and 'project create' then said
+    # 'already holds a project; open it instead'.
+    root = tmp_path / "p"
+    (root / DB_NAME).mkdir(parents=True)
+    for argv in (["project", "list", root], ["import-atrium", root, Path(__file__).parents[1] / "data" /
+                                             "real_ct_atrium.vtp", "--id", "A"]):
+        one_error(*run(capsys, argv)[::2], "project.sqlite is a folder, not the project's database")
+    assert (root / DB_NAME).is_dir() and not any((root / DB_NAME).iterdir())
+
+
+def test_a_float_volume_far_outside_hu_is_warned(tmp_path):
+    # A float volume with values of 1e30 (a fill value, another quantity) loaded without a warning:
+    # its minimum was below -500 and its maximum above 150, so it "looked like" HU.
+    import SimpleITK as sitk
+
+    arr = (np.random.default_rng(0).normal(size=(20, 24, 24)) * 300).clip(-1000, 2000).astype(np.float32)
+    arr[0, 0, :5] = 1e30
+    path = tmp_path / "fill.nii.gz"
+    sitk.WriteImage(sitk.GetImageFromArray(arr), str(path))
+    warnings = load_scan(path).meta["warnings"]
+    assert any("1e+30 lie far outside Hounsfield units" in w for w in warnings), warnings
+    ok = tmp_path / "ok.nii.gz"
+    sitk.WriteImage(sitk.GetImageFromArray(arr.clip(-1000, 2000)), str(ok))
+    assert load_scan(ok).meta["warnings"] == []
+
+
+@pytest.mark.parametrize("suffix, bom", [(".obj", True), (".obj", False), (".off", True)])
+def test_a_utf16_text_mesh_says_so(tmp_path, capsys, suffix, bom):
+    # Was: 'the mesh has no faces' (OBJ, with VTK's warnings on stderr) for a text mesh saved as UTF-16.
+    text = {".obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n",
+            ".off": "OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 1 2\n3 0 1 3\n3 0 2 3\n3 1 2 3\n"}[suffix]
+    path = tmp_path / f"mesh{suffix}"
+    path.write_bytes(text.encode("utf-16" if bom else "utf-16-le"))
+    with pytest.raises(MeshError, match="the file is UTF-16 text; save it as plain"):
+        load_mesh(path)
+    path.write_text(text)  # the same mesh as plain text reads
+    assert load_mesh(path).n_faces == 4
+
+
+def test_a_binary_stl_with_a_zero_header_is_not_taken_for_utf16(tmp_path):
+    m = cup()
+    path = save_mesh(m, tmp_path / "zero.stl")  # binary STL
+    data = bytearray(path.read_bytes())
+    data[:80] = bytes(80)  # a blank 80-byte header (as some exporters write)
+    path.write_bytes(bytes(data))
+    assert load_mesh(path).n_faces == m.n_faces
