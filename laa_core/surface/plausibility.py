@@ -78,28 +78,68 @@ MAX_RIM_ALIGNMENT = 0.42
 #: The rim: faces whose centroid lies within this of the loop (mm; one to three rings of
 #: triangles on meshes of 1-3 mm edges).
 RIM_MM = 3.0
+#: On a staircase (a binary mask meshed without smoothing, :func:`_terrace_patch`) the terraces
+#: of a wall tilted to the slices face along a vein's axis and inflate the rim's |cos|: cut
+#: veins were closed as holes, lost the "reaches a cut loop => vein" exclusion and outscored the
+#: appendage (issue 12, session 10: kit_ssm_la_02 and _06 on thick slices, rims 0.43-0.51). A
+#: loop that passes the flatness, collar and tube tests but not the rim test is judged again with
+#: each rim face's normal averaged over STAIR_RIM_PATCH x the terrace step (the wall the terraces
+#: approximate), against the same limit. Session 11, 20 thick-slice staircases of the ten
+#: development bases (2.2-4.0 mm slices, across or at random to the appendage): of 55 cut veins
+#: that pass the other tests 28 had rims >= 0.42 face by face (0.27-0.61), 3 averaged over one
+#: step (0.06-0.61; 4 over 1.5 steps, 14 over 2); of 152 holes punched in their appendages
+#: (3-7 mm at the tip, half-way, the neck) one passes the other tests (a 5 mm hole at the tip of
+#: kit_ssm_la_07 on 4 mm slices: 0.72 face by face, 0.73 over one step, 0.29 over 1.5 steps).
+STAIR_RIM_PATCH = 1.0
 
 
-def rim_alignment(mesh: TriMesh, loop: np.ndarray, axis: np.ndarray, radius: float = RIM_MM) -> float:
+def rim_alignment(mesh: TriMesh, loop: np.ndarray, axis: np.ndarray, radius: float = RIM_MM,
+                  patch_mm: float | None = None) -> float:
     """RMS ``|cos|`` (area-weighted) between the normals of the faces within ``radius`` mm of
     the boundary ``loop`` (vertex indices) and the rim's axis: the principal direction of
     those normals nearest the loop's unit normal ``axis`` (3,) (an obliquely cut tube's axis
     is not its loop's normal). About 0 for a tube cut across, toward 1 for a hole in the face
-    of a wall."""
+    of a wall.
+
+    ``patch_mm`` (on a staircase, :func:`_terrace_patch`): each rim face's normal is
+    then the area-weighted mean normal of the faces whose centroids lie within that distance of
+    its own, the normal of the wall the terraces approximate rather than of one terrace."""
     from scipy.spatial import cKDTree
 
     f = mesh.faces
     v = mesh.verts[f]
-    near = cKDTree(mesh.verts[loop]).query(v.mean(axis=1), distance_upper_bound=radius)[0] < radius
+    cen = v.mean(axis=1)
+    near = cKDTree(mesh.verts[loop]).query(cen, distance_upper_bound=radius)[0] < radius
     if not near.any():
         return 0.0
     cr = np.cross(v[near, 1] - v[near, 0], v[near, 2] - v[near, 0])
     area = np.linalg.norm(cr, axis=1)
-    nrm = cr / np.maximum(area, 1e-12)[:, None]
+    if patch_mm:
+        allcr = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        nb = cKDTree(cen).query_ball_point(cen[near], float(patch_mm))
+        rows = np.repeat(np.arange(len(nb)), [len(j) for j in nb])
+        cols = np.concatenate([np.asarray(j, np.int64) for j in nb])
+        summed = np.zeros((len(nb), 3))
+        np.add.at(summed, rows, allcr[cols])
+        nrm = summed / np.maximum(np.linalg.norm(summed, axis=1), 1e-12)[:, None]
+    else:
+        nrm = cr / np.maximum(area, 1e-12)[:, None]
     cov = (nrm * area[:, None]).T @ nrm / max(np.sum(area), 1e-12)
     w, vec = np.linalg.eigh(cov)
     k = int(np.argmax(np.abs(vec.T @ axis)))
     return float(np.sqrt(max(w[k], 0.0)))
+
+
+def _terrace_patch(mesh: TriMesh) -> float | None:
+    """:data:`STAIR_RIM_PATCH` x the terrace step (mm) of a staircase surface
+    (:func:`laa_core.surface.ostium.staircase` at least
+    :data:`~laa_core.surface.ostium.STAIR_MIN_FRACTION`, terraces on evenly spaced planes:
+    :func:`~laa_core.surface.ostium.terrace_step`), else None: the rim's averaging radius."""
+    from laa_core.surface.ostium import STAIR_MIN_FRACTION, staircase, terrace_step
+
+    fraction, axis = staircase(mesh)
+    step = terrace_step(mesh, axis) if fraction >= STAIR_MIN_FRACTION else None
+    return None if step is None else STAIR_RIM_PATCH * step
 
 
 def classify_openings(mesh: TriMesh) -> list[Opening]:
@@ -115,6 +155,7 @@ def classify_openings(mesh: TriMesh) -> list[Opening]:
     capped, _ = cap_holes(mesh)
     sections = LocalSections(capped, radius=60.0)
     out = []
+    patch = None  # the staircase's terrace step, measured once when a loop needs it (0: none)
     for k, loop in enumerate(loops):
         c, n, d, flat = _loop_frame(mesh, loop)
         if k == 0 and d >= 15.0 and len(loops) > 1:
@@ -137,9 +178,16 @@ def classify_openings(mesh: TriMesh) -> list[Opening]:
         collar = 0.6 <= r1 <= 1.6
         # And its wall runs along the loop's axis (a tube cut across): a hole in the face of
         # a wall (an appendage's tip or side, the body) has the wall facing along it.
-        along = rim_alignment(mesh, loop, n) < MAX_RIM_ALIGNMENT
-        tube = flat < 0.15 * d and d >= 2.0 and collar and (0.6 <= r3 <= 1.6 or r3 >= 3.5) and along
-        out.append(Opening("vein" if tube else "hole", c, d, len(loop)))
+        rest = flat < 0.15 * d and d >= 2.0 and collar and (0.6 <= r3 <= 1.6 or r3 >= 3.5)
+        along = rest and rim_alignment(mesh, loop, n) < MAX_RIM_ALIGNMENT
+        if rest and not along:
+            # On a staircase the terraces facing along a vein's axis inflate the rim's |cos|
+            # (:data:`STAIR_RIM_PATCH`): a flat loop with a collar and a tube behind it is judged
+            # on the wall the terraces approximate (normals averaged over one terrace step).
+            if patch is None:
+                patch = _terrace_patch(mesh) or 0.0
+            along = bool(patch) and rim_alignment(mesh, loop, n, patch_mm=patch) < MAX_RIM_ALIGNMENT
+        out.append(Opening("vein" if along else "hole", c, d, len(loop)))
     return out
 
 
