@@ -84,10 +84,11 @@ RIM_MM = 3.0
 #: appendage (issue 12, session 10: kit_ssm_la_02 and _06 on thick slices, rims 0.43-0.51). A
 #: loop that passes the flatness, collar and tube tests but not the rim test is judged again with
 #: each rim face's normal averaged over STAIR_RIM_PATCH x the terrace step (the wall the terraces
-#: approximate), against the same limit. Session 11, 20 thick-slice staircases of the ten
-#: development bases (2.2-4.0 mm slices, across or at random to the appendage): of 55 cut veins
-#: that pass the other tests 28 had rims >= 0.42 face by face (0.27-0.61), 3 averaged over one
-#: step (0.06-0.61; 4 over 1.5 steps, 14 over 2); of 152 holes punched in their appendages
+#: approximate), against the same limit. Session 11, thick-slice staircases of the ten
+#: development bases (2.2-4.0 mm slices, across or at random to the appendage; two per base):
+#: of the 55 cut veins of 14 of them that pass the other tests 28 had rims >= 0.42 face by face
+#: (0.27-0.61), 3 averaged over one step (0.06-0.61; 4 over 1.5 steps, 14 over 2); of 152 holes
+#: punched in the appendages of all 20
 #: (3-7 mm at the tip, half-way, the neck) one passes the other tests (a 5 mm hole at the tip of
 #: kit_ssm_la_07 on 4 mm slices: 0.72 face by face, 0.73 over one step, 0.29 over 1.5 steps).
 STAIR_RIM_PATCH = 1.0
@@ -145,7 +146,8 @@ def _terrace_patch(mesh: TriMesh) -> float | None:
 def classify_openings(mesh: TriMesh) -> list[Opening]:
     """Every boundary loop of ``mesh`` as "mitral" (the largest, if at least 15 mm across),
     "vein" (a flat loop at the end of a tube or of a stub on the body, whose wall runs along
-    the loop's axis: :func:`rim_alignment`) or "hole" (anything else: a defect of the
+    the loop's axis: :func:`rim_alignment`; on a staircase judged on the normals averaged over
+    a terrace step, :data:`STAIR_RIM_PATCH`) or "hole" (anything else: a defect of the
     surface, e.g. punched in an appendage's tip or side). Largest first."""
     from laa_core.surface.ostium import LocalSections
 
