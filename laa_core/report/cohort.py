@@ -22,7 +22,7 @@ from laa_core.measurements import MEASUREMENTS
 from . import figures
 from .common import (FORMAT_NOTE, RESEARCH_NOTE, array_image, display_params, esc, f3,
                      fmt_meas, interval, make_doc, png_image, styles, table)
-from .data import cohort_matrix, export_date, matching_params, project_name, require_clustering
+from .data import cohort_matrix, export_date, fit_quality, matching_params, project_name, require_clustering
 
 #: Thumbnails are rendered for every patient up to this cohort size; above, only for the medoids
 #: on the map and for the medoid + the first members of each cluster section (half of
@@ -120,6 +120,43 @@ SCORES_IN_WORDS = (
     "categories, not a diagnosis.")
 
 
+def silhouette_words(s) -> str:
+    """The silhouette's band in words (the thresholds of SCORES_IN_WORDS)."""
+    if s is None or not np.isfinite(s):
+        return "not computed"
+    if s > 0.7:
+        return "strong separation"
+    if s >= 0.5:
+        return "reasonable separation"
+    if s >= 0.25:
+        return "weak separation"
+    return "no real cluster structure"
+
+
+def quality_line(result: dict, fq: dict) -> str:
+    """Page 1's sentence on how well separated the clusters are and which distances were used."""
+    km = result.get("kmeans") or {}
+    if result.get("method") == "agglomerative":
+        sil = (result.get("agglomerative") or {}).get("silhouette")
+        text = f"<b>Silhouette</b> {f3(sil)} (agglomerative): {silhouette_words(sil)}. "
+    else:
+        s = km.get("silhouette") or {}
+        med = s.get("median", s.get("mean"))
+        text = (f"<b>Silhouette</b> {f3(med)} (median of {km.get('n_runs', '?')} K-means runs; 95 % of runs "
+                f"{f3(s.get('lo'))} to {f3(s.get('hi'))}): {silhouette_words(med)}. ")
+    text += (f"<b>Distances:</b> elastic preset '{esc(fq['preset'] or 'unknown')}' "
+             f"(key {esc(fq['key'] or 'n/a')}), {fq['n_ok']} directed pairs")
+    if fq["n_failed"]:
+        text += f", {fq['n_failed']} failed"
+    text += (f"; {len(fq['poor'])} poor fit{'s' if len(fq['poor']) != 1 else ''} (listed in the appendix)."
+             if fq["poor"] else "; no poor fit.")
+    return text
+
+
+#: the poor-fit pairs listed in the appendix (the rest counted)
+MAX_POOR_ROWS = 25
+
+
 def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covariates: bool = False,
                         result: dict | None = None, model_name: str | None = None,
                         n_boot: int = 50) -> Path:
@@ -161,6 +198,7 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
     refs = stored_references(project, result)
     near = nearest(result, refs) if refs else None
     desc = _descriptors(project, ids)
+    fq = fit_quality(project, result)
     method_word = "agglomerative" if result.get("method") == "agglomerative" else "K-means"
 
     # thumbnails (rendered once, reused on the map and in the sections)
@@ -184,7 +222,8 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
               Paragraph(f"<b>Project</b> {esc(name)} · <b>exported</b> {esc(when)} · <b>{len(ids)} patients</b> · "
                         f"<b>{result['k']} clusters</b>", st["body"]),
               Paragraph(f"<b>Model shown:</b> {model_label(project, result, saved, model_name)}. "
-                        f"{_k_text(result)}.", st["small"])]
+                        f"{_k_text(result)}.", st["small"]),
+              Paragraph(quality_line(result, fq), st["small"])]
     if rel["warnings"]:
         story.append(Paragraph("<b>Warnings.</b> " + " ".join(esc(w) for w in rel["warnings"]), st["note"]))
     ref_pos = near["positions"] if near else None
@@ -360,9 +399,25 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
     # --- appendix: the solver
     story += [PageBreak(), Paragraph("Appendix: elastic metric and matching parameters", st["h1"]),
               table([["Distance key", esc(result.get("key") or "n/a")],
+                     ["Elastic preset", esc(fq["preset"] or "unknown")],
+                     ["Pairs", f"{fq['n_ok']} directed pairs computed" + (f", {fq['n_failed']} failed"
+                                                                           if fq["n_failed"] else "")],
                      ["Software", f"LAA Studio (laa_core) {laa_core.__version__}"],
                      ["K-means", f"{km.get('n_runs', '?')} runs, seed {result.get('seed', 0)}"]],
                     col_widths=[45 * mm, 135 * mm], header=False, font_size=8)]
+    story.append(Paragraph("Fit quality", st["h2"]))
+    if fq["poor"]:
+        story.append(Paragraph(f"{len(fq['poor'])} of {fq['n_ok']} directed pairs fit poorly (the deformed "
+                               "source did not reach the target; their distances are less reliable):",
+                               st["body"]))
+        story.append(table([["Source", "Target", "Why"]] +
+                           [[esc(a), esc(b), Paragraph(esc(w), st["cell"])] for a, b, w in fq["poor"][:MAX_POOR_ROWS]],
+                           col_widths=[30 * mm, 30 * mm, 120 * mm], font_size=7.5))
+        if len(fq["poor"]) > MAX_POOR_ROWS:
+            story.append(Paragraph(f"... and {len(fq['poor']) - MAX_POOR_ROWS} more.", st["small"]))
+    else:
+        story.append(Paragraph(f"No poor fit among the {fq['n_ok']} directed pairs (pairs stored without a "
+                               "fit record are counted as fitted).", st["body"]))
     params = display_params(matching_params(project, result))
     story.append(Paragraph("Elastic metric and matching parameters", st["h2"]))
     if params:

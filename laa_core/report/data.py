@@ -105,3 +105,37 @@ def provenance(project, pid: str) -> dict:
         if plane.get("updated"):
             text += f", saved {str(plane['updated'])[:10]}"
     return {"mask": mask, "plane": text}
+
+
+def fit_quality(project, result: dict) -> dict:
+    """The distances a clustering used: preset name, key, pair counts and the poor-fit pairs.
+
+    ``{"preset", "key", "n_ok", "n_failed", "poor": [(source, target, why)]}``; ``poor`` uses
+    :func:`laa_core.elastic.result.poor_fit` on every stored ok pair of the key (pairs without
+    a fit record count as fitted).
+    """
+    from laa_core.elastic.result import poor_fit
+
+    key = result.get("key") or (project.current_key() if hasattr(project, "current_key") else None)
+    out = {"preset": None, "key": key, "n_ok": 0, "n_failed": 0, "poor": []}
+    if key is None or not hasattr(project, "pair_results"):
+        return out
+    rows = project.pair_results(key)
+    ids = set(result.get("ids") or result.get("labels") or ())
+    for r in rows:
+        if ids and (r["source"] not in ids or r["target"] not in ids):
+            continue
+        if r["status"] != "ok":
+            out["n_failed"] += 1
+            continue
+        out["n_ok"] += 1
+        why = poor_fit(r)
+        if why:
+            out["poor"].append((r["source"], r["target"], why))
+        if out["preset"] is None:
+            p = (r.get("params") or {}).get("preset")
+            out["preset"] = p.get("name") if isinstance(p, dict) else p
+    if out["preset"] is None:
+        p = result.get("preset") or (project.get_setting("preset") if hasattr(project, "get_setting") else None)
+        out["preset"] = p.get("name") if isinstance(p, dict) else p
+    return out

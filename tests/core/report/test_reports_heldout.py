@@ -1,0 +1,47 @@
+"""Reports read on a cohort the project was not tuned on (session 11): page 1 gives the
+silhouette it explains and the distances used, the appendix the fit quality and the poor-fit
+pairs, the patient report a stability verdict consistent with the warnings."""
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+
+from laa_core.report import build_cohort_report, build_patient_report
+from laa_core.report.common import f3
+
+from tests.core.report.report_fixtures import KEY, PARAMS, build_project
+
+
+def pdftext(path, first=None, last=None) -> str:
+    cmd = ["pdftotext", "-layout"] + (["-f", str(first), "-l", str(last)] if first else []) + [str(path), "-"]
+    return " ".join(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.split())
+
+
+@pytest.fixture(scope="module")
+def prj(tmp_path_factory):
+    p = build_project(tmp_path_factory.mktemp("heldout") / "prj", real_shapes=False)
+    ids = p.laa_ids()
+    row = [r for r in p.pair_results(KEY) if r["source"] == ids[0] and r["target"] == ids[1]][0]
+    bad = {**PARAMS, "fit": {"mean_mm": 2.5, "p95_mm": 6.0}, "target_diameter_mm": 40.0}
+    p.save_pair(ids[0], ids[1], KEY, {"distance": row["distance"], "params": bad, "seconds": 1.0})
+    return p
+
+
+def test_cohort_page_one_gives_the_silhouette_and_the_distances_used(prj, tmp_path):
+    r = prj.latest_clustering()
+    page1 = pdftext(build_cohort_report(prj, tmp_path / "c.pdf"), 1, 1)
+    sil = r["kmeans"]["silhouette"]
+    assert f"Silhouette {f3(sil['median'])} (median of" in page1
+    assert f"95 % of runs {f3(sil['lo'])} to {f3(sil['hi'])}" in page1
+    assert f"elastic preset 'test' (key {KEY})" in page1
+    assert "1 poor fit (listed in the appendix)" in page1
+
+
+def test_cohort_appendix_lists_the_poor_fit_pairs(prj, tmp_path):
+    ids = prj.laa_ids()
+    text = pdftext(build_cohort_report(prj, tmp_path / "c.pdf"))
+    appendix = text[text.index("Appendix: elastic metric"):]
+    assert "Fit quality" in appendix and "1 of 56 directed pairs fit poorly" in appendix
+    assert f"{ids[0]} {ids[1]} endpoint 2.50 mm from the target" in appendix
+    assert "Elastic preset test" in appendix
