@@ -14,7 +14,7 @@ from laa_core import render
 from laa_core.analysis import assign, use_method
 from laa_core.analysis.references import NOTE as REFERENCE_NOTE
 from laa_core.analysis.references import family_label, nearest, stored_references
-from laa_core.analysis.stability import reliability
+from laa_core.analysis.stability import UNSTABLE_PATIENT, reliability
 from laa_core.measurements import MEASUREMENTS
 
 from . import figures
@@ -49,6 +49,30 @@ def patient_assignment(project, pid: str, result: dict, placement: dict | None =
     d = getattr(project, "root", "DIR")
     raise ReportError(f"patient {pid} is not in the latest clustering; re-run `laa-studio cluster {d}` "
                       f"or place it with `laa-studio place {d} MESH --json placement.json` and pass that file")
+
+
+def stability_verdict(ps: float) -> str:
+    """The patient stability in words, with the thresholds of the cohort report and its warnings."""
+    if ps < UNSTABLE_PATIENT:
+        return (f"<b>Below {UNSTABLE_PATIENT}: this patient's cluster is not to be relied on</b> (it changes "
+                "cluster-mates often when the cohort is resampled).")
+    if ps <= 0.85:
+        return "Between 0.6 and 0.85: a pattern worth noting, not a firm assignment."
+    return "Above 0.85: a stable assignment."
+
+
+def nearer_medoid_note(asg: dict) -> str | None:
+    """A sentence when the LAA is nearer another cluster's typical shape than its own's (or None)."""
+    d = asg["medoid_distances"]
+    own = d.get(str(asg["cluster"]), d.get(asg["cluster"]))
+    if own is None or not d:
+        return None
+    c, v = min(d.items(), key=lambda kv: kv[1])
+    if int(c) == int(asg["cluster"]) or not v < own:
+        return None
+    return (f"Note: this LAA is nearer the typical shape of Cluster {int(c)} ({f3(v)}) than that of its own "
+            f"Cluster {asg['cluster']} ({f3(own)}): the clusters are groups in the MDS map, not the regions "
+            "nearest each typical shape, and this LAA lies near a border between clusters.")
 
 
 def build_patient_report(project, patient_id: str, out, include_name: bool = False, date=None,
@@ -153,8 +177,9 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
         ps = (stab or {}).get("patient", {}).get(pid) if asg["member"] else None
         cs = (stab or {}).get("cluster", {}).get(str(asg["cluster"]))
         if ps is not None:
-            text += (f" Stability: this patient keeps its cluster-mates in <b>{ps:.2f}</b> of bootstrap "
-                     f"resamples (Jaccard); the cluster is found again with Jaccard <b>{cs:.2f}</b>.")
+            text += (f" Stability: this patient keeps its cluster-mates in <b>{ps:.3f}</b> of bootstrap "
+                     f"resamples (Jaccard); the cluster is found again with Jaccard <b>{f3(cs)}</b>. "
+                     + stability_verdict(ps))
     else:
         text += " No confidence is given: the cohort cannot support one (see the warnings)."
     story.append(Paragraph(text, st["body"]))
@@ -167,9 +192,12 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
                                f"(elastic distance {f3(nr['distance'])}). {REFERENCE_NOTE}", st["body"]))
     story.append(Spacer(1, 2 * mm))
     med = result["medoids"]
-    story.append(table([["Cluster", "Medoid", "Elastic distance to the medoid"]] +
-                       [[f"Cluster {c}", esc(med[c]), f3(asg["medoid_distances"][c])]
-                        for c in sorted(med, key=int)], col_widths=[35 * mm, 45 * mm, 70 * mm]))
+    story.append(KeepTogether([table([["Cluster", "Medoid", "Elastic distance to the medoid"]] +
+                                     [[f"Cluster {c}", esc(med[c]), f3(asg["medoid_distances"][c])]
+                                      for c in sorted(med, key=int)], col_widths=[35 * mm, 45 * mm, 70 * mm])]))
+    nearer = nearer_medoid_note(asg)
+    if nearer:
+        story.append(Paragraph(nearer, st["body"]))
     labels = {i: int(v) for i, v in result["labels"].items()}
     png = figures.mds_map(result["mds"], labels, highlight=pid if asg["member"] else None,
                           highlight_pos=None if asg["member"] else asg["position"],

@@ -45,3 +45,35 @@ def test_cohort_appendix_lists_the_poor_fit_pairs(prj, tmp_path):
     assert "Fit quality" in appendix and "1 of 56 directed pairs fit poorly" in appendix
     assert f"{ids[0]} {ids[1]} endpoint 2.50 mm from the target" in appendix
     assert "Elastic preset test" in appendix
+
+
+@pytest.fixture(scope="module")
+def prj12(tmp_path_factory):
+    """12 cheap LAAs (3 per family): enough patients for the report to print stabilities."""
+    return build_project(tmp_path_factory.mktemp("heldout12") / "prj", n_per_family=3, real_shapes=False)
+
+
+def test_patient_stability_is_said_consistently_with_the_warning(prj12, tmp_path):
+    """HX-007 of the held-out cohort: stability 0.596 printed as '0.60' beside a warning listing
+    it as 'below 0.6', with no verdict; now 3 decimals and the verdict of the thresholds."""
+    from laa_core.analysis.stability import reliability, stability
+    from laa_core.report.data import cohort_matrix
+
+    r = prj12.latest_clustering()
+    pid = r["ids"][0]
+    st = stability(cohort_matrix(prj12, r), r, n_boot=10, seed=0)
+    r["stability"] = {**st, "patient": {**st["patient"], pid: 0.5964}}
+    assert reliability(r, r["stability"])["confident"], "fixture must allow per-patient numbers"
+    text = pdftext(build_patient_report(prj12, pid, tmp_path / "p.pdf", result=r))
+    assert "cluster-mates in 0.596 of bootstrap resamples" in text and "0.60 of" not in text
+    assert "Below 0.6: this patient's cluster is not to be relied on" in text
+
+
+def test_patient_report_says_when_the_laa_is_nearer_another_typical_shape():
+    from laa_core.report.patient import nearer_medoid_note, stability_verdict
+
+    asg = {"cluster": 3, "medoid_distances": {"1": 12.821, "2": 33.882, "3": 13.657}}
+    note = nearer_medoid_note(asg)
+    assert "nearer the typical shape of Cluster 1 (12.821) than that of its own Cluster 3 (13.657)" in note
+    assert nearer_medoid_note({"cluster": 1, "medoid_distances": {"1": 2.0, "2": 5.0}}) is None
+    assert "Above 0.85" in stability_verdict(0.9) and "worth noting" in stability_verdict(0.7)
