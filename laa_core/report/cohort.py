@@ -359,7 +359,11 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
     for c in clusters:
         b = (stab.get("bootstrap") or {}).get("clusters", {}).get(str(c)) if stab else None
         lo = (stab.get("loo") or {}).get("clusters", {}).get(str(c)) if stab else None
-        stab_rows.append([f"Cluster {c}", str(sum(1 for i in ids if labels[i] == c)), esc(medoids[c]), f3(b), f3(lo)])
+        if not rel["confident"]:     # page 1's warning: no stability numbers for such a cohort
+            b = "not reliable" if b is not None else None
+            lo = "not reliable" if lo is not None else None
+        stab_rows.append([f"Cluster {c}", str(sum(1 for i in ids if labels[i] == c)), esc(medoids[c]),
+                          b if isinstance(b, str) else f3(b), lo if isinstance(lo, str) else f3(lo)])
     story += [KeepTogether([Paragraph("Clustering quality", st["h1"]),
               Paragraph(f"K-means: median, 95% of runs (2.5th to 97.5th percentile) and mean over "
                         f"{km.get('n_runs', '?')} runs. " + whose +

@@ -141,17 +141,22 @@ def covariate_section(project, run: dict, width) -> list:
         t = f["test"]
         test_rows.append(wrap([f["label"], t.get("test") or "not tested", fmt_p(t.get("p")), effect_text(t),
                                f"{f['n_with_data']} of {n}", note_text(t)]))
-    story += [Spacer(1, 3 * mm),
-              KeepTogether([Paragraph("Tests of association with the cluster", st["h2"]),
-                            Paragraph(esc(stats["p_value_sentence"]), st["body"]), Spacer(1, 2 * mm),
-                            table(test_rows, col_widths=[36 * mm, 30 * mm, 14 * mm, 38 * mm, 20 * mm, 42 * mm],
-                                  font_size=font)])]
-    story.append(Paragraph(
-        f"Yes/no and category fields: Fisher's exact test on the clusters × values table (exact p for 2×2 "
-        f"tables; for larger ones a Monte Carlo p from {FISHER_RESAMPLES:,} random tables with the observed "
-        f"margins, seed 0, reproducible), or the chi-square test when every expected count is at least 5. "
-        "Numbers: Kruskal–Wallis test. Effect sizes: Cramér's V (0 none to 1 complete) and "
-        "ε² = H/(n − 1) (0 to 1). Patients with data: clustered patients with the field recorded.", st["small"]))
+    if not tested:      # no covariate recorded: a sentence, not an empty table
+        story += [Spacer(1, 3 * mm), Paragraph("Tests of association with the cluster", st["h2"]),
+                  Paragraph("No test: no clinical covariate is recorded for the clustered patients.", st["body"])]
+    else:
+        story += [Spacer(1, 3 * mm),
+                  KeepTogether([Paragraph("Tests of association with the cluster", st["h2"]),
+                                Paragraph(esc(stats["p_value_sentence"]), st["body"]), Spacer(1, 2 * mm),
+                                table(test_rows, col_widths=[36 * mm, 30 * mm, 14 * mm, 38 * mm, 20 * mm, 42 * mm],
+                                      font_size=font)])]
+    if tested:
+        story.append(Paragraph(
+            f"Yes/no and category fields: Fisher's exact test on the clusters × values table (exact p for 2×2 "
+            f"tables; for larger ones a Monte Carlo p from {FISHER_RESAMPLES:,} random tables with the observed "
+            f"margins, seed 0, reproducible), or the chi-square test when every expected count is at least 5. "
+            "Numbers: Kruskal–Wallis test. Effect sizes: Cramér's V (0 none to 1 complete) and "
+            "ε² = H/(n − 1) (0 to 1). Patients with data: clustered patients with the field recorded.", st["small"]))
 
     lm = stats["logistic"]
     block = [Paragraph("Prior stroke/TIA by cluster, adjusted for CHA<sub>2</sub>DS<sub>2</sub>-VASc", st["h2"])]

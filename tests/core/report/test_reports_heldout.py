@@ -77,3 +77,25 @@ def test_patient_report_says_when_the_laa_is_nearer_another_typical_shape():
     assert "nearer the typical shape of Cluster 1 (12.821) than that of its own Cluster 3 (13.657)" in note
     assert nearer_medoid_note({"cluster": 1, "medoid_distances": {"1": 2.0, "2": 5.0}}) is None
     assert "Above 0.85" in stability_verdict(0.9) and "worth noting" in stability_verdict(0.7)
+
+
+def test_small_cohort_prints_no_stability_numbers_and_no_empty_test_table(tmp_path):
+    """3 patients, no covariate: page 1 says stabilities are not shown as numbers, the quality page
+    printed 'Bootstrap Jaccard 1.000'; the covariates page printed an empty tests table."""
+    from laa_core.analysis.stability import stability
+    from laa_core.report.data import cohort_matrix
+
+    p = build_project(tmp_path / "three", n_per_family=1, real_shapes=False, cluster=False)
+    from laa_core.analysis import analyse
+
+    ids, D, _ = p.distance_matrix(KEY)
+    r = analyse(D, ids, k=2, n_runs=10)
+    r["key"] = KEY
+    r["stability"] = stability(cohort_matrix(p, r), r, n_boot=10, seed=0)
+    assert r["stability"]["bootstrap"]["clusters"]
+    text = pdftext(build_cohort_report(p, tmp_path / "c.pdf", result=r, covariates=True))
+    assert "they are not shown as numbers" in text
+    quality = text[text.index("Stability of the K-means clusters"):text.index("Clinical covariates")]
+    assert "not reliable" in quality and "1.000" not in quality
+    assert "No test: no clinical covariate is recorded for the clustered patients." in text
+    assert "Patients with data Note" not in text
