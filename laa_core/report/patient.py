@@ -20,7 +20,7 @@ from laa_core.measurements import MEASUREMENTS
 from . import figures
 from .common import (FORMAT_NOTE, RESEARCH_NOTE, ReportError, array_image, esc, f3,
                      fmt_meas, make_doc, png_image, styles, table)
-from .data import cohort_matrix, export_date, project_name, provenance, require_clustering
+from .data import cohort_matrix, export_date, fit_quality, project_name, provenance, require_clustering
 
 VIEW_PX = 300
 VIEW_TITLES = {"front": "Front", "side": "Side", "ostium": "Into the ostium"}
@@ -75,6 +75,19 @@ def nearer_medoid_note(asg: dict) -> str | None:
             "nearest each typical shape, and this LAA lies near a border between clusters.")
 
 
+def distances_text(project, pid: str, result: dict) -> str:
+    """The header row naming the distances used and this patient's poor-fit pairs."""
+    fq = fit_quality(project, result)
+    mine = [(a, b, w) for a, b, w in fq["poor"] if pid in (a, b)]
+    text = f"elastic preset '{esc(fq['preset'] or 'unknown')}', key {esc(fq['key'] or 'n/a')}; "
+    if not fq["n_ok"]:
+        return text + "no stored pair (the patient was placed against the cohort model)"
+    if not mine:
+        return text + "no poor fit in this patient's pairs"
+    shown = ", ".join(f"{esc(a)} → {esc(b)}" for a, b, _ in mine[:6]) + (" …" if len(mine) > 6 else "")
+    return text + f"{len(mine)} of this patient's pairs fit poorly (less reliable distances): {shown}"
+
+
 def build_patient_report(project, patient_id: str, out, include_name: bool = False, date=None,
                          placement: dict | None = None, result: dict | None = None,
                          model_name: str | None = None) -> Path:
@@ -126,6 +139,7 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
         rows.append(["Name", esc(patient.name)])
     rows += [["Project", esc(name)], ["Exported", esc(when)],
              ["Cohort model", Paragraph(model_label(project, result, saved, model_name), st["cell"])],
+             ["Distances", Paragraph(distances_text(project, pid, result), st["cell"])],
              ["Segmentation", esc(prov["mask"])], ["Ostium plane", esc(prov["plane"])],
              ["Software", f"LAA Studio (laa_core) {laa_core.__version__}"]]
     story += [table(rows, col_widths=[40 * mm, 140 * mm], header=False, font_size=9), Spacer(1, 1 * mm),

@@ -99,3 +99,12 @@ def test_small_cohort_prints_no_stability_numbers_and_no_empty_test_table(tmp_pa
     assert "not reliable" in quality and "1.000" not in quality
     assert "No test: no clinical covariate is recorded for the clustered patients." in text
     assert "Patients with data Note" not in text
+
+
+def test_patient_report_names_the_distances_and_its_poor_fits(prj, tmp_path):
+    ids = prj.laa_ids()
+    text = pdftext(build_patient_report(prj, ids[0], tmp_path / "p0.pdf"))
+    assert "Distances" in text and f"elastic preset 'test', key {KEY}; 1 of this patient's pairs fit poorly" in text
+    assert f"{ids[0]} → {ids[1]}" in text
+    other = pdftext(build_patient_report(prj, ids[5], tmp_path / "p5.pdf"))
+    assert "no poor fit in this patient's pairs" in other
