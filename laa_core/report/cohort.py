@@ -157,6 +157,13 @@ def quality_line(result: dict, fq: dict) -> str:
 MAX_POOR_ROWS = 25
 
 
+def page1_map_width(k: int) -> float:
+    """Width (mm) of page 1's map: narrower with more clusters (one table row each), so that the
+    table, the scores in words and the research note stay on page 1 (at K = 4 with warnings the
+    note spilled alone onto page 2)."""
+    return float(max(90, 135 - 15 * max(0, int(k) - 3)))
+
+
 def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covariates: bool = False,
                         result: dict | None = None, model_name: str | None = None,
                         n_boot: int = 50) -> Path:
@@ -224,13 +231,18 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
               Paragraph(f"<b>Model shown:</b> {model_label(project, result, saved, model_name)}. "
                         f"{_k_text(result)}.", st["small"]),
               Paragraph(quality_line(result, fq), st["small"])]
+    # the research note and the warnings in one box, at the top (seen first; and a separate box
+    # after the scores in words spilled alone onto page 2 at K = 4)
+    box = RESEARCH_NOTE
     if rel["warnings"]:
-        story.append(Paragraph("<b>Warnings.</b> " + " ".join(esc(w) for w in rel["warnings"]), st["note"]))
+        box += "<br/><b>Warnings.</b> " + " ".join(esc(w) for w in rel["warnings"])
+    story.append(Paragraph(box, st["note"]))
     ref_pos = near["positions"] if near else None
     ref_fam = near["families"] if near else None
     story.append(png_image(figures.mds_map(result["mds"], labels, None, show_ids=True, size=(7.0, 3.9),
                                            title="The cohort: each patient at its place on the shape map",
-                                           references=ref_pos, reference_families=ref_fam), 135 * mm))
+                                           references=ref_pos, reference_families=ref_fam),
+                           page1_map_width(len(clusters)) * mm))
     head = ["Cluster", "Medoid (typical shape)", "Patients", "Stability", "Bend (°)", "Lobes", "Length / width",
             "Volume (mL)", "Nearest conventional morphology"]
     rows = [[Paragraph(f"<b>{h}</b>", st["cell"]) for h in head]]
@@ -268,7 +280,7 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
         story.append(Paragraph(f"Elastic distance between the clusters' typical shapes: {f3(off.min())} to "
                                f"{f3(off.max())}; median distance between two patients of the same cluster: "
                                f"{f3(_within_median(D, ids, labels))}.", st["small"]))
-    story += [Paragraph(SCORES_IN_WORDS, st["small"]), Paragraph(RESEARCH_NOTE, st["note"]), PageBreak()]
+    story += [Paragraph(SCORES_IN_WORDS, st["small"]), PageBreak()]
 
     # --- one section per cluster
     med_views = {}

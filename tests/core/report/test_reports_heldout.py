@@ -108,3 +108,10 @@ def test_patient_report_names_the_distances_and_its_poor_fits(prj, tmp_path):
     assert f"{ids[0]} → {ids[1]}" in text
     other = pdftext(build_patient_report(prj, ids[5], tmp_path / "p5.pdf"))
     assert "no poor fit in this patient's pairs" in other
+
+
+def test_page_one_does_not_spill_onto_a_nearly_empty_page(cohort_project, tmp_path):
+    """K = 4 with warnings: the research note went alone onto page 2 (a blank page)."""
+    out = build_cohort_report(cohort_project, tmp_path / "c.pdf")
+    assert "Research tool, not a diagnosis" in pdftext(out, 1, 1)
+    assert pdftext(out, 2, 2).startswith("Cluster 1")
