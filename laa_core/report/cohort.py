@@ -157,6 +157,16 @@ def quality_line(result: dict, fq: dict) -> str:
 MAX_POOR_ROWS = 25
 
 
+def _leaf_colour_text(result: dict) -> str:
+    """Whose clusters colour the dendrogram's leaves (the cohort's; K-means ones may differ from the cut)."""
+    if result.get("method") == "agglomerative":
+        return "Leaves are coloured by the cohort's clusters, which are the agglomerative ones (the cut)."
+    ari = (result.get("ari") or {}).get("median", (result.get("ari") or {}).get("mean"))
+    return ("Leaves are coloured by the cohort's clusters, the K-means ones; the branches below the cut are the "
+            "agglomerative clusters, which can group some patients differently (ARI K-means vs agglomerative "
+            f"{f3(ari)}; 1 = the same partition).")
+
+
 def page1_map_width(k: int) -> float:
     """Width (mm) of page 1's map: narrower with more clusters (one table row each), so that the
     table, the scores in words and the research note stay on page 1 (at K = 4 with warnings the
@@ -358,7 +368,7 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
     story += [Paragraph("Dendrogram", st["h1"]),
               Paragraph(f"Agglomerative clustering with average linkage on the MDS-space distances; the "
                         f"dashed line cuts it into K = {result['k']} clusters at height "
-                        f"{f3(dend['cut_height'])}. Leaves are coloured by cluster.", st["body"]),
+                        f"{f3(dend['cut_height'])}. " + _leaf_colour_text(result), st["body"]),
               png_image(figures.dendrogram_plot(dend["linkage"], ids, labels, dend["cut_height"]), W)]
 
     km, ag = result["kmeans"], result["agglomerative"]

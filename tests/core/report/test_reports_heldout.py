@@ -115,3 +115,13 @@ def test_page_one_does_not_spill_onto_a_nearly_empty_page(cohort_project, tmp_pa
     out = build_cohort_report(cohort_project, tmp_path / "c.pdf")
     assert "Research tool, not a diagnosis" in pdftext(out, 1, 1)
     assert pdftext(out, 2, 2).startswith("Cluster 1")
+
+
+def test_dendrogram_says_whose_clusters_colour_the_leaves():
+    """Held-out cohort: leaves in K-means colours under a cut giving other (agglomerative) clusters
+    (ARI 0.588), captioned only 'coloured by cluster'."""
+    from laa_core.report.cohort import _leaf_colour_text
+
+    km = _leaf_colour_text({"method": "kmeans", "ari": {"median": 0.588, "mean": 0.627}})
+    assert "the K-means ones" in km and "ARI K-means vs agglomerative 0.588" in km
+    assert "agglomerative ones (the cut)" in _leaf_colour_text({"method": "agglomerative"})
