@@ -170,7 +170,7 @@ def _print_cluster_summary(r: dict) -> None:
         if w != (rules.get("disagreement") or None):
             print(f"  warning: {w}")
     km, ag = r["kmeans"], r["agglomerative"]
-    print(f"  {'score':<20} {'K-means mean (95% interval)':<34} agglomerative")
+    print(f"  {'score':<20} {'K-means median (95% of runs); mean':<34} agglomerative")
     for name, label in (("silhouette", "silhouette"), ("calinski_harabasz", "Calinski-Harabasz"),
                         ("davies_bouldin", "Davies-Bouldin")):
         print(f"  {label:<20} {interval(km[name]):<34} {f3(ag[name])}")

@@ -29,6 +29,11 @@ def test_cluster_stores_the_run_and_writes_json(unclustered, tmp_path, capsys):
                 "stress", "medoids", "dendrogram", "run_id", "key", "preset"):
         assert key in r
     assert f"K = {r['k']}" in text and "silhouette" in text
+    # the header names what the column prints first: the median over runs, then the mean
+    head = next(line for line in text.splitlines() if line.strip().startswith("score"))
+    sil = next(line for line in text.splitlines() if line.strip().startswith("silhouette"))
+    assert "K-means median (95% of runs); mean" in head
+    assert sil.split()[1] == f"{r['kmeans']['silhouette']['median']:.3f}"
     assert "K by each rule: knee" in text and "stability (bootstrap Jaccard per cluster)" in text
     assert set(r["stability"]["patient"]) == set(r["labels"]) and r["k_method"] == "knee"
     with Project.open(unclustered) as prj:
