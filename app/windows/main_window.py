@@ -198,16 +198,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.last_error = text
         LOG.error("%s: %s", title, text)
         self.statusBar().showMessage(f"{title}: {text}", 15000)
-        if self._closing:
-            return
-        if self.error_box is not None:
-            self.error_box.close()
-        box = QtWidgets.QMessageBox(QtWidgets.QMessageBox.Warning, title, text,
-                                    QtWidgets.QMessageBox.Ok, self)
-        box.setObjectName("error-box")
-        box.setWindowModality(QtCore.Qt.WindowModal)
-        box.open()
-        self.error_box = box
+        self._open_box("error_box", title, text)
 
     def show_warning(self, title: str, text: str, warnings) -> None:
         """A non-blocking message box listing ``warnings`` (the core's sentences) under ``text``;
@@ -216,15 +207,20 @@ class MainWindow(QtWidgets.QMainWindow):
         self.last_warning = body
         LOG.warning("%s: %s", title, body)
         self.statusBar().showMessage(f"{title}: {text} {'; '.join(warnings)}", 15000)
+        self._open_box("warning_box", title, body)
+
+    def _open_box(self, attr: str, title: str, text: str) -> None:
+        """Open a non-blocking warning box kept in ``self.<attr>`` (object name ``attr`` with a
+        dash), closing the one shown before; nothing while the window closes."""
         if self._closing:
             return
-        if self.warning_box is not None:
-            self.warning_box.close()
-        box = QtWidgets.QMessageBox(QtWidgets.QMessageBox.Warning, title, body, QtWidgets.QMessageBox.Ok, self)
-        box.setObjectName("warning-box")
+        if getattr(self, attr) is not None:
+            getattr(self, attr).close()
+        box = QtWidgets.QMessageBox(QtWidgets.QMessageBox.Warning, title, text, QtWidgets.QMessageBox.Ok, self)
+        box.setObjectName(attr.replace("_", "-"))
         box.setWindowModality(QtCore.Qt.WindowModal)
         box.open()
-        self.warning_box = box
+        setattr(self, attr, box)
 
     @contextlib.contextmanager
     def busy_and_report(self, title: str):

@@ -515,6 +515,20 @@ def _labels_like(image, value):
     return lab
 
 
+def _one_patient_given(tmp_path, atrium=None, scan=True):
+    """``(root, pid, checksum)``: a 2-patient cohort project whose first patient has ``atrium``
+    (a TriMesh, when given) and a noise scan (``scan``); the checksum of its store before the
+    test acts."""
+    root = cohort_project(tmp_path / "p", n=2)
+    with Project.open(root) as p:
+        pid = p.patient_ids()[0]
+        if atrium is not None:
+            p.set_mesh(pid, "atrium", atrium)
+        if scan:
+            p.set_scan(pid, load_scan(_noise_ct(tmp_path, "old.nii.gz")).image)
+    return root, pid, store_checksum(root)
+
+
 @pytest.mark.parametrize("value, words", [(0, "no left atrium was found in noise.nii.gz"),
                                           (1, "marks 100 % of the scan as atrium")])
 def test_an_empty_or_all_ones_segmentation_stores_nothing_and_replaces_nothing(tmp_path, value, words):
@@ -522,11 +536,7 @@ def test_an_empty_or_all_ones_segmentation_stores_nothing_and_replaces_nothing(t
     # and an existing patient's scan and mask were overwritten by the refused import.
     from laa_core.pipeline import PipelineError, import_ct
 
-    root = cohort_project(tmp_path / "p", n=2)
-    with Project.open(root) as p:
-        pid = p.patient_ids()[0]
-        p.set_scan(pid, load_scan(_noise_ct(tmp_path, "old.nii.gz")).image)
-    before = store_checksum(root)
+    root, pid, before = _one_patient_given(tmp_path)
     ct = _noise_ct(tmp_path)
     for who in ("NEW-1", pid):
         with pytest.raises(PipelineError, match=words):
@@ -591,11 +601,7 @@ def test_a_non_finite_apex_replaces_nothing(tmp_path, capsys, apex):
     atrium = Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp"
     m = load_mesh(atrium)
     other = save_mesh(TriMesh((m.verts - m.verts.mean(0)) * 1.1 + m.verts.mean(0), m.faces), tmp_path / "big.ply")
-    root = cohort_project(tmp_path / "p", n=2)
-    with Project.open(root) as p:
-        pid = p.patient_ids()[0]
-        p.set_mesh(pid, "atrium", m)
-    before = store_checksum(root)
+    root, pid, before = _one_patient_given(tmp_path, atrium=m, scan=False)
     for argv in (["import-atrium", root, other, "--id", pid, "--replace", "--apex", *apex],
                  ["import-atrium", root, other, "--id", "NEW-1", "--apex", *apex]):
         one_error(*run(capsys, argv)[::2], "three finite numbers")
@@ -754,11 +760,7 @@ def test_an_apex_far_from_the_atrium_replaces_nothing(tmp_path, capsys):
 
     m = load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp")
     other = save_mesh(TriMesh((m.verts - m.verts.mean(0)) * 1.1 + m.verts.mean(0), m.faces), tmp_path / "big.ply")
-    root = cohort_project(tmp_path / "p", n=2)
-    with Project.open(root) as p:
-        pid = p.patient_ids()[0]
-        p.set_mesh(pid, "atrium", m)
-    before = store_checksum(root)
+    root, pid, before = _one_patient_given(tmp_path, atrium=m, scan=False)
     far = [str(m.verts[0, 0] + 1e6), str(m.verts[0, 1]), str(m.verts[0, 2])]
     for argv in (["import-atrium", root, other, "--id", pid, "--replace", "--apex", *far],
                  ["import-atrium", root, other, "--id", "NEW-1", "--apex", *far]):
@@ -808,12 +810,7 @@ def test_replacing_is_said_only_when_the_replacement_happens(tmp_path, capsys, m
     from laa_core.io.mesh import TriMesh
 
     m = load_mesh(Path(__file__).parents[1] / "data" / "real_ct_atrium.vtp")
-    root = cohort_project(tmp_path / "p", n=2)
-    with Project.open(root) as p:
-        pid = p.patient_ids()[0]
-        p.set_mesh(pid, "atrium", m)
-        p.set_scan(pid, load_scan(_noise_ct(tmp_path, "old.nii.gz")).image)
-    before = store_checksum(root)
+    root, pid, before = _one_patient_given(tmp_path, atrium=m)
     monkeypatch.setattr(seg, "segment", lambda image, **kw: _labels_like(image, 0), raising=False)
     rc, _, err = run(capsys, ["import-ct", root, _noise_ct(tmp_path), "--id", pid, "--replace"])
     one_error(rc, err, "no left atrium was found")
@@ -840,11 +837,7 @@ def test_a_segmentation_of_a_speck_stores_nothing(tmp_path, specks, words):
 
     from laa_core.pipeline import PipelineError, import_ct
 
-    root = cohort_project(tmp_path / "p", n=2)
-    with Project.open(root) as p:
-        pid = p.patient_ids()[0]
-        p.set_scan(pid, load_scan(_noise_ct(tmp_path, "old.nii.gz")).image)
-    before = store_checksum(root)
+    root, pid, before = _one_patient_given(tmp_path)
     ct = tmp_path / "ct.nii.gz"
     sitk.WriteImage(sitk.GetImageFromArray(np.full((40, 40, 40), 300, np.int16)), str(ct))
 
