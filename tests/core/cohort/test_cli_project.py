@@ -124,7 +124,7 @@ def test_ctrl_c_then_kill_9_then_resume(tmp_path, monkeypatch, capsys):
             p.set_mesh(p.add_patient(), "laa", m)
     db = root / "project.sqlite"
     env = dict(os.environ, LAA_STUDIO_MATCH_FN="laa_core.cohort.standin:fake_match",
-               LAA_STUDIO_STANDIN_DELAY="0.2", OMP_NUM_THREADS="1")
+               LAA_STUDIO_STANDIN_DELAY="0.5", OMP_NUM_THREADS="1")  # 3 s for the 12 pairs: Ctrl-C lands mid-run
 
     # 1. Ctrl-C: a clean stop that says how to resume
     proc = _start(root, env)

@@ -12,22 +12,16 @@ half-way, neck; 3-7 mm, and one that takes the tip off) must stay a hole.
 The atrium is the shape-model atrium kit_ssm_la_02 (its thick-slice copies were a vein cut in
 sets 6 and 7), moved and put on a 0.7 x 0.7 x 2.9 mm grid by the generator of set 6
 (``benchmarks/bench_ostium_heldout6.py``) with this module's own seed."""
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[3]
-
 
 def _benchmarks():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    import bench_ostium as B
-    import bench_ostium_heldout2 as H2
-    import bench_ostium_heldout6 as H6
+    """Set 6's generator and the modules it imports (it puts benchmarks/ on the path itself)."""
+    from benchmarks import bench_ostium_heldout6 as H6
 
-    return B, H2, H6
+    return H6.B, H6.H2, H6
 
 
 @pytest.fixture(scope="module")
