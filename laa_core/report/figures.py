@@ -87,8 +87,7 @@ def mds_map(pos: dict, labels: dict, thumbs: dict | None = None, highlight: str 
     if thumbs:
         _draw_thumbnails(ax, X, ids, labels, thumbs, min(size) * 0.82)
     if show_ids:
-        for j, i in enumerate(ids):
-            ax.annotate(i, X[j], xytext=(3, 3), textcoords="offset points", fontsize=6, color="#333333")
+        _id_labels_after_layout(fig, ax, X, ids)
     if references:
         R = np.array([list(references[r])[:2] + [0.0] * (2 - len(references[r][:2])) for r in references])
         ax.scatter(R[:, 0], R[:, 1], marker="x", s=30, color="#777777", zorder=4,
@@ -117,6 +116,49 @@ def mds_map(pos: dict, labels: dict, thumbs: dict | None = None, highlight: str 
     ax.set_aspect("equal", adjustable="box" if thumbs else "datalim")
     ax.legend(fontsize=7, loc="best", framealpha=0.8)
     return _png(fig)
+
+
+def _id_labels_after_layout(fig, ax, X, ids, fontsize: float = 6.0) -> None:
+    """Each patient's ID beside its dot, moved (deterministically, with a thin leader line) where
+    it would overlap another ID: the dense centre of a 22-patient map was unreadable. Placed in
+    points once the layout is final (aspect, constrained layout), and kept out of the layout."""
+    ax.margins(0.1)                                              # room for the labels at the edges
+    ax.set_aspect("equal", adjustable="datalim")
+    fig.draw_without_rendering()
+    to_pt = 72.0 / fig.dpi
+    P = ax.transData.transform(X) * to_pt                       # dots, in points
+    h = fontsize * 1.25
+    w = np.array([fontsize * 0.62 * len(str(i)) + 2.0 for i in ids])
+    start = P + np.c_[3.0 + w / 2, np.full(len(w), 3.0 + h / 2)]   # label centres: above right of the dot
+    C = place_labels(P, w, h)
+    for j, i in enumerate(ids):
+        off = C[j] - P[j]
+        moved = not np.allclose(C[j], start[j])
+        a = ax.annotate(i, X[j], xytext=tuple(off), textcoords="offset points", fontsize=fontsize,
+                        color="#333333", ha="center", va="center",
+                        arrowprops=dict(arrowstyle="-", color="#999999", lw=0.4, shrinkA=0, shrinkB=2)
+                        if moved else None)
+        a.set_in_layout(False)
+
+
+def place_labels(P: np.ndarray, w: np.ndarray, h: float, dot: float = 3.0, rings: int = 60) -> np.ndarray:
+    """Centres of labels of widths ``w`` (n,) and height ``h`` for points ``P`` (n, 2), all in
+    points, no two overlapping and none over another point (a dot of radius ``dot``): each label in turn goes above right of its point if that is free,
+    else at the first free place on rings growing around the point (16 directions a ring)."""
+    C = np.empty((len(P), 2))
+    ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
+    for j in range(len(P)):
+        half = np.array([w[j] / 2 + 3.0, h / 2 + 3.0])
+        cands = [P[j] + half] + [P[j] + m * half * [np.cos(a), np.sin(a)]
+                                 for m in 1.0 + 0.5 * np.arange(rings) for a in ang]
+        others = np.delete(P, j, axis=0)
+        for c in cands:
+            free = np.all((np.abs(c[0] - C[:j, 0]) >= (w[j] + w[:j]) / 2) | (np.abs(c[1] - C[:j, 1]) >= h))
+            clear = np.all((np.abs(c[0] - others[:, 0]) >= w[j] / 2 + dot) | (np.abs(c[1] - others[:, 1]) >= h / 2 + dot))
+            if free and clear:
+                break
+        C[j] = c
+    return C
 
 
 def spread_boxes(P: np.ndarray, box: float, iters: int = 300) -> np.ndarray:
