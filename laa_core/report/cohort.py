@@ -58,7 +58,10 @@ def _range_cell(vals, dec, total) -> str:
     vals = [float(v) for v in vals if v is not None]
     if not vals:
         return "not measured"
-    text = f"{fmt_meas(np.mean(vals), dec)} ({fmt_meas(min(vals), dec)}–{fmt_meas(max(vals), dec)})"
+    if len(vals) == 1:                      # one patient: its value, no range
+        text = fmt_meas(vals[0], dec)
+    else:
+        text = f"{fmt_meas(np.mean(vals), dec)} ({fmt_meas(min(vals), dec)}–{fmt_meas(max(vals), dec)})"
     return text + (f", n = {len(vals)} of {total}" if len(vals) < total else "")
 
 
@@ -304,8 +307,9 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
         js = stab["cluster"].get(str(c)) if stab else None
         section = [Paragraph(f"Cluster {c}", st["h1"]),
                    Paragraph(f"{len(members)} of {len(ids)} patients ({100 * len(members) / len(ids):.0f} %); "
-                             f"typical shape (medoid) <b>{esc(med)}</b>, the member with the smallest sum of "
-                             "elastic distances to the others"
+                             + (f"typical shape (medoid) <b>{esc(med)}</b>, the member with the smallest sum of "
+                                "elastic distances to the others" if len(members) > 1 else
+                                f"one patient, <b>{esc(med)}</b>, which is therefore its typical shape (medoid)")
                              + (f"; bootstrap stability {js:.2f}" if js is not None and rel["confident"] else "")
                              + ".", st["body"])]
         if c in med_views:
@@ -321,8 +325,11 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
                                      f"<b>{family_label(nc['family'])}</b>; mean elastic distance of the members "
                                      f"to each category: {others}.", st["small"]))
         story += [KeepTogether(section), Spacer(1, 2 * mm),
-                  KeepTogether([Paragraph("Measurements and shape descriptors: mean (range)", st["h2"]),
-                                table([["Measurement", "mean (min–max)"]] + cluster_measurements(project, members)
+                  KeepTogether([Paragraph("Measurements and shape descriptors" + (
+                                    ": mean (range)" if len(members) > 1 else f" of {esc(med)} (one patient)"),
+                                          st["h2"]),
+                                table([["Measurement", "mean (min–max)" if len(members) > 1 else "value"]]
+                                      + cluster_measurements(project, members)
                                       + cluster_descriptors(desc, members), col_widths=[70 * mm, 90 * mm])])]
         cells, row = [], []
         shown = [i for i in [med] + [j for j in members if j != med] if i in thumbs][:per_section]

@@ -24,8 +24,8 @@ def fmt_p(p) -> str:
 def _number_cell(s: dict, size: int, decimals: int = 1) -> str:
     if not s["n"]:
         return "no data"
-    text = (f"{fmt_meas(s['median'], decimals)} ({fmt_meas(s['q1'], decimals)}–"
-            f"{fmt_meas(s['q3'], decimals)})")
+    text = (fmt_meas(s['median'], decimals) if s["n"] == 1 else     # one patient: its value, no range
+            f"{fmt_meas(s['median'], decimals)} ({fmt_meas(s['q1'], decimals)}–{fmt_meas(s['q3'], decimals)})")
     return text + (f", n = {s['n']}" if s["n"] < size else "")
 
 

@@ -26,3 +26,33 @@ def test_map_id_labels_do_not_overlap_in_a_dense_centre(monkeypatch):
     assert len(boxes) == len(pos)
     hits = [(a, b) for k, a in enumerate(boxes) for b in boxes[k + 1:] if a.overlaps(b)]
     assert not hits, f"{len(hits)} overlapping ID labels"
+
+
+def test_a_one_member_cluster_is_said_plainly(tmp_path):
+    """A cluster of one patient printed '6.3 (6.3–6.3)' ranges and its medoid as 'the member with
+    the smallest sum of elastic distances to the others' (there are none)."""
+    import re
+
+    from laa_core.analysis import analyse
+    from laa_core.report import build_cohort_report
+    from laa_core.report.covariates import _number_cell
+
+    from tests.core.report.report_fixtures import KEY, build_project
+    from tests.core.report.test_reports_heldout import pdftext
+
+    p = build_project(tmp_path / "four", n_per_family=1, real_shapes=False, cluster=False)
+    ids, D, _ = p.distance_matrix(KEY)
+    r = analyse(D, ids, k=len(ids) - 1, n_runs=10)
+    r["key"] = KEY
+    labs = list(r["labels"].values()) if isinstance(r["labels"], dict) else list(r["labels"])
+    single = [c for c in set(labs) if labs.count(c) == 1]
+    assert single, "fixture must give a one-member cluster"
+    text = pdftext(build_cohort_report(p, tmp_path / "c.pdf", result=r))
+    c = single[0]
+    section = text[text.index(f"Cluster {c} 1 of {len(ids)} patients"):]
+    section = section[:section.index("Cluster ", 10)]
+    assert not re.search(r"(\d+(?:\.\d+)?) \(\1–\1\)", section), section
+    assert "mean (min–max)" not in section and "Measurements and shape descriptors of" in section
+    assert "which is therefore its typical shape (medoid)" in section[:300]
+    assert "smallest sum" not in section[:300]
+    assert _number_cell({"n": 1, "median": 5.0, "q1": 5.0, "q3": 5.0}, 1) == "5.0"
