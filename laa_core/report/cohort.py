@@ -44,12 +44,16 @@ def _k_text(result: dict) -> str:
         text = f"K = {result['k']}, set by the user"
     elif m in RULE_NAMES:
         text = f"K = {result['k']}, chosen by the {RULE_NAMES[m]}"
+    elif m.startswith("only possible K"):   # no rule chose K >= 2: say why this K, not 'only possible' beside a K = 1
+        text = (f"K = {result['k']}, chosen by no rule: the only K a clustering allows here "
+                f"({esc(m[len('only possible K'):].strip(' ()'))}; at least 2 clusters, fewer than the patients)")
     else:
         text = f"K = {result['k']} ({esc(m)})"
     rules = result.get("k_rules") or {}
     if rules.get("choices"):
-        text += ". K by each rule: " + ", ".join(f"{RULE_LABELS[r]} {k if k is not None else 'n/a'}"
-                                              for r, k in rules["choices"].items())
+        text += ". K by each rule: " + ", ".join(
+            f"{RULE_LABELS[r]} " + ("n/a" if k is None else "1 (no clear cluster structure)" if k == 1 else f"{k}")
+            for r, k in rules["choices"].items())
     return text
 
 

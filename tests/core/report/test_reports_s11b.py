@@ -56,3 +56,16 @@ def test_a_one_member_cluster_is_said_plainly(tmp_path):
     assert "which is therefore its typical shape (medoid)" in section[:300]
     assert "smallest sum" not in section[:300]
     assert _number_cell({"n": 1, "median": 5.0, "q1": 5.0, "q3": 5.0}, 1) == "5.0"
+
+
+def test_k_forced_by_a_tiny_cohort_is_not_called_the_only_possible_k_beside_a_k_of_one():
+    """3-patient held-out cohort: 'K = 2 (only possible K (3 patients, 3 distinct shapes)). K by
+    each rule: knee n/a, paper's elbow n/a, silhouette 2, gap statistic 1' (only possible, yet 1)."""
+    from laa_core.report.cohort import _k_text
+
+    r = {"k": 2, "k_method": "only possible K (3 patients, 3 distinct shapes)",
+         "k_rules": {"choices": {"knee": None, "elbow": None, "silhouette": 2, "gap": 1}}}
+    text = _k_text(r)
+    assert "only possible" not in text
+    assert "K = 2, chosen by no rule: the only K a clustering allows here (3 patients, 3 distinct shapes" in text
+    assert "gap statistic 1 (no clear cluster structure)" in text and "silhouette 2," in text
