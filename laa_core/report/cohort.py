@@ -253,6 +253,10 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
     box = RESEARCH_NOTE
     if rel["warnings"]:
         box += "<br/><b>Warnings.</b> " + " ".join(esc(w) for w in rel["warnings"])
+    if 2 * len(fq["poor"]) > fq["n_ok"]:
+        box += (f"<br/><b>Most distances are unreliable: {len(fq['poor'])} of {fq['n_ok']} directed pairs fit "
+                "poorly</b> (the deformed source did not reach the target; listed in the appendix, worst first). "
+                "The clusters rest on these distances: check the meshes and the elastic preset first.")
     story.append(Paragraph(box, st["note"]))
     ref_pos = near["positions"] if near else None
     ref_fam = near["families"] if near else None

@@ -107,10 +107,25 @@ def provenance(project, pid: str) -> dict:
     return {"mask": mask, "plane": text}
 
 
+def _misfit(row) -> float:
+    """How far a poor fit is past the poor-fit thresholds (the larger ratio; inf without an endpoint)."""
+    import math
+
+    from laa_core.elastic.result import POOR_FIT_MEAN, POOR_FIT_RESIDUAL
+
+    params = row.get("params") or {}
+    mean, diam, res = (params.get("fit") or {}).get("mean_mm"), params.get("target_diameter_mm"), row.get("varifold")
+    if mean is not None and not math.isfinite(float(mean)):
+        return math.inf
+    ratios = [float(mean) / (POOR_FIT_MEAN * float(diam)) if mean is not None and diam else 0.0,
+              float(res) / POOR_FIT_RESIDUAL if res is not None and math.isfinite(float(res)) else 0.0]
+    return max(ratios)
+
+
 def fit_quality(project, result: dict) -> dict:
     """The distances a clustering used: preset name, key, pair counts and the poor-fit pairs.
 
-    ``{"preset", "key", "n_ok", "n_failed", "poor": [(source, target, why)]}``; ``poor`` uses
+    ``{"preset", "key", "n_ok", "n_failed", "poor": [(source, target, why)]}``, worst fit first; ``poor`` uses
     :func:`laa_core.elastic.result.poor_fit` on every stored ok pair of the key (pairs without
     a fit record count as fitted).
     """
@@ -121,6 +136,7 @@ def fit_quality(project, result: dict) -> dict:
     if key is None or not hasattr(project, "pair_results"):
         return out
     rows = project.pair_results(key)
+    severity = []
     ids = set(result.get("ids") or result.get("labels") or ())
     for r in rows:
         if ids and (r["source"] not in ids or r["target"] not in ids):
@@ -132,9 +148,11 @@ def fit_quality(project, result: dict) -> dict:
         why = poor_fit(r)
         if why:
             out["poor"].append((r["source"], r["target"], why))
+            severity.append(_misfit(r))
         if out["preset"] is None:
             p = (r.get("params") or {}).get("preset")
             out["preset"] = p.get("name") if isinstance(p, dict) else p
+    out["poor"] = [row for _, row in sorted(zip(severity, out["poor"]), key=lambda t: -t[0])]   # worst first
     if out["preset"] is None:
         p = result.get("preset") or (project.get_setting("preset") if hasattr(project, "get_setting") else None)
         out["preset"] = p.get("name") if isinstance(p, dict) else p

@@ -69,3 +69,30 @@ def test_k_forced_by_a_tiny_cohort_is_not_called_the_only_possible_k_beside_a_k_
     assert "only possible" not in text
     assert "K = 2, chosen by no rule: the only K a clustering allows here (3 patients, 3 distinct shapes" in text
     assert "gap statistic 1 (no clear cluster structure)" in text and "silhouette 2," in text
+
+
+def test_most_pairs_poor_is_said_on_page_one_and_the_list_is_worst_first(tmp_path):
+    """3-patient held-out cohort, stand-in matcher: 6 poor fits of 6 pairs said only as '6 poor fits
+    (listed in the appendix)', listed in storage order."""
+    from laa_core.analysis import analyse
+    from laa_core.report import build_cohort_report
+
+    from tests.core.report.report_fixtures import KEY, PARAMS, build_project
+    from tests.core.report.test_reports_heldout import pdftext
+
+    p = build_project(tmp_path / "poor", n_per_family=1, real_shapes=False, cluster=False)
+    rows = [r for r in p.pair_results(KEY) if r["source"] != r["target"]]
+    for j, row in enumerate(rows):          # the last stored pair is the worst
+        bad = {**PARAMS, "fit": {"mean_mm": 1.0 + j, "p95_mm": 9.0}, "target_diameter_mm": 40.0}
+        p.save_pair(row["source"], row["target"], KEY, {"distance": row["distance"], "params": bad, "seconds": 1.0})
+    ids, D, _ = p.distance_matrix(KEY)
+    r = analyse(D, ids, k=2, n_runs=10)
+    r["key"] = KEY
+    out = build_cohort_report(p, tmp_path / "c.pdf", result=r)
+    n = len(rows)
+    assert f"Most distances are unreliable: {n} of {n} directed pairs fit poorly" in pdftext(out, 1, 1)
+    appendix = pdftext(out)
+    appendix = appendix[appendix.index("Fit quality"):]
+    worst, best = rows[-1], rows[0]
+    assert appendix.index(f"{worst['source']} {worst['target']} endpoint {n:.2f} mm") < \
+        appendix.index(f"{best['source']} {best['target']} endpoint 1.00 mm")
