@@ -143,8 +143,9 @@ def _id_labels_after_layout(fig, ax, X, ids, fontsize: float = 6.0) -> None:
 
 def place_labels(P: np.ndarray, w: np.ndarray, h: float, dot: float = 3.0, rings: int = 60) -> np.ndarray:
     """Centres of labels of widths ``w`` (n,) and height ``h`` for points ``P`` (n, 2), all in
-    points, no two overlapping and none over another point (a dot of radius ``dot``): each label in turn goes above right of its point if that is free,
-    else at the first free place on rings growing around the point (16 directions a ring)."""
+    points, no two overlapping and none over another point (a dot of radius ``dot``): each label
+    in turn goes above right of its point if that is free, else at the first free place on rings
+    growing around the point (16 directions a ring)."""
     C = np.empty((len(P), 2))
     ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
     for j in range(len(P)):
@@ -154,7 +155,8 @@ def place_labels(P: np.ndarray, w: np.ndarray, h: float, dot: float = 3.0, rings
         others = np.delete(P, j, axis=0)
         for c in cands:
             free = np.all((np.abs(c[0] - C[:j, 0]) >= (w[j] + w[:j]) / 2) | (np.abs(c[1] - C[:j, 1]) >= h))
-            clear = np.all((np.abs(c[0] - others[:, 0]) >= w[j] / 2 + dot) | (np.abs(c[1] - others[:, 1]) >= h / 2 + dot))
+            clear = np.all((np.abs(c[0] - others[:, 0]) >= w[j] / 2 + dot)
+                           | (np.abs(c[1] - others[:, 1]) >= h / 2 + dot))
             if free and clear:
                 break
         C[j] = c
