@@ -125,8 +125,11 @@ def covariate_section(project, run: dict, width) -> list:
         story += [Spacer(1, 2 * mm), table([wrap(header)] + [wrap(r) for r in rows],
                                           col_widths=[label_w] + [col_w] * (len(clusters) + 1), font_size=font)]
     else:
-        story.append(Paragraph("No covariate is recorded for the clustered patients: import them with "
-                               f"<i>laa-studio covariates {esc(project.root)} --import FILE.csv</i>.", st["body"]))
+        ro = getattr(project, "read_only", False)           # the import would be refused: copy first
+        story.append(Paragraph("No covariate is recorded for the clustered patients: "
+                               + ("copy the project (read-only here) to a writable folder COPY, then " if ro else "")
+                               + f"import them with <i>laa-studio covariates {esc('COPY' if ro else project.root)} "
+                               "--import FILE.csv</i>.", st["body"]))
     if empty:
         story.append(Paragraph(f"No data recorded for: {esc(', '.join(empty))}.", st["small"]))
     if meas:

@@ -10,6 +10,17 @@ def _project_dir(project) -> str:
     return str(getattr(project, "root", "DIR"))
 
 
+def _steps(project, *steps: str, prefix: str = "run ") -> str:
+    """'run `laa-studio distances DIR` first, then `laa-studio cluster DIR`'; on a project opened
+    read-only (those commands would be refused there) it says to copy the project first."""
+    d = _project_dir(project)
+    if getattr(project, "read_only", False):
+        return ("the project is read-only here: copy it to a writable folder first, then " + prefix
+                + ", then ".join(f"`laa-studio {c} COPY`" for c in steps) + " on the copy")
+    cmds = [f"`laa-studio {c} {d}`" for c in steps]
+    return prefix + cmds[0] + " first" + "".join(f", then {c}" for c in cmds[1:])
+
+
 def require_clustering(project) -> dict:
     """The latest clustering of ``project`` or a ReportError naming the step to run."""
     result = project.latest_clustering()
@@ -22,14 +33,14 @@ def require_clustering(project) -> dict:
                           "needs at least 3: import or clip more LAAs first")
     key = project.current_key() if hasattr(project, "current_key") else None
     if key is None:
-        raise ReportError(f"the project at {d} has no distances or clustering; run `laa-studio distances {d}` "
-                          f"first, then `laa-studio cluster {d}`")
+        raise ReportError(f"the project at {d} has no distances or clustering; "
+                          + _steps(project, "distances", "cluster"))
     ids, D, _ = project.distance_matrix(key)
     if not np.all(np.isfinite(D)):
         n_missing = int(np.sum(~np.isfinite(D[np.triu_indices(len(ids), 1)])))
-        raise ReportError(f"the project at {d} lacks {n_missing} pairwise distances; run "
-                          f"`laa-studio distances {d}` first, then `laa-studio cluster {d}`")
-    raise ReportError(f"the project at {d} has distances but no clustering; run `laa-studio cluster {d}` first")
+        raise ReportError(f"the project at {d} lacks {n_missing} pairwise distances; "
+                          + _steps(project, "distances", "cluster"))
+    raise ReportError(f"the project at {d} has distances but no clustering; " + _steps(project, "cluster"))
 
 
 def cohort_matrix(project, result: dict) -> np.ndarray:
@@ -37,19 +48,19 @@ def cohort_matrix(project, result: dict) -> np.ndarray:
     d = _project_dir(project)
     key = result.get("key") or project.current_key()
     if key is None:
-        raise ReportError(f"the clustering of {d} does not say which distances it used; re-run "
-                          f"`laa-studio cluster {d}`")
+        raise ReportError(f"the clustering of {d} does not say which distances it used; "
+                          + _steps(project, "cluster", prefix="re-run "))
     ids, D, _ = project.distance_matrix(key)
     order = result.get("ids") or list(result["labels"])
     missing = [i for i in order if i not in ids]
     if missing:
         raise ReportError(f"patients {', '.join(missing[:3])} of the latest clustering are no longer in the "
-                          f"project (or lost their LAA); re-run `laa-studio cluster {d}`")
+                          "project (or lost their LAA); " + _steps(project, "cluster", prefix="re-run "))
     idx = [ids.index(i) for i in order]
     Dc = D[np.ix_(idx, idx)]
     if not np.all(np.isfinite(Dc)):
-        raise ReportError(f"distances of the clustered patients are missing (meshes changed?); run "
-                          f"`laa-studio distances {d}` then `laa-studio cluster {d}`")
+        raise ReportError("distances of the clustered patients are missing (meshes changed?); "
+                          + _steps(project, "distances", "cluster"))
     return Dc
 
 

@@ -20,7 +20,7 @@ from laa_core.measurements import MEASUREMENTS
 from . import figures
 from .common import (FORMAT_NOTE, RESEARCH_NOTE, ReportError, array_image, esc, f3,
                      fmt_meas, make_doc, png_image, styles, table)
-from .data import cohort_matrix, export_date, fit_quality, project_name, provenance, require_clustering
+from .data import _steps, cohort_matrix, export_date, fit_quality, project_name, provenance, require_clustering
 
 VIEW_PX = 300
 VIEW_TITLES = {"front": "Front", "side": "Side", "ostium": "Into the ostium"}
@@ -47,8 +47,9 @@ def patient_assignment(project, pid: str, result: dict, placement: dict | None =
                 "position": list(placement["position"]), "member": False,
                 "medoid_distances": {str(c): float(v) for c, v in placement["medoid_distances"].items()}}
     d = getattr(project, "root", "DIR")
-    raise ReportError(f"patient {pid} is not in the latest clustering; re-run `laa-studio cluster {d}` "
-                      f"or place it with `laa-studio place {d} MESH --json placement.json` and pass that file")
+    raise ReportError(f"patient {pid} is not in the latest clustering; "
+                      + _steps(project, "cluster", prefix="re-run ")
+                      + f" or place it with `laa-studio place {d} MESH --json placement.json` and pass that file")
 
 
 def stability_verdict(ps: float) -> str:

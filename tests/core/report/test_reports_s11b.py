@@ -96,3 +96,26 @@ def test_most_pairs_poor_is_said_on_page_one_and_the_list_is_worst_first(tmp_pat
     worst, best = rows[-1], rows[0]
     assert appendix.index(f"{worst['source']} {worst['target']} endpoint {n:.2f} mm") < \
         appendix.index(f"{best['source']} {best['target']} endpoint 1.00 mm")
+
+
+def test_report_hint_on_a_read_only_project_says_to_copy_it_first(tmp_path, monkeypatch):
+    """A read-only project without clustering: the hint said 'run `laa-studio distances DIR`',
+    which is then refused ('the project ... is read-only')."""
+    import pytest
+
+    from laa_core.cohort import store
+    from laa_core.report import build_cohort_report
+    from laa_core.report.common import ReportError
+
+    from tests.core.report.report_fixtures import build_project
+
+    build_project(tmp_path / "ro", n_per_family=1, real_shapes=False, distances=False).close()
+    monkeypatch.setattr(store, "_writable", lambda root: False)
+    p = store.Project.open(tmp_path / "ro")
+    assert p.read_only
+    with pytest.raises(ReportError) as e:
+        build_cohort_report(p, tmp_path / "c.pdf")
+    msg = str(e.value)
+    assert "copy it to a writable folder first" in msg
+    assert "`laa-studio distances COPY`, then `laa-studio cluster COPY` on the copy" in msg
+    assert f"laa-studio distances {tmp_path / 'ro'}" not in msg
