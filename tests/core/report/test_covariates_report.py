@@ -55,7 +55,8 @@ def test_covariate_pages_only_when_asked(covariate_project, tmp_path):
     assert "SYNTHETIC" not in text
     assert "65.0 (62.5–67.5)" in text and "70.0 (67.5–72.5)" in text          # ages 60/70 and 65/75
     flat = re.sub(r"\s+", "", pdftext(out, layout=False))                    # table cells may wrap
-    assert "60.0(60.0–60.0),n=1" in flat and "65.0(60.0–70.0),n=7" in flat     # a cluster missing one age
+    assert "60.0,n=1" in flat and "65.0(60.0–70.0),n=7" in flat     # a cluster missing one age: one value, no range
+    assert "60.0(60.0–60.0)" not in flat
     assert "2/2 (100%)" in text and "0/2 (0%)" in text and "2/8 (25%)" in text
     for f in stats["fields"]:
         if f["n_with_data"]:
