@@ -10,6 +10,17 @@ def _project_dir(project) -> str:
     return str(getattr(project, "root", "DIR"))
 
 
+def _steps(project, *steps: str, prefix: str = "run ") -> str:
+    """'run `laa-studio distances DIR` first, then `laa-studio cluster DIR`'; on a project opened
+    read-only (those commands would be refused there) it says to copy the project first."""
+    d = _project_dir(project)
+    if getattr(project, "read_only", False):
+        return ("the project is read-only here: copy it to a writable folder first, then " + prefix
+                + ", then ".join(f"`laa-studio {c} COPY`" for c in steps) + " on the copy")
+    cmds = [f"`laa-studio {c} {d}`" for c in steps]
+    return prefix + cmds[0] + " first" + "".join(f", then {c}" for c in cmds[1:])
+
+
 def require_clustering(project) -> dict:
     """The latest clustering of ``project`` or a ReportError naming the step to run."""
     result = project.latest_clustering()
@@ -22,14 +33,14 @@ def require_clustering(project) -> dict:
                           "needs at least 3: import or clip more LAAs first")
     key = project.current_key() if hasattr(project, "current_key") else None
     if key is None:
-        raise ReportError(f"the project at {d} has no distances or clustering; run `laa-studio distances {d}` "
-                          f"first, then `laa-studio cluster {d}`")
+        raise ReportError(f"the project at {d} has no distances or clustering; "
+                          + _steps(project, "distances", "cluster"))
     ids, D, _ = project.distance_matrix(key)
     if not np.all(np.isfinite(D)):
         n_missing = int(np.sum(~np.isfinite(D[np.triu_indices(len(ids), 1)])))
-        raise ReportError(f"the project at {d} lacks {n_missing} pairwise distances; run "
-                          f"`laa-studio distances {d}` first, then `laa-studio cluster {d}`")
-    raise ReportError(f"the project at {d} has distances but no clustering; run `laa-studio cluster {d}` first")
+        raise ReportError(f"the project at {d} lacks {n_missing} pairwise distances; "
+                          + _steps(project, "distances", "cluster"))
+    raise ReportError(f"the project at {d} has distances but no clustering; " + _steps(project, "cluster"))
 
 
 def cohort_matrix(project, result: dict) -> np.ndarray:
@@ -37,19 +48,19 @@ def cohort_matrix(project, result: dict) -> np.ndarray:
     d = _project_dir(project)
     key = result.get("key") or project.current_key()
     if key is None:
-        raise ReportError(f"the clustering of {d} does not say which distances it used; re-run "
-                          f"`laa-studio cluster {d}`")
+        raise ReportError(f"the clustering of {d} does not say which distances it used; "
+                          + _steps(project, "cluster", prefix="re-run "))
     ids, D, _ = project.distance_matrix(key)
     order = result.get("ids") or list(result["labels"])
     missing = [i for i in order if i not in ids]
     if missing:
         raise ReportError(f"patients {', '.join(missing[:3])} of the latest clustering are no longer in the "
-                          f"project (or lost their LAA); re-run `laa-studio cluster {d}`")
+                          "project (or lost their LAA); " + _steps(project, "cluster", prefix="re-run "))
     idx = [ids.index(i) for i in order]
     Dc = D[np.ix_(idx, idx)]
     if not np.all(np.isfinite(Dc)):
-        raise ReportError(f"distances of the clustered patients are missing (meshes changed?); run "
-                          f"`laa-studio distances {d}` then `laa-studio cluster {d}`")
+        raise ReportError("distances of the clustered patients are missing (meshes changed?); "
+                          + _steps(project, "distances", "cluster"))
     return Dc
 
 
@@ -107,10 +118,25 @@ def provenance(project, pid: str) -> dict:
     return {"mask": mask, "plane": text}
 
 
+def _misfit(row) -> float:
+    """How far a poor fit is past the poor-fit thresholds (the larger ratio; inf without an endpoint)."""
+    import math
+
+    from laa_core.elastic.result import POOR_FIT_MEAN, POOR_FIT_RESIDUAL
+
+    params = row.get("params") or {}
+    mean, diam, res = (params.get("fit") or {}).get("mean_mm"), params.get("target_diameter_mm"), row.get("varifold")
+    if mean is not None and not math.isfinite(float(mean)):
+        return math.inf
+    ratios = [float(mean) / (POOR_FIT_MEAN * float(diam)) if mean is not None and diam else 0.0,
+              float(res) / POOR_FIT_RESIDUAL if res is not None and math.isfinite(float(res)) else 0.0]
+    return max(ratios)
+
+
 def fit_quality(project, result: dict) -> dict:
     """The distances a clustering used: preset name, key, pair counts and the poor-fit pairs.
 
-    ``{"preset", "key", "n_ok", "n_failed", "poor": [(source, target, why)]}``; ``poor`` uses
+    ``{"preset", "key", "n_ok", "n_failed", "poor": [(source, target, why)]}``, worst fit first; ``poor`` uses
     :func:`laa_core.elastic.result.poor_fit` on every stored ok pair of the key (pairs without
     a fit record count as fitted).
     """
@@ -121,6 +147,7 @@ def fit_quality(project, result: dict) -> dict:
     if key is None or not hasattr(project, "pair_results"):
         return out
     rows = project.pair_results(key)
+    severity = []
     ids = set(result.get("ids") or result.get("labels") or ())
     for r in rows:
         if ids and (r["source"] not in ids or r["target"] not in ids):
@@ -132,9 +159,11 @@ def fit_quality(project, result: dict) -> dict:
         why = poor_fit(r)
         if why:
             out["poor"].append((r["source"], r["target"], why))
+            severity.append(_misfit(r))
         if out["preset"] is None:
             p = (r.get("params") or {}).get("preset")
             out["preset"] = p.get("name") if isinstance(p, dict) else p
+    out["poor"] = [row for _, row in sorted(zip(severity, out["poor"]), key=lambda t: -t[0])]   # worst first
     if out["preset"] is None:
         p = result.get("preset") or (project.get_setting("preset") if hasattr(project, "get_setting") else None)
         out["preset"] = p.get("name") if isinstance(p, dict) else p
