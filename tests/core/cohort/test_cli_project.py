@@ -85,7 +85,10 @@ def _rows(db) -> int:
 
 
 def _start(root, env):
-    code = "import sys; from laa_core.cli import main; sys.exit(main(sys.argv[1:]))"
+    # Ctrl-C acts as in a terminal even when the tests run as a background job, whose SIGINT the
+    # shell ignores (inherited: Python then installs no KeyboardInterrupt handler)
+    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "from laa_core.cli import main; sys.exit(main(sys.argv[1:]))")
     return subprocess.Popen([sys.executable, "-c", code, "distances", str(root), "--preset", "test",
                              "--workers", "2"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
@@ -124,7 +127,7 @@ def test_ctrl_c_then_kill_9_then_resume(tmp_path, monkeypatch, capsys):
             p.set_mesh(p.add_patient(), "laa", m)
     db = root / "project.sqlite"
     env = dict(os.environ, LAA_STUDIO_MATCH_FN="laa_core.cohort.standin:fake_match",
-               LAA_STUDIO_STANDIN_DELAY="0.5", OMP_NUM_THREADS="1")  # 3 s for the 12 pairs: Ctrl-C lands mid-run
+               LAA_STUDIO_STANDIN_DELAY="0.2", OMP_NUM_THREADS="1")
 
     # 1. Ctrl-C: a clean stop that says how to resume
     proc = _start(root, env)
