@@ -91,6 +91,7 @@ class OstiumPanel(Panel):
         for k in range(3):
             v = ObliqueSliceView(self)
             v.setObjectName(f"oblique-{k}")
+            v.clicked.connect(self._on_slice_clicked)
             row.addWidget(v, 1)
             self.slice_views.append(v)
         left.addLayout(row, 2)
@@ -141,7 +142,7 @@ class OstiumPanel(Panel):
         side.addWidget(self.state_label)
         self.pick_button = QtWidgets.QPushButton("Propose from the LAA tip…")
         self.pick_button.setCheckable(True)
-        self.pick_button.setToolTip("Then click once on the tip of the appendage in the 3-D view")
+        self.pick_button.setToolTip("Then click once on the tip of the appendage in the 3-D view or on a CT slice")
         self.pick_button.toggled.connect(self._on_pick_mode)
         side.addWidget(self.pick_button)
         self.source_label = QtWidgets.QLabel("")
@@ -193,6 +194,7 @@ class OstiumPanel(Panel):
         v = self.viewer
         v.clear()
         self.widget = None
+        self.pick_button.setChecked(False)
         self.plotter_widgets_clear()
         self.atrium, self.laa, self.plane, self.proposal, self._proposed = None, None, None, None, None
         self._laa_actor = self._contour_actor = self._plane_actor = None
@@ -360,6 +362,10 @@ class OstiumPanel(Panel):
         # Only the handles (origin sphere, normal arrow) move the plane: its face is not drawn
         # by the widget (a drag on it would push the plane) but by a disc that cannot be picked.
         w.SetDrawPlane(False)
+        # ... and not picked either: the widget still picks its face when it is not drawn (a
+        # plain drag on the plane pushed it along its normal); a transparent face is never picked.
+        w.GetPlaneProperty().SetOpacity(0.0)
+        w.GetSelectedPlaneProperty().SetOpacity(0.0)
         w.ScaleEnabledOff()
         w.OutlineTranslationOff()
         w.GetOutlineProperty().SetOpacity(0.15)
@@ -434,14 +440,24 @@ class OstiumPanel(Panel):
     # ---- one click on the LAA tip -----------------------------------------------------------
     def _on_pick_mode(self, on: bool):
         self.picking = bool(on)
+        if self.widget is not None:
+            # the plane's handles would take a click on the tip (the normal's arrow often lies
+            # over the appendage): they sleep while the click is awaited
+            self.widget.SetEnabled(0 if on else 1)
         if on:
-            self.preview_status.setText("Click once on the tip of the appendage in the 3-D view.")
+            self.preview_status.setText("Click once on the tip of the appendage in the 3-D view "
+                                        "or on a CT slice.")
 
     def _on_picked(self, key):
-        if not self.picking or key != "atrium" or self.viewer.last_pick_position is None:
+        if not self.picking or key not in ("atrium", "laa") or self.viewer.last_pick_position is None:
             return
         point = self.viewer.pick_point(*self.viewer.last_pick_position)
         if point is not None:
+            self.propose_from_tip(point)
+
+    def _on_slice_clicked(self, point):
+        """A click on a CT slice: in pick mode, the LAA tip at that point (3,) mm."""
+        if self.picking and self.atrium is not None:
             self.propose_from_tip(point)
 
     def propose_from_tip(self, point):
@@ -462,7 +478,7 @@ class OstiumPanel(Panel):
         for a in (self._laa_actor, self._contour_actor):
             if a is not None:
                 p.remove_actor(a, render=False)
-        self._laa_actor = self.viewer.add_mesh(laa, color=LAA_COLOUR, specular=0.3)
+        self._laa_actor = self.viewer.add_mesh(laa, key="laa", color=LAA_COLOUR, specular=0.3)
         line = boundary_polyline(laa)
         self._contour_actor = (p.add_mesh(line, color="#d62728", line_width=4,
                                           render_lines_as_tubes=True) if line is not None else None)

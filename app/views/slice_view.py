@@ -267,8 +267,11 @@ class SliceView(QtWidgets.QWidget):
 class ObliqueSliceView(QtWidgets.QWidget):
     """One oblique CT slice (from :func:`laa_core.surface.reslice.ostium_slices`) with the
     atrium's contour (yellow) and the ostium plane's trace (cyan), drawn square, 1 mm =
-    the same number of pixels in both directions. Cardiac window (W 600 / L 200)."""
+    the same number of pixels in both directions. Cardiac window (W 600 / L 200).
 
+    ``clicked(point)``: a left click on the image, the world point (3,) mm under it."""
+
+    clicked = QtCore.Signal(object)
     CONTOUR = QtGui.QColor(255, 215, 0)
     TRACE = QtGui.QColor(40, 210, 255)
 
@@ -298,6 +301,24 @@ class ObliqueSliceView(QtWidgets.QWidget):
         r, h = self._square(), self.slice["half_mm"]
         return QtCore.QPointF(r.left() + (uv[0] + h) / (2 * h) * r.width(),
                               r.top() + (h - uv[1]) / (2 * h) * r.height())
+
+    def from_widget(self, pos) -> np.ndarray | None:
+        """The world point (3,) mm at widget position ``pos`` (QPointF), None off the image."""
+        if self.slice is None:
+            return None
+        r, h = self._square(), self.slice["half_mm"]
+        if r.width() <= 0 or not r.contains(pos):
+            return None
+        u = (pos.x() - r.left()) / r.width() * 2 * h - h
+        v = h - (pos.y() - r.top()) / r.height() * 2 * h
+        sl = self.slice
+        return np.asarray(sl["centre"], float) + u * np.asarray(sl["u"], float) + v * np.asarray(sl["v"], float)
+
+    def mousePressEvent(self, event):  # noqa: N802
+        if event.button() == QtCore.Qt.LeftButton:
+            point = self.from_widget(event.position())
+            if point is not None:
+                self.clicked.emit(point)
 
     def paintEvent(self, _event):  # noqa: N802
         p = QtGui.QPainter(self)

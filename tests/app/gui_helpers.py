@@ -233,3 +233,53 @@ def save_shot(win, artifacts: Path, name: str):
                 agree = (np.abs(region.astype(int) - own.astype(int)).max(-1) <= 40)[drawn].mean()
                 assert agree >= 0.8, f"{name}: the window shows {100 * agree:.0f} % of its 3-D view's scene"
     return path
+
+
+# ---------------------------------------------------------------------------- real mouse input
+def send_mouse(widget, kind: str, pos, buttons=None):
+    """Send one real Qt mouse event (``kind``: press, move, release; left button) at ``pos``
+    (x, y) widget pixels, as a user's mouse does (``QTest.mouseMove`` carries no buttons)."""
+    from PySide6 import QtCore, QtGui, QtWidgets
+
+    types = {"press": QtCore.QEvent.MouseButtonPress, "move": QtCore.QEvent.MouseMove,
+             "release": QtCore.QEvent.MouseButtonRelease}
+    left = QtCore.Qt.LeftButton
+    button = QtCore.Qt.NoButton if kind == "move" else left
+    if buttons is None:
+        buttons = QtCore.Qt.NoButton if kind == "release" else left
+    p = QtCore.QPointF(float(pos[0]), float(pos[1]))
+    g = QtCore.QPointF(widget.mapToGlobal(p.toPoint()))
+    QtWidgets.QApplication.sendEvent(widget, QtGui.QMouseEvent(types[kind], p, g, button, buttons,
+                                                               QtCore.Qt.NoModifier))
+
+
+def mouse_drag(widget, start, end, steps: int = 12):
+    """A left-button drag from ``start`` to ``end`` (widget pixels) in ``steps`` moves."""
+    from PySide6 import QtWidgets
+
+    send_mouse(widget, "press", start)
+    QtWidgets.QApplication.processEvents()
+    for k in range(1, steps + 1):
+        t = k / steps
+        send_mouse(widget, "move", (start[0] + t * (end[0] - start[0]), start[1] + t * (end[1] - start[1])))
+        QtWidgets.QApplication.processEvents()
+    send_mouse(widget, "release", end)
+    QtWidgets.QApplication.processEvents()
+
+
+def mouse_click(widget, pos):
+    """A left click (press and release, no move) at ``pos`` widget pixels."""
+    from PySide6 import QtWidgets
+
+    send_mouse(widget, "press", pos)
+    QtWidgets.QApplication.processEvents()
+    send_mouse(widget, "release", pos)
+    QtWidgets.QApplication.processEvents()
+
+
+def view_pixel(viewer, point):
+    """Qt pixel (x, y) in a Viewer3D's interactor of a world point (mm)."""
+    x, y = viewer.display_position(point)
+    p = viewer.plotter
+    r = p.devicePixelRatioF()
+    return x / r, p.height() - y / r

@@ -160,3 +160,87 @@ def test_ostium_tab_judges_the_proposal_as_the_import_does(make_window, phantom_
         res = import_atrium(tmp_path / "q", "PH3", atrium)
         assert state == f"Plane: automatic (automatic, confidence {res['confidence']:.2f})"
         assert res["reason"] in said
+
+
+def _ostium_on_phantom(make_window, phantom_project_parts, tmp_path, qtbot):
+    from laa_core.cohort.store import Project
+
+    image, atrium, plane = phantom_project_parts
+    with Project.create(tmp_path / "p") as pr:
+        pid = pr.add_patient(patient_id="PH3")
+        pr.set_scan(pid, image)
+        pr.set_mesh(pid, "atrium", atrium)
+        pr.set_plane(pid, plane.origin, plane.normal, source="auto")
+    return open_ostium_tab(make_window, tmp_path / "p", pid, qtbot)
+
+
+def test_a_mouse_drag_on_the_plane_turns_the_camera_and_only_its_handles_move_it(
+        make_window, phantom_project_parts, tmp_path, qtbot):
+    """Real mouse drags in the 3-D view (Qt events, as a user's): one that starts on the plane's
+    face, away from its handles, turns the camera and leaves the plane; one on the origin's
+    sphere moves the plane (an edit, one undo step). The face was still picked by the widget
+    when it was not drawn: a drag on it pushed the plane 17 mm along its normal on the CT."""
+    from tests.app.gui_helpers import mouse_drag, view_pixel
+
+    win, panel = _ostium_on_phantom(make_window, phantom_project_parts, tmp_path, qtbot)
+    viewer, plot = panel.viewer, panel.viewer.plotter
+    o0, n0 = (x.copy() for x in panel.plane)
+    centre = np.array(view_pixel(viewer, o0))
+    # a point of the face 20 mm from the origin, the in-plane direction that lies farthest on screen
+    a = np.cross(n0, [0.0, 0.0, 1.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n0, a)
+    on_face = max((o0 + 20.0 * d for d in (a, -a, b, -b)),
+                  key=lambda p: np.linalg.norm(np.array(view_pixel(viewer, p)) - centre))
+    start = view_pixel(viewer, on_face)
+    assert np.linalg.norm(np.array(start) - centre) > 25, "the face point is too near the origin's handle"
+    cam0, n_edits = viewer.camera(), len(panel.history)
+    mouse_drag(plot, start, (start[0] + 60, start[1] + 30))
+    assert np.allclose(panel.plane[0], o0) and np.allclose(panel.plane[1], n0), "a drag on the face moved the plane"
+    assert len(panel.history) == n_edits and panel.state_label.text().startswith("Plane: stored")
+    assert not np.allclose(viewer.camera()[0], cam0[0]), "the drag did not turn the camera"
+    # the origin's sphere is a handle: dragging it moves the plane (on the turned view)
+    o_px = view_pixel(viewer, o0)
+    mouse_drag(plot, o_px, (o_px[0] + 30, o_px[1] + 10))
+    assert not np.allclose(panel.plane[0], o0), "a drag on the origin's handle did not move the plane"
+    assert panel.state_label.text().startswith("Plane: edited") and len(panel.history) == n_edits + 1
+
+
+def test_one_click_on_the_tip_in_the_3d_view_or_on_a_ct_slice_proposes_again(
+        make_window, phantom_project_parts, tmp_path, qtbot, monkeypatch):
+    """'Propose from the LAA tip…', then one real click: on the appendage in the 3-D view where
+    the plane's normal arrow lies over it (the arrow took the click, and nothing happened), or
+    on the appendage in a CT slice along its axis (clicks on the slices did nothing)."""
+    import laa_core.surface as surface
+    from tests.app.gui_helpers import mouse_click, view_pixel
+
+    win, panel = _ostium_on_phantom(make_window, phantom_project_parts, tmp_path, qtbot)
+    asked = []
+    real = surface.propose_plane
+    monkeypatch.setattr(surface, "propose_plane", lambda atrium, apex=None, **kw:
+                        asked.append(None if apex is None else np.asarray(apex, float)) or real(atrium, apex=apex, **kw))
+    o0, n0 = (x.copy() for x in panel.plane)
+    depth = panel.measurements["depth_mm"]
+    # in the 3-D view: the screen point of the arrow's shaft, half-way down the appendage
+    qtbot.mouseClick(panel.pick_button, QtCore.Qt.LeftButton)
+    assert panel.picking
+    mouse_click(panel.viewer.plotter, view_pixel(panel.viewer, o0 + 0.5 * depth * n0))
+    wait_for(qtbot, lambda: len(asked) == 1, 10, "a proposal from the click in the 3-D view")
+    assert asked[0] is not None and np.linalg.norm(asked[0] - o0) < 2.0 * depth
+    wait_for(qtbot, lambda: panel.state_label.text().startswith("Plane: automatic (from your click"), 60,
+             "the proposal from the 3-D click")
+    assert not panel.picking and panel.widget.GetEnabled(), "the plane's handles stay off after the click"
+    # on a CT slice along the axis: the point in the appendage's lumen, 0.6 depth from the plane
+    view = panel.slice_views[1]
+    sl = view.slice
+    target = sl["centre"] + 0.6 * depth * np.asarray(n0)
+    d = target - sl["centre"]
+    pos = view.to_widget((float(d @ sl["u"]), float(d @ sl["v"])))
+    qtbot.mouseClick(view, QtCore.Qt.LeftButton, pos=pos.toPoint())   # not in pick mode: nothing
+    assert len(asked) == 1
+    qtbot.mouseClick(panel.pick_button, QtCore.Qt.LeftButton)
+    qtbot.mouseClick(view, QtCore.Qt.LeftButton, pos=pos.toPoint())
+    wait_for(qtbot, lambda: len(asked) == 2, 10, "a proposal from the click on the CT slice")
+    assert np.linalg.norm(asked[1] - target) < 1.0   # the clicked point, within a pixel or two
+    wait_for(qtbot, lambda: panel.state_label.text().startswith("Plane: automatic (from your click"), 60,
+             "the proposal from the slice click")
