@@ -9,7 +9,6 @@ then finishes: "cancelled" never hides a stored patient.
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -55,6 +54,12 @@ def _click_cancel(qtbot, win, job):
     assert row is not None and row.cancel_button.isEnabled()
     qtbot.mouseClick(row.cancel_button, QtCore.Qt.LeftButton)
     return row
+
+
+def _last_window(messages) -> int:
+    """The index k of the last 'window k/n' progress message of the CNN (0: none yet)."""
+    done = [m for m in messages if m.startswith("window ")]
+    return int(done[-1].split()[1].split("/")[0]) if done else 0
 
 
 def _files(root):
@@ -175,7 +180,7 @@ def test_cancel_a_mesh_import_stores_nothing(make_window, one_patient, tmp_path,
     assert pid is not None and win.project.get_mesh(pid, "laa") is not None
 
 
-def test_cancel_the_cnn_keeps_the_stored_mask(make_window, tmp_path, qtbot):
+def test_cancel_the_cnn_keeps_the_stored_mask(make_window, tmp_path, qtbot, caplog):
     """The real CNN in its worker process, cancelled after its first window: the patient's
     earlier mask stays (same file, same labels), nothing new is written, the panel can run it again."""
     import SimpleITK as sitk
@@ -207,13 +212,17 @@ def test_cancel_the_cnn_keeps_the_stored_mask(make_window, tmp_path, qtbot):
     n_windows = int(next(m for m in messages if m.startswith("window ")).split("/")[1])
     assert n_windows >= 8, n_windows                       # there was work left to cancel
     _click_cancel(qtbot, win, job)
-    t0 = time.monotonic()
-    wait_for(qtbot, lambda: not job.active, 30, "the cancel")
-    # the CNN stopped itself at its next window: well before the window would kill the process
-    assert job.state == "cancelled" and time.monotonic() - t0 < CANCEL_GRACE_S / 2
-    assert job._proc.exitcode == 0, "the worker process was killed, it did not stop"
-    done = [m for m in messages if m.startswith("window ")]
-    assert len(done) < n_windows                            # it stopped before the end
+    seen_at_cancel = _last_window(messages)
+    wait_for(qtbot, lambda: not job.active, 3 * CANCEL_GRACE_S, "the cancel")
+    # the CNN stopped itself at its next window, before the job would terminate its process
+    # (CANCEL_GRACE_S after the cancel, logged). Counted in windows and events, not seconds: at a
+    # load of 8 one window takes longer (a 5 s bound failed once, 5.9 s), and the worker's exit after
+    # it said 'cancelled' can outlast the job's 2 s join (exit code None then).
+    assert job.state == "cancelled"
+    # it said so itself: the job was not ended by terminating its process after the grace time
+    assert not [r for r in caplog.records if "did not stop" in r.getMessage()], "the worker was terminated"
+    # the window running at the cancel ends, one more report may be in flight; then it stops
+    assert _last_window(messages) <= seen_at_cancel + 2 < n_windows, (seen_at_cancel, messages[-3:])
     assert store_checksum(root) == before and _files(root) == files
     kept = sitk.GetArrayFromImage(win.project.get_mask("S1", "model"))
     assert np.array_equal(kept, ball.astype(np.uint8))
