@@ -30,19 +30,24 @@ from sklearn.metrics import (adjusted_rand_score, calinski_harabasz_score,
 
 from .errors import AnalysisError
 
-_THREADPOOLS = None
+_THREADPOOLS = None     # (len(sys.modules) when searched, ThreadpoolController)
 
 
 def one_thread():
     """A context that limits the BLAS/OpenMP pools to one thread (tiny problems: threads only add
-    overhead on a shared machine). The libraries are found once per process: ``threadpool_limits``
-    searches them on every call (~10 ms, which was half of an ``analyse`` of 20 patients)."""
+    overhead on a shared machine). The libraries are searched once and again only after new modules
+    were imported: ``threadpool_limits`` searches them on every call (~10 ms, which was half of an
+    ``analyse`` of 20 patients), and a search made before a library came (torch's OpenMP, imported
+    after a first clustering) left that library's pool unlimited."""
     global _THREADPOOLS
-    if _THREADPOOLS is None:
+    import sys
+
+    if _THREADPOOLS is None or _THREADPOOLS[0] != len(sys.modules):
         from threadpoolctl import ThreadpoolController
 
-        _THREADPOOLS = ThreadpoolController()
-    return _THREADPOOLS.limit(limits=1)
+        controller = ThreadpoolController()
+        _THREADPOOLS = (len(sys.modules), controller)
+    return _THREADPOOLS[1].limit(limits=1)
 
 
 def canonical_labels(labels) -> np.ndarray:

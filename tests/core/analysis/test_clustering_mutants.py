@@ -186,3 +186,27 @@ def test_one_thread_limits_every_pool_to_one_thread():
     with cl.one_thread():
         inside = threadpool_info()
     assert inside and all(p["num_threads"] == 1 for p in inside)
+
+
+def test_one_thread_limits_a_pool_loaded_after_its_first_use():
+    """The pools were searched once per process: torch's OpenMP, imported after a first clustering
+    (tests/core/analysis run alone: test_analysis clusters, test_centre_paths imports torch), kept
+    2 threads inside ``one_thread`` (the test above failed then, and passed in the full suite, where
+    torch comes first). A fresh interpreter gives the order; 2 threads by default, so a pool left
+    unlimited shows."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = ("import json\n"
+            "from laa_core.analysis import clustering as cl\n"
+            "from threadpoolctl import threadpool_info\n"
+            "with cl.one_thread():\n    pass\n"
+            "import torch  # noqa: F401 - brings its own OpenMP pool\n"
+            "with cl.one_thread():\n    inside = threadpool_info()\n"
+            "print(json.dumps([[p['filepath'], p['num_threads']] for p in inside]))\n")
+    env = {**os.environ, "OMP_NUM_THREADS": "2", "OPENBLAS_NUM_THREADS": "2", "MKL_NUM_THREADS": "2"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    pools = json.loads(out.stdout.strip().splitlines()[-1])
+    assert len(pools) >= 3 and all(n == 1 for _, n in pools), pools
