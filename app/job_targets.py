@@ -27,9 +27,13 @@ def segment_patient(project_dir: str, pid: str, device: str = "cpu", weights: st
         scan = project.get_scan(pid)
         if scan is None:
             raise ValueError(f"patient {pid} has no CT scan: import one first (File > Import CT…).")
+        step = None
         if progress:
             progress(0.02, "loading the network")
-        mask = segment(scan, device=device, weights=weights, progress=progress, cancel=cancel)
+
+            def step(fraction, message):  # after the 2 % above: the bar never goes back to 0 %
+                progress(0.02 + 0.98 * float(fraction), message)
+        mask = segment(scan, device=device, weights=weights, progress=step, cancel=cancel)
         if not may_store(cancel):
             return {"cancelled": True}
         project.set_mask(pid, "model", mask)

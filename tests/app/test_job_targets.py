@@ -49,3 +49,23 @@ def test_segment_patient_stores_nothing_after_a_late_cancel_and_stores_without_o
     assert fresh.committed.is_set() and out["laa_ml"] == 10 * 12 * 12 / 1000.0 and out["atrium_ml"] == 0
     with Project.open(tmp_path / "p") as pr:
         assert sitk.GetArrayFromImage(pr.get_mask("S1", "model")).max() == 2
+
+
+def test_segment_patient_progress_never_goes_back(tmp_path, monkeypatch):
+    """The Jobs dock showed 2 % 'loading the network', then 0 % 'resampling to 2 mm' (the CNN's own
+    first report) on the real CT."""
+    import laa_core.segmentation as seg
+
+    _project(tmp_path / "p")
+
+    def network(scan, progress=None, **_kw):
+        for f, msg in ((0.0, "resampling to 2 mm"), (0.5, "window 1/2"), (1.0, "done")):
+            progress(f, msg)
+        return sitk.Cast(scan > 100, sitk.sitkUInt8)
+
+    monkeypatch.setattr(seg, "segment", network)
+    seen = []
+    job_targets.segment_patient(str(tmp_path / "p"), "S1", progress=lambda f, m: seen.append((f, m)))
+    fractions = [f for f, _ in seen]
+    assert fractions == sorted(fractions) and fractions[0] == 0.02 and fractions[-1] == 1.0, seen
+    assert [m for _, m in seen] == ["loading the network", "resampling to 2 mm", "window 1/2", "done"]
