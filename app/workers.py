@@ -37,6 +37,7 @@ import queue
 import threading
 import time
 import traceback
+import weakref
 
 from PySide6 import QtCore
 
@@ -164,6 +165,7 @@ class ThreadJob(Job):
         self.t_start = time.monotonic()
         self._set_state("running")
         self._thread = threading.Thread(target=self._run, name=f"job-{self.name}", daemon=True)
+        _THREAD_JOBS.add(self)
         self._thread.start()
 
     def _run(self):
@@ -186,6 +188,25 @@ class ThreadJob(Job):
             return True
         self._thread.join(timeout)
         return not self._thread.is_alive()
+
+
+#: Every ThreadJob started in this process, also those a panel starts itself (previews, outside
+#: any JobManager), while it exists: :func:`wait_for_threads` ends them before the exit.
+_THREAD_JOBS: "weakref.WeakSet[ThreadJob]" = weakref.WeakSet()
+
+
+def wait_for_threads(timeout_s: float = 5.0) -> bool:
+    """Cancel every running ThreadJob of this process and wait up to ``timeout_s`` for their
+    threads (False if one is still running). A daemon thread still inside a C++ library (VTK,
+    pymeshlab) when the interpreter exits aborts the process: closing the window while the
+    Ostium preview clipped ended in 'terminate called without an active exception' (exit code 134)."""
+    live = [j for j in list(_THREAD_JOBS) if j._thread is not None and j._thread.is_alive()]
+    for j in live:
+        j._gate.request()
+    t0 = time.monotonic()
+    for j in live:
+        j._thread.join(max(0.0, timeout_s - (time.monotonic() - t0)))
+    return not any(j._thread.is_alive() for j in live)
 
 
 # ---- process driver ------------------------------------------------------------------------

@@ -932,6 +932,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self._closing = True
         self.save_session()
         self.jobs.cancel_all(wait_s=5.0)
+        from app.workers import wait_for_threads
+
+        wait_for_threads(5.0)  # the panels' own previews too: a thread left in VTK/pymeshlab aborts the exit
         self.close_project()
         for panel in self.panels.values():
             panel.close_views()

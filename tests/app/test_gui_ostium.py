@@ -244,3 +244,23 @@ def test_one_click_on_the_tip_in_the_3d_view_or_on_a_ct_slice_proposes_again(
     assert np.linalg.norm(asked[1] - target) < 1.0   # the clicked point, within a pixel or two
     wait_for(qtbot, lambda: panel.state_label.text().startswith("Plane: automatic (from your click"), 60,
              "the proposal from the slice click")
+
+
+def test_closing_the_window_waits_for_the_preview_being_clipped(
+        make_window, phantom_project_parts, tmp_path, qtbot, monkeypatch):
+    """The preview's clip runs in a thread the panel starts itself (no Jobs-dock job): closing the
+    window then left it running, and the exit aborted ('terminate called without an active
+    exception', exit code 134, on the CT patient)."""
+    import time
+
+    import laa_core.surface as surface
+
+    win, panel = _ostium_on_phantom(make_window, phantom_project_parts, tmp_path, qtbot)
+    real = surface.clip_laa
+    monkeypatch.setattr(surface, "clip_laa", lambda *a, **kw: time.sleep(1.5) or real(*a, **kw))
+    o, n = panel.plane
+    panel.set_plane(o + 2.0 * n, n, preview=False)
+    job = panel.update_preview()
+    assert job.active and job not in win.jobs.jobs
+    win.close()
+    assert not job._thread.is_alive(), "the preview's thread outlived the window"
