@@ -114,6 +114,7 @@ class OstiumPanel(Panel):
             for f in (o, n):
                 f.setKeyboardTracking(False)
                 f.valueChanged.connect(self._on_fields)
+                f.installEventFilter(self)  # Ctrl+Z in a field undoes the plane, not the field's text
             form.addWidget(QtWidgets.QLabel(f"origin {name}"), r, 0)
             form.addWidget(o, r, 1)
             form.addWidget(QtWidgets.QLabel(f"normal {name}"), r, 2)
@@ -174,6 +175,16 @@ class OstiumPanel(Panel):
         holder.setFixedWidth(360)
         lay.addWidget(holder)
         self._enable(False)
+
+    def eventFilter(self, obj, event):  # noqa: N802
+        """In a plane field, Ctrl+Z / Ctrl+Shift+Z go to the plane's undo/redo (the field would take
+        them for its own text: after typing a value, Ctrl+Z left the plane where it was)."""
+        if event.type() == QtCore.QEvent.ShortcutOverride and obj in self.origin_fields + self.normal_fields:
+            mods = event.modifiers() & (QtCore.Qt.ControlModifier | QtCore.Qt.ShiftModifier)
+            if event.key() == QtCore.Qt.Key_Z and mods & QtCore.Qt.ControlModifier:
+                event.ignore()
+                return True   # not overridden: the panel's shortcut runs
+        return super().eventFilter(obj, event)
 
     def _enable(self, on: bool):
         for w in self.origin_fields + self.normal_fields + [self.reset_button, self.accept_button,

@@ -264,3 +264,27 @@ def test_closing_the_window_waits_for_the_preview_being_clipped(
     assert job.active and job not in win.jobs.jobs
     win.close()
     assert not job._thread.is_alive(), "the preview's thread outlived the window"
+
+
+def test_ctrl_z_in_a_plane_field_undoes_the_plane(make_window, phantom_project_parts, tmp_path, qtbot):
+    """After typing a value into a plane field (Enter), Ctrl+Z there went to the field's own text
+    undo and the plane stayed; it now undoes the plane, and Ctrl+Shift+Z redoes it."""
+    from PySide6 import QtWidgets
+
+    win, panel = _ostium_on_phantom(make_window, phantom_project_parts, tmp_path, qtbot)
+    win.activateWindow()
+    qtbot.waitUntil(lambda: QtWidgets.QApplication.activeWindow() is win, timeout=5000)
+    o0 = panel.plane[0].copy()
+    field = panel.origin_fields[2]
+    field.setFocus()
+    field.lineEdit().selectAll()
+    qtbot.keyClicks(field.lineEdit(), f"{o0[2] + 3.0:.1f}")
+    qtbot.keyClick(field.lineEdit(), QtCore.Qt.Key_Return)
+    assert panel.plane[0][2] == pytest.approx(o0[2] + 3.0, abs=0.06)
+    assert QtWidgets.QApplication.focusWidget() in (field, field.lineEdit())
+    qtbot.keyClick(QtWidgets.QApplication.focusWidget(), QtCore.Qt.Key_Z, QtCore.Qt.ControlModifier)
+    assert np.allclose(panel.plane[0], o0) and panel.state_label.text().startswith("Plane: stored")
+    assert field.value() == pytest.approx(o0[2], abs=0.06)
+    qtbot.keyClick(QtWidgets.QApplication.focusWidget(), QtCore.Qt.Key_Z,
+                   QtCore.Qt.ControlModifier | QtCore.Qt.ShiftModifier)
+    assert panel.plane[0][2] == pytest.approx(o0[2] + 3.0, abs=0.06)
