@@ -83,7 +83,7 @@ def draw_scatter(fig, result: dict, method: str, selected=None, placed: dict | N
 def draw_elbow(fig, result: dict):
     """Inertia I(K) for K = 1..kmax with the K used ringed and each K rule's choice marked;
     a line under the plot says when the rules disagree."""
-    from laa_core.analysis.choose_k import RULE_LABELS
+    from laa_core.analysis.choose_k import k_method_label
     from laa_core.report.figures import draw_rule_markers
 
     fig.clear()
@@ -93,10 +93,9 @@ def draw_elbow(fig, result: dict):
     ax.plot(ks, inertia, "o-", color="#4e79a7")
     k = result["k"]
     rules = result.get("k_rules") or {}
-    method = result.get("k_method", "")
     if 1 <= k <= len(inertia):
         ax.plot([k], [inertia[k - 1]], "o", ms=13, mfc="none", mec="#e15759", mew=2,
-                label=f"K = {k} used ({RULE_LABELS.get(method, method)})")
+                label=f"K = {k} used ({k_method_label(result)})")
     if inertia:
         draw_rule_markers(ax, inertia, rules.get("choices"))
         ax.legend(fontsize=8)

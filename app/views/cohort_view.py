@@ -10,6 +10,7 @@ quality table. K (auto/elbow or fixed) and the method re-run
 """
 from __future__ import annotations
 
+import html
 import logging
 
 import numpy as np
@@ -100,8 +101,16 @@ class CohortPanel(Panel):
         self.save_button.setToolTip("Store this clustering: new patients are placed against it")
         self.dist_button = QtWidgets.QPushButton("Compute distances")
         self.place_button = QtWidgets.QPushButton("Place selected patient")
-        self.info = QtWidgets.QLabel("")
+        from app.views.elided_label import ElidedLabel
+
+        self.info = ElidedLabel("")  # a long line never widens the window (the docks keep their width)
         self.info.setStyleSheet("color:#444")
+        # what the cohort report's page 1 warns of (poor fits, small cohort, a K no rule chose...)
+        self.warn = QtWidgets.QLabel("")
+        self.warn.setObjectName("cohort-warnings")
+        self.warn.setWordWrap(True)
+        self.warn.setStyleSheet("background:#fff3cd; color:#5c4400; border:1px solid #e0c36c; padding:4px;")
+        self.warn.hide()
         self.stability_button = QtWidgets.QPushButton("Stability")
         self.stability_button.setToolTip("Bootstrap and leave-one-out: how often each cluster and each "
                                          "patient is found again (Quality tab)")
@@ -133,8 +142,9 @@ class CohortPanel(Panel):
                   self.refs_button, self.centre_button, self.scanner_frame):
             bar2.addWidget(w)
         bar2.addStretch(1)
-        bar2.addWidget(self.info)
+        bar2.addWidget(self.info, 1)
         lay.addLayout(bar2)
+        lay.addWidget(self.warn)
         self.auto_k.toggled.connect(self._on_k_mode)
         self.rule_box.currentIndexChanged.connect(lambda _i: self.rerun() if self.auto_k.isChecked() else None)
         self.stability_button.clicked.connect(self.run_stability)
@@ -456,6 +466,7 @@ class CohortPanel(Panel):
         return plots.labels_for(self.result, self.method) if self.result else {}
 
     def _clear_plots(self):
+        self.warn.hide()
         for fig in self.figs.values():
             fig.clear()
             fig.canvas.draw_idle()
@@ -494,10 +505,26 @@ class CohortPanel(Panel):
             self.covariates.draw(self.project, self.labels())
 
     def _update_info(self):
+        from laa_core.analysis.choose_k import k_method_label
+
         counts = np.bincount(list(self.labels().values()))[1:]
         self.info.setText(f"{len(self.ids)} patients · K = {self.result['k']} "
-                          f"({self.result.get('k_method')}) · sizes {', '.join(map(str, counts))}")
+                          f"({k_method_label(self.result)}) · sizes {', '.join(map(str, counts))}")
+        self._update_warnings()
         self.place_button.setEnabled(self._can_place())
+
+    def _update_warnings(self):
+        """The warnings of the clustering shown, as the cohort report words them."""
+        from laa_core.report.data import cohort_warnings
+
+        warnings = []
+        if self.result is not None and self.project is not None:
+            try:
+                warnings = cohort_warnings(self.project, self.result)
+            except Exception:  # noqa: BLE001 - the view still works without its warnings
+                LOG.exception("could not gather the clustering's warnings")
+        self.warn.setText("<b>Warnings.</b> " + " ".join(html.escape(w) for w in warnings) if warnings else "")
+        self.warn.setVisible(bool(warnings))
 
     def _recolour(self):
         labels = self.labels()

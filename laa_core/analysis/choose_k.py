@@ -51,6 +51,27 @@ RULE_NAMES = {
 #: Short labels for plots and tables.
 RULE_LABELS = {"knee": "knee", "elbow": "paper's elbow", "silhouette": "silhouette", "gap": "gap statistic"}
 
+#: ``k_method`` of a K that no rule chose: the only K a clustering allows (2 <= K < n); the
+#: result's ``k_note`` says why ("3 patients, 3 distinct shapes").
+NO_RULE = "no rule"
+
+
+def k_method_of(result: dict) -> tuple[str, str]:
+    """``(k_method, k_note)`` of a clustering result. Runs stored before session 12 kept the
+    reason in the method itself ("only possible K (3 patients, 3 distinct shapes)")."""
+    method, note = str(result.get("k_method") or ""), str(result.get("k_note") or "")
+    if method.startswith("only possible K"):
+        return NO_RULE, note or method[len("only possible K"):].strip(" ()")
+    return method, note
+
+
+def k_method_label(result: dict) -> str:
+    """A few words on how K was chosen, for plots and the GUI ("knee", "user", "no rule: ...")."""
+    method, note = k_method_of(result)
+    if method == NO_RULE:
+        return "no rule: the only K possible" + (f" with {note}" if note else "")
+    return RULE_LABELS.get(method, method)
+
 
 def knee(inertia) -> int:
     """Kneedle K on log I(1..Kmax) of a decreasing inertia curve (see module doc). Needs Kmax >= 3.

@@ -61,7 +61,8 @@ def n_distinct(D: np.ndarray) -> int:
 
 def _choose_k(k, n: int, kmax: int, rules: dict, distinct: int) -> tuple[int, str, list[str]]:
     """``(K, how it was chosen, warnings)``. ``k``: "auto" (the default rule), a rule name
-    (:data:`choose_k.RULES`) or an integer."""
+    (:data:`choose_k.RULES`) or an integer. A K that no rule chose is :data:`choose_k.NO_RULE`
+    (the result's ``k_note`` says why)."""
     if isinstance(k, str):
         rule = ck.DEFAULT_RULE if k == "auto" else k
         if rule not in ck.RULES:
@@ -74,7 +75,7 @@ def _choose_k(k, n: int, kmax: int, rules: dict, distinct: int) -> tuple[int, st
             return int(fallback), ck.DEFAULT_RULE, [
                 f"the {ck.RULE_LABELS[rule]} finds no clear cluster structure (K = 1); "
                 f"K = {fallback} is the {ck.RULE_LABELS[ck.DEFAULT_RULE]}'s choice"]
-        return 2, f"only possible K ({n} patients, {distinct} distinct shapes)", []
+        return 2, ck.NO_RULE, []
     try:
         k_int = int(k)
     except (TypeError, ValueError):
@@ -144,6 +145,7 @@ def analyse(D, ids, k="auto", kmax: int = 8, n_runs: int = 100, seed: int = 0, m
         "ids": list(ids),
         "k": int(k),
         "k_method": k_method,
+        "k_note": f"{n} patients, {distinct} distinct shapes" if k_method == ck.NO_RULE else "",
         "kmax": int(kmax_eff),
         "k_rules": rules,
         "warnings": warnings,

@@ -147,9 +147,10 @@ def _cluster(args) -> int:
 
 
 def _print_cluster_summary(r: dict) -> None:
+    from laa_core.analysis.choose_k import k_method_label
     from laa_core.report.common import f3, interval
 
-    print(f"clustering run {r['run_id']}: {r['n']} patients, K = {r['k']} ({r['k_method']}), "
+    print(f"clustering run {r['run_id']}: {r['n']} patients, K = {r['k']} ({k_method_label(r)}), "
           f"labels from {r.get('method', 'kmeans')}")
     print(f"  MDS stress (Kruskal stress-1): {f3(r['stress'])}")
     rules = r.get("k_rules") or {}

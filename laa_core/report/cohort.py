@@ -20,9 +20,10 @@ from laa_core.analysis.stability import reliability, stability
 from laa_core.measurements import MEASUREMENTS
 
 from . import figures
-from .common import (FORMAT_NOTE, RESEARCH_NOTE, array_image, display_params, esc, f3,
+from .common import (DISTANCE_NOTE, FORMAT_NOTE, RESEARCH_NOTE, array_image, display_params, esc, f3,
                      fmt_meas, interval, make_doc, png_image, styles, table)
-from .data import cohort_matrix, export_date, fit_quality, matching_params, project_name, require_clustering
+from .data import (cohort_matrix, export_date, fit_quality, matching_params, most_pairs_poor, project_name,
+                   require_clustering)
 
 #: Thumbnails are rendered for every patient up to this cohort size; above, only for the medoids
 #: on the map and for the medoid + the first members of each cluster section (half of
@@ -36,7 +37,9 @@ SECTION_TITLES = ("Summary", "Distance matrices", "MDS map", "Elbow", "Dendrogra
 
 
 def _k_text(result: dict) -> str:
-    m = result.get("k_method", "")
+    from laa_core.analysis.choose_k import NO_RULE, k_method_of
+
+    m, note = k_method_of(result)
     if m == "elbow":
         return (f"K = {result['k']}, chosen by the elbow rule (largest |I(K-1) - 2 I(K) + I(K+1)| "
                 f"of the K-means inertia, K = 2..{result.get('kmax', len(result['inertia']))})")
@@ -44,9 +47,9 @@ def _k_text(result: dict) -> str:
         text = f"K = {result['k']}, set by the user"
     elif m in RULE_NAMES:
         text = f"K = {result['k']}, chosen by the {RULE_NAMES[m]}"
-    elif m.startswith("only possible K"):   # no rule chose K >= 2: say why this K, not 'only possible' beside a K = 1
+    elif m == NO_RULE:   # no rule chose K >= 2: say why this K, not 'only possible' beside a K = 1
         text = (f"K = {result['k']}, chosen by no rule: the only K a clustering allows here "
-                f"({esc(m[len('only possible K'):].strip(' ()'))}; at least 2 clusters, fewer than the patients)")
+                f"({esc(note) + '; ' if note else ''}at least 2 clusters, fewer than the patients)")
     else:
         text = f"K = {result['k']} ({esc(m)})"
     rules = result.get("k_rules") or {}
@@ -115,7 +118,7 @@ def model_label(project, result: dict, saved: bool, model_name: str | None = Non
 
 SCORES_IN_WORDS = (
     "<b>How to read the numbers.</b> Each LAA is compared with every other by an elastic shape "
-    "distance: the energy needed to deform one surface into the other (0 = the same shape; the "
+    "distance, from the energy needed to deform one surface into the other (0 = the same shape; the "
     "distances between the clusters' typical shapes are on this page for scale). The map places "
     "patients so that similar shapes lie close together; clusters are groups of similar shapes. "
     "<b>Silhouette</b> (−1 to 1) says how much closer a patient is to its own cluster than to the next: "
@@ -253,9 +256,9 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
     box = RESEARCH_NOTE
     if rel["warnings"]:
         box += "<br/><b>Warnings.</b> " + " ".join(esc(w) for w in rel["warnings"])
-    if 2 * len(fq["poor"]) > fq["n_ok"]:
-        box += (f"<br/><b>Most distances are unreliable: {len(fq['poor'])} of {fq['n_ok']} directed pairs fit "
-                "poorly</b> (the deformed source did not reach the target; listed in the appendix, worst first). "
+    if most_pairs_poor(fq):
+        box += (f"<br/><b>{esc(most_pairs_poor(fq))}</b> (the deformed source did not reach the target; listed in "
+                "the appendix, worst first). "
                 "The clusters rest on these distances: check the meshes and the elastic preset first.")
     story.append(Paragraph(box, st["note"]))
     ref_pos = near["positions"] if near else None
@@ -362,7 +365,7 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
     story += [Paragraph("Distance matrices", st["h1"]),
               Paragraph("Left: the elastic H2 distances (mean of both matching directions). Right: the "
                         "Euclidean distances between the patients' MDS positions. Rows and columns are "
-                        "ordered by cluster; white lines separate the clusters.", st["body"]),
+                        "ordered by cluster; white lines separate the clusters. " + DISTANCE_NOTE, st["body"]),
               png_image(figures.heatmaps(D, Dmds, ids, labels), W)]
     inertia = result["inertia"]
     story += [Paragraph("Elbow", st["h1"]),
@@ -441,6 +444,7 @@ def build_cohort_report(project, out, date=None, thumb_px: int = THUMB_PX, covar
     story += [PageBreak(), Paragraph("Appendix: elastic metric and matching parameters", st["h1"]),
               table([["Distance key", esc(result.get("key") or "n/a")],
                      ["Elastic preset", esc(fq["preset"] or "unknown")],
+                     ["Distance", Paragraph(DISTANCE_NOTE, st["cell"])],
                      ["Pairs", f"{fq['n_ok']} directed pairs computed" + (f", {fq['n_failed']} failed"
                                                                            if fq["n_failed"] else "")],
                      ["Software", f"LAA Studio (laa_core) {laa_core.__version__}"],

@@ -15,6 +15,11 @@ from laa_core.measurements import MEASUREMENTS  # noqa: F401 - re-exported; defi
 
 FORMAT_NOTE = ("Numbers: scores, distances and MDS coordinates with 3 decimals; lengths (mm) and "
                "areas (mm²) with 1 decimal; volumes (mL) with 2 decimals.")
+#: What the elastic distance is (it has no unit): printed wherever a report gives distances.
+DISTANCE_NOTE = ("The elastic distance has no physical unit: it is the square root of the energy of the "
+                 "optimal deformation path between the two surfaces (second-order elastic metric), a weighted "
+                 "sum of terms in different powers of mm. Compare distances only within one elastic preset and "
+                 "distance key, never across presets or with other studies.")
 RESEARCH_NOTE = ("Research tool, not a diagnosis. LAA Studio computes shape statistics for research; "
                  "its output must not be used on its own to make clinical decisions.")
 

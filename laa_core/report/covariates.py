@@ -128,8 +128,10 @@ def covariate_section(project, run: dict, width) -> list:
         ro = getattr(project, "read_only", False)           # the import would be refused: copy first
         story.append(Paragraph("No covariate is recorded for the clustered patients: "
                                + ("copy the project (read-only here) to a writable folder COPY, then " if ro else "")
-                               + f"import them with <i>laa-studio covariates {esc('COPY' if ro else project.root)} "
-                               "--import FILE.csv</i>.", st["body"]))
+                               # a generic folder name: the project's path may name a patient or a user
+                               + f"import them with <i>laa-studio covariates {'COPY' if ro else 'PROJECT'} "
+                               "--import FILE.csv</i>" + ("" if ro else " (PROJECT: this project's folder)")
+                               + ".", st["body"]))
     if empty:
         story.append(Paragraph(f"No data recorded for: {esc(', '.join(empty))}.", st["small"]))
     if meas:

@@ -168,3 +168,48 @@ def fit_quality(project, result: dict) -> dict:
         p = result.get("preset") or (project.get_setting("preset") if hasattr(project, "get_setting") else None)
         out["preset"] = p.get("name") if isinstance(p, dict) else p
     return out
+
+
+def most_pairs_poor(fq: dict) -> str | None:
+    """The warning's head when more than half of the clustered pairs fit poorly (``fq``:
+    :func:`fit_quality`), else None."""
+    if fq["n_ok"] and 2 * len(fq["poor"]) > fq["n_ok"]:
+        return f"Most distances are unreliable: {len(fq['poor'])} of {fq['n_ok']} directed pairs fit poorly"
+    return None
+
+
+def k_forced_note(result: dict) -> str | None:
+    """The sentence when no rule chose K (the only K a clustering allows), else None."""
+    from laa_core.analysis.choose_k import NO_RULE, k_method_of
+
+    method, note = k_method_of(result)
+    if method != NO_RULE:
+        return None
+    return (f"K = {result['k']} was chosen by no rule: it is the only K a clustering allows here"
+            f" ({note + '; ' if note else ''}at least 2 clusters, fewer than the patients).")
+
+
+def cohort_warnings(project, result: dict, stab: dict | None = None) -> list[str]:
+    """What a reader of a clustering must be told, in plain sentences, as the cohort report's
+    page 1 tells it: most distances unreliable, poor fits, the reliability warnings (small
+    cohort, low silhouette, the rules disagree, unstable clusters) and a K no rule chose.
+    The GUI's Cohort view shows the same list."""
+    from laa_core.analysis.stability import reliability
+
+    fq = fit_quality(project, result)
+    out = []
+    head = most_pairs_poor(fq)
+    if head:
+        out.append(head + " (the deformed source did not reach the target). The clusters rest on these "
+                   "distances: check the meshes and the elastic preset first.")
+    elif fq["poor"]:
+        shown = ", ".join(f"{a} → {b}" for a, b, _ in fq["poor"][:3]) + (" …" if len(fq["poor"]) > 3 else "")
+        out.append(f"{len(fq['poor'])} of {fq['n_ok']} directed pairs fit poorly (less reliable distances), "
+                   f"worst first: {shown}.")
+    if fq["n_failed"]:
+        out.append(f"{fq['n_failed']} pair{'s' if fq['n_failed'] != 1 else ''} failed to match.")
+    out += reliability(result, stab or result.get("stability"))["warnings"]
+    forced = k_forced_note(result)
+    if forced:
+        out.append(forced)
+    return out

@@ -230,7 +230,10 @@ def elbow_plot(inertia, k: int, k_method: str, rules: dict | None = None) -> byt
     fig = _fig(6.0, 2.8)
     ax = fig.subplots()
     ax.plot(K, I, "o-", color="#0072B2", label="inertia I(K)")
-    how = "no rule chose K" if (k_method or "").startswith("only possible K") else RULE_LABELS.get(k_method, k_method)
+    from laa_core.analysis.choose_k import NO_RULE, k_method_of
+
+    k_method = k_method_of({"k_method": k_method})[0]
+    how = "no rule chose K" if k_method == NO_RULE else RULE_LABELS.get(k_method, k_method)
     ax.axvline(k, color="#D55E00", ls="--", lw=1, label=f"K = {k} used ({how})")
     draw_rule_markers(ax, I, rules)
     if len(I) >= 3:

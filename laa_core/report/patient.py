@@ -18,7 +18,7 @@ from laa_core.analysis.stability import UNSTABLE_PATIENT, reliability
 from laa_core.measurements import MEASUREMENTS
 
 from . import figures
-from .common import (FORMAT_NOTE, RESEARCH_NOTE, ReportError, array_image, esc, f3,
+from .common import (DISTANCE_NOTE, FORMAT_NOTE, RESEARCH_NOTE, ReportError, array_image, esc, f3,
                      fmt_meas, make_doc, png_image, styles, table)
 from .data import _steps, cohort_matrix, export_date, fit_quality, project_name, provenance, require_clustering
 
@@ -210,6 +210,7 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
     story.append(KeepTogether([table([["Cluster", "Medoid", "Elastic distance to the medoid"]] +
                                      [[f"Cluster {c}", esc(med[c]), f3(asg["medoid_distances"][c])]
                                       for c in sorted(med, key=int)], col_widths=[35 * mm, 45 * mm, 70 * mm])]))
+    story.append(Paragraph(DISTANCE_NOTE, st["small"]))
     nearer = nearer_medoid_note(asg)
     if nearer:
         story.append(Paragraph(nearer, st["body"]))
