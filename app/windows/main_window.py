@@ -731,6 +731,12 @@ class MainWindow(QtWidgets.QMainWindow):
             key, ids, D = self.project.complete_matrix()
         except Exception:                       # noqa: BLE001 - no distances yet: offered below
             ids = []
+        n_laa = len(self.project.laa_ids())
+        if n_laa < 3:   # no distances would help: it offered to compute them, again and again
+            self.show_error(title, f"This report places the patient among at least 3 clustered LAAs; this "
+                                   f"project has {n_laa} patient{'s' if n_laa != 1 else ''} with an LAA. Import "
+                                   "or clip more LAAs first.")
+            return False
         if len(ids) < 3:
             if self.ask(title, "This report needs the pairwise shape distances of the cohort, which are "
                                "not all computed yet.\n\nCompute them now (a background job; export the "

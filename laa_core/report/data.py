@@ -21,16 +21,17 @@ def _steps(project, *steps: str, prefix: str = "run ") -> str:
     return prefix + cmds[0] + " first" + "".join(f", then {c}" for c in cmds[1:])
 
 
-def require_clustering(project) -> dict:
-    """The latest clustering of ``project`` or a ReportError naming the step to run."""
+def require_clustering(project, what: str = "a cohort report") -> dict:
+    """The latest clustering of ``project`` or a ReportError naming the step to run (``what``
+    needs it: the patient report says so, it was told that 'a cohort report' needs 3 patients)."""
     result = project.latest_clustering()
     if result:
         return result
     d = _project_dir(project)
     ids = project.laa_ids() if hasattr(project, "laa_ids") else []
     if len(ids) < 3:
-        raise ReportError(f"the project at {d} has {len(ids)} patients with an LAA mesh; a cohort report "
-                          "needs at least 3: import or clip more LAAs first")
+        raise ReportError(f"the project at {d} has {len(ids)} patient{'s' if len(ids) != 1 else ''} with an LAA "
+                          f"mesh; {what} needs a clustered cohort of at least 3: import or clip more LAAs first")
     key = project.current_key() if hasattr(project, "current_key") else None
     if key is None:
         raise ReportError(f"the project at {d} has no distances or clustering; "

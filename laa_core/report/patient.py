@@ -116,7 +116,8 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
     if mesh is None:
         raise ReportError(f"patient {pid} has no LAA mesh; clip the LAA first (`laa-studio clip`)")
     saved = result is None
-    result = require_clustering(project) if saved else result
+    result = require_clustering(project, f"a patient report (patient {pid}'s place among clustered LAAs)") \
+        if saved else result
     if result.get("method") == "agglomerative":   # the method's labels and medoids (the GUI's dict names it only)
         result = use_method(result, cohort_matrix(project, result), "agglomerative")
     asg = patient_assignment(project, pid, result, placement)

@@ -146,3 +146,30 @@ def test_jobs_on_a_read_only_project_are_refused_before_they_run(make_window, ba
         assert "read-only" in _message(win) and "Copy it to a writable folder" in win.last_error, what
     assert not win.jobs.active() and win.segmentation_job("B1") is None
     assert store_checksum(ball_project) == before
+
+
+def test_a_report_of_a_one_patient_project_says_what_it_needs(make_window, tmp_path, qtbot, capsys):
+    """One patient with an LAA: 'Export report' offered to compute the cohort's distances (there
+    are none to compute: the same question came back every time), and the CLI said that 'a cohort
+    report needs at least 3' when a patient report was asked for."""
+    from laa_core.cli import main as cli
+    from laa_core.cohort.store import Project
+    from laa_core.synthetic import make_laa
+    from tests.app.gui_helpers import Answers
+
+    with Project.create(tmp_path / "p") as pr:
+        pr.add_patient(patient_id="ONE")
+        pr.set_mesh("ONE", "laa", make_laa("windsock", seed=1, n_verts=300))
+    answers = Answers(True)
+    win = make_window(project=tmp_path / "p", ask=answers)
+    win.select_patient("ONE")
+    for export in (win.export_report, win.export_cohort_report):
+        assert export(tmp_path / "r.pdf") is False
+        assert "at least 3 clustered LAAs; this project has 1 patient with an LAA" in win.last_error
+    assert answers.asked == [] and not win.jobs.active(), "it offered a distances run that has nothing to do"
+    assert not (tmp_path / "r.pdf").exists()
+    capsys.readouterr()
+    assert cli(["report", str(tmp_path / "p"), "--patient", "ONE", "--out", str(tmp_path / "r.pdf")]) == 2
+    err = capsys.readouterr().err
+    assert "has 1 patient with an LAA mesh; a patient report (patient ONE's place among clustered LAAs) " \
+           "needs a clustered cohort of at least 3" in err, err
