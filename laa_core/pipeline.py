@@ -56,12 +56,17 @@ def _project(project, create: bool = False):
 #: A label image that marks more than this fraction of the scan's voxels as atrium is not an atrium
 #: segmentation (a mask of all ones, an inverted mask): its surface would be the scan's box.
 MAX_LABEL_FRACTION = 0.9
+#: The CNN's atrium (body + appendage) below this (mL) is no atrium: adult left atria are about
+#: 40-200 mL (the shared CT's: 120 mL); the heart mask of the shared CT imported as its CT gave a
+#: 2 mm thin sheet of 0.6 mL, 33 mm across, which passed the speck bound and was stored.
+MIN_ATRIUM_ML = 10.0
 
 
-def check_labels(mask, name: str = "the scan", warnings=()) -> None:
+def check_labels(mask, name: str = "the scan", warnings=(), min_ml: float = 0.0) -> None:
     """Raise :class:`PipelineError` unless the label image ``mask`` (sitk, 0 background, 1 atrial
-    body, 2 appendage) holds an atrium: at least one voxel labelled 1 or 2, and at most
-    :data:`MAX_LABEL_FRACTION` of all voxels. ``name`` is the scan the labels are of;
+    body, 2 appendage) holds an atrium: at least one voxel labelled 1 or 2, at most
+    :data:`MAX_LABEL_FRACTION` of all voxels, and at least ``min_ml`` mL (the CNN's output:
+    :data:`MIN_ATRIUM_ML`). ``name`` is the scan the labels are of;
     ``warnings`` (the scan's, e.g. intensities that are not HU) are added to the message."""
     import SimpleITK as sitk
 
@@ -82,6 +87,11 @@ def check_labels(mask, name: str = "the scan", warnings=()) -> None:
     if across < ATRIUM_REFUSE[0]:  # a speck: its surface would be refused as an atrium in cm
         raise PipelineError(f"no left atrium was found in {name}: the segmentation marks only {len(idx)} voxels, "
                             f"{across:.0f} mm across (a left atrium: about 60-200 mm); it needs a "
+                            f"contrast-enhanced cardiac CT in Hounsfield units{why}")
+    ml = len(idx) * float(np.prod(mask.GetSpacing())) / 1000.0
+    if ml < min_ml:
+        raise PipelineError(f"no left atrium was found in {name}: the segmentation marks only {ml:.1f} mL "
+                            f"({len(idx)} voxels; a left atrium: about 40-200 mL); it needs a "
                             f"contrast-enhanced cardiac CT in Hounsfield units{why}")
 
 
@@ -293,7 +303,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
             mask = segment(scan.image, device=device, progress=sub, cancel=cancel)
         else:
             mask = segmenter(scan.image)
-        check_labels(mask, Path(scan_path).name, scan.meta.get("warnings", []))
+        check_labels(mask, Path(scan_path).name, scan.meta.get("warnings", []), min_ml=MIN_ATRIUM_ML)
         report(0.7, "making the surface")
         try:  # the atrium's checks too, before the scan and mask are stored
             atrium, atrium_notes = _prepared_atrium(mask_to_mesh(mask))

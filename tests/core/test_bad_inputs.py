@@ -790,9 +790,9 @@ def test_import_ct_refuses_an_apex_far_from_the_segmented_atrium_before_storing(
     ct = tmp_path / "ct.nii.gz"  # 60 mm cube of 1 mm voxels from the origin
     sitk.WriteImage(sitk.GetImageFromArray(np.full((60, 60, 60), 300, np.int16)), str(ct))
 
-    def atrium(image):  # voxels 20..39: the atrium 30 mm from the scan's corner
+    def atrium(image):  # voxels 20..49 (27 mL, above MIN_ATRIUM_ML): the atrium 30 mm from the scan's corner
         arr = np.zeros((60, 60, 60), np.uint8)
-        arr[20:40, 20:40, 20:40] = 1
+        arr[20:50, 20:50, 20:50] = 1
         lab = sitk.GetImageFromArray(arr)
         lab.CopyInformation(image)
         return lab
@@ -828,7 +828,7 @@ def test_replacing_is_said_only_when_the_replacement_happens(tmp_path, capsys, m
 
 # ----------------------------------------------------------------------------- a speck for an atrium
 @pytest.mark.parametrize("specks, words", [(1, "the segmentation marks only 64 voxels, 7 mm across"),
-                                           (2, "the left atrium segmented from ct.nii.gz cannot be used")])
+                                           (2, "the segmentation marks only 0.1 mL")])
 def test_a_segmentation_of_a_speck_stores_nothing(tmp_path, specks, words):
     # import_ct stored the scan and the mask, then the atrium check refused the speck's surface
     # ('the file is probably in centimetres'): a new patient was left with a scan and no atrium,
@@ -853,6 +853,39 @@ def test_a_segmentation_of_a_speck_stores_nothing(tmp_path, specks, words):
     for who in ("NEW-1", pid):
         with pytest.raises(PipelineError, match=words):
             import_ct(root, ct, who, segmenter=seg)
+        assert store_checksum(root) == before, who
+
+
+def test_a_heart_mask_imported_as_the_ct_stores_nothing(tmp_path):
+    # The shared CT's heart mask (0/1 values, beside the CT in its folder) imported as the CT: the
+    # CNN marked a 2 mm thin sheet, 0.6 mL and 33 mm across (past the speck bound): the scan, mask
+    # and atrium were stored, then the ostium failed ('encloses almost no volume'). Stand-in for
+    # the CNN here: such a sheet (20 x 14 x 1 voxels of 1.5 mm, 37 mm across).
+    import SimpleITK as sitk
+
+    from laa_core.pipeline import PipelineError, import_ct
+
+    root, pid, before = _one_patient_given(tmp_path)
+    arr = np.zeros((40, 40, 40), np.int16)
+    arr[10:30, 10:30, 10:30] = 1                  # a label map, not HU
+    img = sitk.GetImageFromArray(arr)
+    img.SetSpacing((1.5, 1.5, 1.5))
+    ct = tmp_path / "heart_mask.nii.gz"
+    sitk.WriteImage(img, str(ct))
+
+    def seg(image):
+        lab = np.zeros((40, 40, 40), np.uint8)
+        lab[20, 5:25, 5:19] = 1
+        out = sitk.GetImageFromArray(lab)
+        out.CopyInformation(image)
+        return out
+
+    for who in ("NEW-1", pid):
+        with pytest.raises(PipelineError) as e:
+            import_ct(root, ct, who, segmenter=seg)
+        msg = str(e.value)
+        assert "no left atrium was found in heart_mask.nii.gz: the segmentation marks only 0.9 mL" in msg
+        assert "do not look like a contrast CT in Hounsfield units" in msg      # the scan's own warning
         assert store_checksum(root) == before, who
 
 
