@@ -349,3 +349,15 @@ class ObliqueSliceView(QtWidgets.QWidget):
         if self.slice["name"] == "in the plane":
             c = self.to_widget((0.0, 0.0))
             p.drawEllipse(c, 3.0, 3.0)
+        sides = self.side_labels()
+        if sides:   # which side of the trace is which (the normal points into the appendage: up)
+            p.setPen(self.TRACE)
+            p.drawText(r.adjusted(6, 4, -6, -4), QtCore.Qt.AlignLeft | QtCore.Qt.AlignTop, sides[0])
+            p.drawText(r.adjusted(6, 4, -6, -4), QtCore.Qt.AlignLeft | QtCore.Qt.AlignBottom, sides[1])
+
+    def side_labels(self) -> tuple[str, str] | None:
+        """(top, bottom) words of a slice along the LAA's axis (its rows run along the plane's
+        normal, which points into the appendage), None for the plane's own slice."""
+        if self.slice is None or not self.slice.get("trace"):
+            return None
+        return ("LAA side ↑", "atrial body ↓")

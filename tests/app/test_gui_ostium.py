@@ -288,3 +288,23 @@ def test_ctrl_z_in_a_plane_field_undoes_the_plane(make_window, phantom_project_p
     qtbot.keyClick(QtWidgets.QApplication.focusWidget(), QtCore.Qt.Key_Z,
                    QtCore.Qt.ControlModifier | QtCore.Qt.ShiftModifier)
     assert panel.plane[0][2] == pytest.approx(o0[2] + 3.0, abs=0.06)
+
+
+def test_the_slices_along_the_axis_say_which_side_is_the_appendage(make_window, phantom_project_parts,
+                                                                    tmp_path, qtbot):
+    """The two slices along the LAA's axis showed the trace with no word on which side is the LAA."""
+    win, panel = _ostium_on_phantom(make_window, phantom_project_parts, tmp_path, qtbot)
+    views = panel.slice_views
+    assert views[0].side_labels() is None
+    for v in views[1:]:
+        assert v.side_labels() == ("LAA side ↑", "atrial body ↓")
+        # the plane's normal (into the LAA) is the slice's up direction
+        assert np.allclose(v.slice["v"], panel.plane[1])
+    QtCore.QCoreApplication.processEvents()
+    for v, want in zip(views, (False, True, True)):
+        r = v._square()
+        img = _grab(v)
+        top = img[int(r.top()) + 4: int(r.top()) + 18, int(r.left()) + 6: int(r.left()) + 70]
+        bottom = img[int(r.bottom()) - 18: int(r.bottom()) - 4, int(r.left()) + 6: int(r.left()) + 70]
+        for box in (top, bottom):
+            assert (hue_fraction(box, "#28d2ff") > 0.02) == want, v.slice["name"]
