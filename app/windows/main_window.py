@@ -731,6 +731,12 @@ class MainWindow(QtWidgets.QMainWindow):
             key, ids, D = self.project.complete_matrix()
         except Exception:                       # noqa: BLE001 - no distances yet: offered below
             ids = []
+        n_laa = len(self.project.laa_ids())
+        if n_laa < 3:   # no distances would help: it offered to compute them, again and again
+            self.show_error(title, f"This report places the patient among at least 3 clustered LAAs; this "
+                                   f"project has {n_laa} patient{'s' if n_laa != 1 else ''} with an LAA. Import "
+                                   "or clip more LAAs first.")
+            return False
         if len(ids) < 3:
             if self.ask(title, "This report needs the pairwise shape distances of the cohort, which are "
                                "not all computed yet.\n\nCompute them now (a background job; export the "
@@ -932,6 +938,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self._closing = True
         self.save_session()
         self.jobs.cancel_all(wait_s=5.0)
+        from app.workers import wait_for_threads
+
+        wait_for_threads(5.0)  # the panels' own previews too: a thread left in VTK/pymeshlab aborts the exit
         self.close_project()
         for panel in self.panels.values():
             panel.close_views()

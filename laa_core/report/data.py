@@ -21,16 +21,17 @@ def _steps(project, *steps: str, prefix: str = "run ") -> str:
     return prefix + cmds[0] + " first" + "".join(f", then {c}" for c in cmds[1:])
 
 
-def require_clustering(project) -> dict:
-    """The latest clustering of ``project`` or a ReportError naming the step to run."""
+def require_clustering(project, what: str = "a cohort report") -> dict:
+    """The latest clustering of ``project`` or a ReportError naming the step to run (``what``
+    needs it: the patient report says so, it was told that 'a cohort report' needs 3 patients)."""
     result = project.latest_clustering()
     if result:
         return result
     d = _project_dir(project)
     ids = project.laa_ids() if hasattr(project, "laa_ids") else []
     if len(ids) < 3:
-        raise ReportError(f"the project at {d} has {len(ids)} patients with an LAA mesh; a cohort report "
-                          "needs at least 3: import or clip more LAAs first")
+        raise ReportError(f"the project at {d} has {len(ids)} patient{'s' if len(ids) != 1 else ''} with an LAA "
+                          f"mesh; {what} needs a clustered cohort of at least 3: import or clip more LAAs first")
     key = project.current_key() if hasattr(project, "current_key") else None
     if key is None:
         raise ReportError(f"the project at {d} has no distances or clustering; "
@@ -167,4 +168,49 @@ def fit_quality(project, result: dict) -> dict:
     if out["preset"] is None:
         p = result.get("preset") or (project.get_setting("preset") if hasattr(project, "get_setting") else None)
         out["preset"] = p.get("name") if isinstance(p, dict) else p
+    return out
+
+
+def most_pairs_poor(fq: dict) -> str | None:
+    """The warning's head when more than half of the clustered pairs fit poorly (``fq``:
+    :func:`fit_quality`), else None."""
+    if fq["n_ok"] and 2 * len(fq["poor"]) > fq["n_ok"]:
+        return f"Most distances are unreliable: {len(fq['poor'])} of {fq['n_ok']} directed pairs fit poorly"
+    return None
+
+
+def k_forced_note(result: dict) -> str | None:
+    """The sentence when no rule chose K (the only K a clustering allows), else None."""
+    from laa_core.analysis.choose_k import NO_RULE, k_method_of
+
+    method, note = k_method_of(result)
+    if method != NO_RULE:
+        return None
+    return (f"K = {result['k']} was chosen by no rule: it is the only K a clustering allows here"
+            f" ({note + '; ' if note else ''}at least 2 clusters, fewer than the patients).")
+
+
+def cohort_warnings(project, result: dict, stab: dict | None = None) -> list[str]:
+    """What a reader of a clustering must be told, in plain sentences, as the cohort report's
+    page 1 tells it: most distances unreliable, poor fits, the reliability warnings (small
+    cohort, low silhouette, the rules disagree, unstable clusters) and a K no rule chose.
+    The GUI's Cohort view shows the same list."""
+    from laa_core.analysis.stability import reliability
+
+    fq = fit_quality(project, result)
+    out = []
+    head = most_pairs_poor(fq)
+    if head:
+        out.append(head + " (the deformed source did not reach the target). The clusters rest on these "
+                   "distances: check the meshes and the elastic preset first.")
+    elif fq["poor"]:
+        shown = ", ".join(f"{a} → {b}" for a, b, _ in fq["poor"][:3]) + (" …" if len(fq["poor"]) > 3 else "")
+        out.append(f"{len(fq['poor'])} of {fq['n_ok']} directed pairs fit poorly (less reliable distances), "
+                   f"worst first: {shown}.")
+    if fq["n_failed"]:
+        out.append(f"{fq['n_failed']} pair{'s' if fq['n_failed'] != 1 else ''} failed to match.")
+    out += reliability(result, stab or result.get("stability"))["warnings"]
+    forced = k_forced_note(result)
+    if forced:
+        out.append(forced)
     return out

@@ -18,7 +18,7 @@ from laa_core.analysis.stability import UNSTABLE_PATIENT, reliability
 from laa_core.measurements import MEASUREMENTS
 
 from . import figures
-from .common import (FORMAT_NOTE, RESEARCH_NOTE, ReportError, array_image, esc, f3,
+from .common import (DISTANCE_NOTE, FORMAT_NOTE, RESEARCH_NOTE, ReportError, array_image, esc, f3,
                      fmt_meas, make_doc, png_image, styles, table)
 from .data import _steps, cohort_matrix, export_date, fit_quality, project_name, provenance, require_clustering
 
@@ -116,7 +116,8 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
     if mesh is None:
         raise ReportError(f"patient {pid} has no LAA mesh; clip the LAA first (`laa-studio clip`)")
     saved = result is None
-    result = require_clustering(project) if saved else result
+    result = require_clustering(project, f"a patient report (patient {pid}'s place among clustered LAAs)") \
+        if saved else result
     if result.get("method") == "agglomerative":   # the method's labels and medoids (the GUI's dict names it only)
         result = use_method(result, cohort_matrix(project, result), "agglomerative")
     asg = patient_assignment(project, pid, result, placement)
@@ -210,6 +211,7 @@ def build_patient_report(project, patient_id: str, out, include_name: bool = Fal
     story.append(KeepTogether([table([["Cluster", "Medoid", "Elastic distance to the medoid"]] +
                                      [[f"Cluster {c}", esc(med[c]), f3(asg["medoid_distances"][c])]
                                       for c in sorted(med, key=int)], col_widths=[35 * mm, 45 * mm, 70 * mm])]))
+    story.append(Paragraph(DISTANCE_NOTE, st["small"]))
     nearer = nearer_medoid_note(asg)
     if nearer:
         story.append(Paragraph(nearer, st["body"]))
