@@ -415,7 +415,17 @@ def _knee(s: np.ndarray, big: np.ndarray, start_mm: float):
     w = max(2, int(round(4.0 / STEP_MM)))
     if hi - lo < 2 * w + 1:
         return None
-    d = gaussian_filter1d(big[:hi], 1.5, mode="nearest")
+    # Sections before ``lo`` may be missing (NaN or too wide near the tip: infinite in ``big``);
+    # smoothing them would spread inf - inf = NaN over the first 6 mm of the search and hide a
+    # knee there. They are bridged from their finite neighbours (linear; the nearest at the ends).
+    d = big[:hi].astype(np.float64)
+    fin = np.isfinite(d)
+    if not fin.any():
+        return None
+    if not fin.all():
+        k = np.arange(hi)
+        d = np.interp(k, k[fin], d[fin])
+    d = gaussian_filter1d(d, 1.5, mode="nearest")
     best, best_rise = None, 0.0
     for j in range(max(lo, w), hi - w):
         before = (d[j] - d[j - w]) / (s[j] - s[j - w])

@@ -193,3 +193,20 @@ def test_a_cut_shallower_than_two_thirds_of_its_ostium_is_a_stump():
     # 17 mm for 25 mm (0.68; kit_ssm_la_02, the shallowest shared appendage: 0.70-0.77) is a pouch
     kept = O.assess_cut(_plane(), {**GOOD, "depth_mm": 17.0, "ostium_dmin_mm": 25.0})
     assert not kept["refused"] and kept["confidence"] == pytest.approx(0.9)
+
+
+def test_the_knee_ignores_a_missing_section_before_its_search():
+    # A smooth widening from 17 mm (12 mm calibre, then +1.2 mm per mm) into the body (40 mm);
+    # a section 12 mm from the tip is missing (infinite). Smoothed as it was, the missing
+    # section spread NaN over the knee's first window (a RuntimeWarning) and moved the knee
+    # 2 mm further; bridged from its neighbours, the knee is where it is without it.
+    import warnings
+
+    s = np.arange(1.0, 41.0)
+    big = np.concatenate([np.full(17, 12.0), 12.0 + 1.2 * np.arange(1, 16), np.full(8, 40.0)])
+    clean = O._knee(s, big, 15.0)
+    big[11] = np.inf
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert O._knee(s, big, 15.0) == clean == 16
+
