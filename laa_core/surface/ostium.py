@@ -969,15 +969,59 @@ def staircase(mesh: TriMesh, faces: np.ndarray | None = None, tol_deg: float = S
     marching-cubes surface puts a large part of its area on flat terraces (0.141-0.414): on a
     thick-slice grid the axis is the slice direction, on an isotropic one a grid axis or a
     diagonal facet's normal."""
+    frac, cand = _flat_directions(mesh, faces, tol_deg, n_axes)
+    if not len(frac):
+        return 0.0, np.array([0.0, 0.0, 1.0])
+    k = int(np.argmax(frac))
+    return float(frac[k]), cand[k]
+
+
+def _flat_directions(mesh: TriMesh, faces: np.ndarray | None = None, tol_deg: float = STAIR_TOL_DEG,
+                     n_axes: int = 300) -> tuple[np.ndarray, np.ndarray]:
+    """``(fractions (n_axes,), directions (n_axes, 3))`` of :func:`staircase`: the normals of
+    ``n_axes`` faces drawn with probability proportional to their area (a fixed seed) and the
+    area fraction of the faces whose normal lies within ``tol_deg`` of each (empty arrays when
+    the faces have no area)."""
     _, u, a = _face_normals(mesh, faces)
     if a.sum() <= 0:
-        return 0.0, np.array([0.0, 0.0, 1.0])
+        return np.zeros(0), np.zeros((0, 3))
     rng = np.random.default_rng(0)
     cand = u[rng.choice(len(u), n_axes, p=a / a.sum())]
     cos_tol = np.cos(np.radians(tol_deg))
     frac = np.concatenate([(np.abs(cand[k:k + 25] @ u.T) >= cos_tol) @ a for k in range(0, n_axes, 25)]) / a.sum()
-    k = int(np.argmax(frac))
-    return float(frac[k]), cand[k]
+    return frac, cand
+
+
+#: A family of terraces (flat faces facing one direction) holding at least this share of the
+#: largest family's area is one of the grid's (issue 12, session 12; :func:`grid_terrace_step`).
+STAIR_FAMILY_SHARE = 0.5
+#: Directions closer than this (deg) belong to one family.
+STAIR_FAMILY_SEP_DEG = 20.0
+
+
+def grid_terrace_step(mesh: TriMesh, faces: np.ndarray | None = None, tol_deg: float = STAIR_TOL_DEG,
+                      max_families: int = 4) -> float | None:
+    """The coarsest terrace step (mm) of a staircase: the longest :func:`terrace_step` among its
+    families of flat faces (directions at least :data:`STAIR_FAMILY_SEP_DEG` apart, each holding at
+    least :data:`STAIR_FAMILY_SHARE` of the largest family's area; at most ``max_families``,
+    largest first), or None when none lies on evenly spaced planes. A grid of 1.1 x 1.2 mm pixels
+    and 2.0 mm slices meshed by marching cubes has terraces facing along each axis and diagonal
+    facets between them; the largest family may be a facet's (0.8 mm apart) while the slices'
+    terraces, 2.0 mm apart, dent the sections deepest. The first family is :func:`staircase`'s
+    axis, so a surface with one family keeps its step."""
+    frac, cand = _flat_directions(mesh, faces, tol_deg)
+    if not len(frac):
+        return None
+    picked = []
+    cos_sep = np.cos(np.radians(STAIR_FAMILY_SEP_DEG))
+    for k in np.argsort(-frac, kind="stable"):
+        if frac[k] < STAIR_FAMILY_SHARE * frac.max() or len(picked) >= max_families:
+            break
+        if any(abs(float(cand[k] @ p)) > cos_sep for p in picked):
+            continue
+        picked.append(cand[k])
+    steps = [t for t in (terrace_step(mesh, p, faces, tol_deg) for p in picked) if t is not None]
+    return max(steps) if steps else None
 
 
 def terrace_step(mesh: TriMesh, axis: np.ndarray, faces: np.ndarray | None = None,
@@ -1050,7 +1094,7 @@ def analysis_surface(atrium: TriMesh, cap_faces: np.ndarray | None = None) -> Tr
     passes = int(min(SMOOTH_MAX_PASSES, np.floor(ratio ** 2))) if rough > ROUGH_REL else 0
     wall = None if cap_faces is None else ~np.asarray(cap_faces, bool)
     stairs, axis = staircase(atrium, wall)
-    step = terrace_step(atrium, axis, wall) if stairs >= STAIR_MIN_FRACTION else None
+    step = grid_terrace_step(atrium, wall) if stairs >= STAIR_MIN_FRACTION else None
     out = taubin_smooth(atrium, passes)
     out.meta.update(analysis_passes=passes, roughness=rough, staircase=stairs, terrace_step_mm=step,
                     min_fold_mm=None if step is None else STAIR_FOLD_FACTOR * step)

@@ -106,3 +106,41 @@ def test_a_smooth_surface_is_not_a_staircase_and_its_proposal_is_unchanged(monke
     before = propose_plane(mesh)
     assert np.array_equal(plane.origin, before.origin) and np.array_equal(plane.normal, before.normal)
     assert plane.meta["reason"] == before.meta["reason"] and plane.meta["confidence"] == before.meta["confidence"]
+
+
+def _oblique_grid_atrium(name):
+    """Atrium ``name`` on the MRI-like oblique grid of set 8 (``benchmarks/bench_ostium_heldout8.py``,
+    development data since session 12; 1.0-1.4 mm pixels, 1.8-2.6 mm slices, 30-50 deg to the
+    appendage's axis), as that set makes it: ``(mesh, reader's origin, normal)``."""
+    from benchmarks import bench_ostium_heldout8 as H8
+
+    base, mesh, ref = next(c for c in H8.H2.bases() if c[0] == name)
+    o, n = np.asarray(ref["origin"], float), np.asarray(ref["normal"], float)
+    w, out, _ = H8.with_appendage(mesh, o, n, "A", H8._rng(name + "A"))
+    r = H8.H7._ref(w, o, n)
+    return out, np.asarray(r["origin"]), np.asarray(r["normal"])
+
+
+@pytest.mark.parametrize("name", ["kit_ssm_la_07", "kit_ssm_la_04"])
+def test_on_an_oblique_anisotropic_grid_the_terraces_step_is_the_slices(shared_data, name):
+    """The largest family of flat faces of a 1.3 x 1.3 x 2.0 mm grid's marching cubes is a diagonal
+    facet, its terraces 0.8 mm apart; the slices' terraces (2.0 mm) dent the sections deepest.
+    With the facet's step a section counted as notched where a terrace dented it 0.5 mm: the neck
+    was found 6-8 mm toward the tip (kit_ssm_la_07: a wrong cut kept at 0.9, 7.9 mm off;
+    kit_ssm_la_04: refused, 6.0 mm off). With the slices' step the plane is at the neck."""
+    from laa_core.surface import clip_laa, measure_laa, propose_plane
+    from laa_core.surface.plausibility import prepare_atrium
+    from laa_core.surface.topology import cap_holes
+
+    mesh, o, n = _oblique_grid_atrium(name)
+    atrium, _ = prepare_atrium(mesh)
+    capped, cap = cap_holes(atrium)
+    wall = ~np.asarray(cap, bool)
+    _, axis = staircase(capped, wall)
+    assert terrace_step(capped, axis, wall) < 1.0  # the largest family: a facet's
+    assert ostium.grid_terrace_step(capped, wall) == pytest.approx(2.0, abs=0.15)  # the slices'
+    plane = propose_plane(atrium)
+    verdict = assess_cut(plane, measure_laa(clip_laa(atrium, plane), plane))
+    assert not verdict["refused"]
+    assert np.linalg.norm(plane.origin - o) <= 6.0
+    assert np.degrees(np.arccos(min(1.0, abs(float(plane.normal @ n))))) <= 30.0
