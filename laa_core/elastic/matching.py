@@ -428,7 +428,8 @@ def _match(source, target, preset="laa", device="cpu", dtype=None, align=True, s
             D0 = torch.as_tensor(disp, dtype=dt, device=dev)
             basis = None
             if p.precondition and qv.shape[0] <= MAX_DENSE:
-                basis = StepBasis(qv, qf, p.coeffs, dtype=dt, device=dev)
+                sparse = p.sparse_basis_above is not None and qv.shape[0] > p.sparse_basis_above
+                basis = StepBasis(qv, qf, p.coeffs, dtype=dt, device=dev, factor="sparse" if sparse else "dense")
             base, wk = st_["done_w"], weights[k] * 0.93
 
             def report(frac, k=k, base=base, wk=wk):

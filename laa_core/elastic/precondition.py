@@ -77,7 +77,18 @@ class StepBasis:
     ``to_disp(Z)`` is differentiable (torch); ``from_disp(D)`` is its inverse (no gradient).
     """
 
-    def __init__(self, verts, faces, coeffs, dtype=torch.float32, device="cpu"):
+    def __init__(self, verts, faces, coeffs, dtype=torch.float32, device="cpu", factor="dense"):
+        self.order = self.inverse = None  # the rows' permutation of a sparse factor (None: the identity)
+        if factor == "sparse":
+            R = _sparse_factor(metric_operator(verts, faces, coeffs))
+            if R is not None:
+                R, order = R
+                self.CT = torch.as_tensor(R).to(dtype=dtype, device=device)
+                self.order = torch.as_tensor(order, device=device)
+                self.inverse = torch.as_tensor(np.argsort(order), device=device)
+                return
+        elif factor != "dense":
+            raise ValueError(f"unknown factor {factor!r} (use 'dense' or 'sparse')")
         K = torch.as_tensor(metric_operator(verts, faces, coeffs).toarray())
         scale = float(torch.diagonal(K).abs().mean())
         for jitter in (0.0, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2):  # degenerate faces can make K indefinite
@@ -92,6 +103,8 @@ class StepBasis:
         """C⁻ᵀ applied to each (n, 3) slice of Z (T, n, 3), as one 2-D triangular solve."""
         T, n, _ = Z.shape
         W = torch.linalg.solve_triangular(self.CT, Z.permute(1, 0, 2).reshape(n, 3 * T), upper=True)
+        if self.inverse is not None:  # Cᵀ = R P: u = P⁻¹ R⁻¹ z
+            W = W[self.inverse]
         return W.reshape(n, T, 3).permute(1, 0, 2)  # a batched solve is ~70x slower on the CPU
 
     def to_disp(self, Z: torch.Tensor) -> torch.Tensor:
@@ -99,4 +112,35 @@ class StepBasis:
 
     def from_disp(self, D: torch.Tensor) -> torch.Tensor:
         U = torch.diff(D, dim=0, prepend=torch.zeros_like(D[:1]))
+        if self.order is not None:
+            U = U[:, self.order]
         return self.CT @ U
+
+
+def _sparse_factor(K: sp.spmatrix):
+    """A factor of the sparse symmetric positive definite K (n, n): (R (n, n) dense upper triangular, order (n,))
+    with K[order][:, order] = Rᵀ R, i.e. K = C Cᵀ for Cᵀ = R P (P x = x[order]), from a fill-reducing sparse LDLᵀ
+    (SuperLU in symmetric mode, R = D^½ Lᵀ); None when K is not safely positive definite (then the dense
+    Cholesky with its jitter is used). ~40x faster to build than the dense Cholesky at 3k vertices (0.02 vs
+    0.7 s); C differs from the dense Cholesky factor by an orthogonal matrix, so the optimisation in its
+    variables is the same problem (L-BFGS and its line search are invariant under orthogonal changes of
+    variables but for the first step's 1-norm scaling) up to round-off: a preset that uses it has its own key
+    (``Preset.basis_factor``)."""
+    import scipy.sparse.linalg as spl
+
+    K = sp.csc_matrix(K)
+    try:
+        lu = spl.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    except RuntimeError:  # exactly singular
+        return None
+    if not np.array_equal(lu.perm_r, lu.perm_c):  # pivoting happened: not an LDLᵀ
+        return None
+    L, U = lu.L.tocsc(), lu.U.tocsc()
+    d = U.diagonal()
+    scale = float(np.abs(K.diagonal()).mean())
+    if not np.all(np.isfinite(d)) or d.min() <= 1e-10 * scale:  # not safely positive definite
+        return None
+    order = np.empty_like(lu.perm_c)
+    order[lu.perm_c] = np.arange(K.shape[0])  # K[order][:, order] = L U
+    R = (sp.diags(np.sqrt(d)) @ L.T).toarray()
+    return R, order

@@ -153,6 +153,11 @@ class Preset:
     #: ranked: one chunk does not order starts a few per cent apart, docs/ELASTIC.md §9 Session 11)
     prune_keep: int | None = None
     prune_tie: float = 1.0
+    #: a stage whose source mesh has more than this many vertices factors the metric preconditioner
+    #: (``precondition``) through a fill-reducing sparse LDLᵀ (precondition._sparse_factor: the same change of
+    #: variables up to an orthogonal matrix, built in 0.02 s instead of 0.7 s at 3k vertices) instead of the
+    #: dense Cholesky (None: always dense). Session 12, docs/ELASTIC.md §9
+    sparse_basis_above: int | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -275,6 +280,13 @@ PRESETS["laa_sym2"] = replace(PRESETS["laa_sym"], name="laa_sym2",
 #: ``laa_sym2``'s, at ~27 % fewer stage-1 evaluations on the cohort pairs (none on the timing pairs, whose three
 #: starts are within 3 % after the first chunk). Optional, not the default
 PRESETS["laa_sym3"] = replace(PRESETS["laa_sym2"], name="laa_sym3", prune_starts=1.5, prune_keep=2, prune_tie=1.05)
+
+#: session 12 (docs/ELASTIC.md §9): ``laa_sym3`` with the preconditioner of a stage on more than 2,000 vertices
+#: factored through a sparse LDLᵀ (the same change of variables up to an orthogonal matrix; ~0.7 s less at 3k
+#: vertices, where the dense Cholesky of the last stage took that long). A source of up to 2,000 vertices is
+#: matched exactly as with ``laa_sym3`` (bitwise: the 1k-1.2k cohorts and the known pairs); a larger one differs at
+#: the last stage (round-off and the first L-BFGS step). Optional, not the default
+PRESETS["laa_sym4"] = replace(PRESETS["laa_sym3"], name="laa_sym4", sparse_basis_above=2000)
 
 
 def get_preset(name_or_dict="laa") -> Preset:
