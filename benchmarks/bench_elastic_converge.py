@@ -2,7 +2,8 @@
 
 For each preset (default: ``laa`` (the default since session 6), ``laa_sym`` (session 7, the source end
 free too), ``laa_sym2`` (session 8, the start free on the 500-face stages only) and ``laa_sym3`` (session 11,
-``laa_sym2`` with pruned alignment starts); ``laa_v1`` was the preset when issue 13 was filed), one table:
+``laa_sym2`` with pruned alignment starts; ``laa_sym4``, session 12: ``laa_sym3`` with a sparse factor of the
+preconditioner above 2,000 vertices, not in the default list); ``laa_v1`` was the preset when issue 13 was filed), one table:
 
 - known pairs (laa_core.elastic.known_pairs: capsule bends 30/90/120°, twist 60°, stretch,
   growing lobe; synthetic LAAs under smooth known maps; the source re-meshed): endpoint to

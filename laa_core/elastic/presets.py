@@ -26,6 +26,8 @@ Presets:
 - ``laa_sym3``: ``laa_sym2`` with the alignment starts pruned after one chunk of stage 1 (the same distances
   wherever the winning start is kept, ~27 % fewer stage-1 evaluations on the cohort pairs; session 11,
   docs/ELASTIC.md §9); optional, not the default.
+- ``laa_sym4``: ``laa_sym3`` with the preconditioner of a stage on more than 2,000 vertices factored through a sparse
+  LDLᵀ (bitwise ``laa_sym3`` up to 2,000 vertices; ~0.7 s less at 3k; session 12, docs/ELASTIC.md §9); optional.
 - ``laa_v3``: the default of sessions 4-5 (key efc2c5bcc1e3): ``laa`` without the filter and
   the looser stop, kept so that its results can be reproduced and compared.
 - ``laa_v2``: the first converging schedule (session 3), kept so that its results can be
