@@ -14,12 +14,17 @@ def segment_patient(project_dir: str, pid: str, device: str = "cpu", weights: st
                     progress=None, cancel=None) -> dict:
     """Run the CNN on patient ``pid``'s scan and store the mask as kind ``model``.
 
+    A mask that holds no atrium (under ``pipeline.MIN_ATRIUM_ML``, the bound ``import-ct`` applies:
+    :func:`laa_core.pipeline.check_cnn_labels`) raises ``PipelineError`` before anything is stored.
+
     ``weights``: a weights file (default: the installed network, ``segmentation.weights_path``).
     """
     import numpy as np
     import SimpleITK as sitk
 
     from laa_core.cohort.store import Project
+    from laa_core.io.scan import hu_warnings
+    from laa_core.pipeline import check_cnn_labels
     from laa_core.segmentation import segment
 
     project = Project.open(project_dir)
@@ -34,6 +39,7 @@ def segment_patient(project_dir: str, pid: str, device: str = "cpu", weights: st
             def step(fraction, message):  # after the 2 % above: the bar never goes back to 0 %
                 progress(0.02 + 0.98 * float(fraction), message)
         mask = segment(scan, device=device, weights=weights, progress=step, cancel=cancel)
+        check_cnn_labels(mask, f"patient {pid}'s scan", hu_warnings(scan))
         if not may_store(cancel):
             return {"cancelled": True}
         project.set_mask(pid, "model", mask)

@@ -95,6 +95,13 @@ def check_labels(mask, name: str = "the scan", warnings=(), min_ml: float = 0.0)
                             f"contrast-enhanced cardiac CT in Hounsfield units{why}")
 
 
+def check_cnn_labels(mask, name: str = "the scan", warnings=()) -> None:
+    """:func:`check_labels` for the CNN's output, with the atrium's lower bound
+    :data:`MIN_ATRIUM_ML`: the one check before a CNN mask is stored, by ``import-ct`` and by the
+    GUI's Run CNN (``app.job_targets.segment_patient``)."""
+    check_labels(mask, name, warnings, min_ml=MIN_ATRIUM_ML)
+
+
 def check_apex(apex):
     """``apex`` (a given LAA tip, mm) as a (3,) float array, or None; raises :class:`PipelineError`
     unless it is three finite numbers. Checked before anything is stored or segmented: a typo in
@@ -303,7 +310,7 @@ def import_ct(project, scan_path, pid: str, device: str = "cpu", progress=None, 
             mask = segment(scan.image, device=device, progress=sub, cancel=cancel)
         else:
             mask = segmenter(scan.image)
-        check_labels(mask, Path(scan_path).name, scan.meta.get("warnings", []), min_ml=MIN_ATRIUM_ML)
+        check_cnn_labels(mask, Path(scan_path).name, scan.meta.get("warnings", []))
         report(0.7, "making the surface")
         try:  # the atrium's checks too, before the scan and mask are stored
             atrium, atrium_notes = _prepared_atrium(mask_to_mesh(mask))

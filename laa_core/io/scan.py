@@ -599,6 +599,12 @@ def _hu_warnings(img: sitk.Image) -> list[str]:
     return w
 
 
+def hu_warnings(img: sitk.Image) -> list[str]:
+    """The warnings of a scan (``sitk.Image``) whose intensities do not look like a contrast CT in
+    Hounsfield units (the ones its import gave; empty for a CT)."""
+    return _hu_warnings(img)
+
+
 def _file_pseudonym(path: Path, salt) -> str:
     """Pseudonym from the file's content (never its name, which may hold a patient's name)."""
     h = hashlib.sha256()

@@ -152,3 +152,49 @@ def test_import_ct_starts_the_cnn_with_progress(make_window, shared_data, tmp_pa
     save_shot(win, artifacts, "gui_segmentation_cta_cnn")
     # a second import of the same patient's scan does not start a second CNN while one runs
     assert win.start_segmentation(pid) is not job
+
+
+def test_run_cnn_refuses_an_atrium_under_10_ml_and_keeps_the_users_mask(make_window, ball_project, qtbot,
+                                                                      monkeypatch, artifacts):
+    """The GUI's Run CNN stored any CNN mask as 'model' for review; import-ct refuses a CNN atrium
+    under 10 mL (pipeline.MIN_ATRIUM_ML). The worker runs the same core check
+    (pipeline.check_cnn_labels) before it stores: a 1.2 mL thin sheet (the CNN's output on a heart
+    mask imported as a CT) is refused with the core's message; the reviewed mask, the CNN mask and
+    the atrium stay as they were, and the panel can be used again."""
+    import SimpleITK as sitk
+
+    import app.workers as workers
+    from laa_core.cohort.store import Project
+    from laa_core.pipeline import accept_mask
+
+    with Project.open(ball_project) as pr:
+        ball = pr.get_mask("B1", "model")
+    n_atrium = accept_mask(ball_project, "B1", ball)["atrium"].n_verts   # the user's reviewed mask
+    ball = sitk.GetArrayFromImage(ball)
+
+    class StubCNN(workers.ProcessJob):                   # the worker runs the stand-in network
+        def __init__(self, name, target, *a, **kw):
+            if target == "app.job_targets:segment_patient":
+                target = "tests.app.cnn_stub:segment_patient_thin_sheet"
+            super().__init__(name, target, *a, **kw)
+
+    monkeypatch.setattr(workers, "ProcessJob", StubCNN)
+    win = make_window(project=ball_project)
+    win.select_patient("B1")
+    win.show_tab("Segmentation")
+    panel = win.panels["Segmentation"]
+    assert panel.mask_kind == "user" and np.array_equal(panel.mask > 0, ball > 0)
+    job = panel.run_cnn()
+    assert job is not None
+    wait_for(qtbot, lambda: not job.active, 120, "the CNN job")
+    assert job.state == "failed", job.state
+    text = win.last_error or ""
+    assert "no left atrium" in text and "marks only 1.2 mL" in text and "40-200 mL" in text, text
+    assert win.error_box is not None and "1.2 mL" in win.error_box.text()
+    for kind in ("user", "model"):
+        assert np.array_equal(sitk.GetArrayFromImage(win.project.get_mask("B1", kind)), ball), kind
+    assert win.project.get_mesh("B1", "atrium").n_verts == n_atrium
+    qtbot.wait(300)
+    assert panel.mask_kind == "user" and np.array_equal(panel.mask > 0, ball > 0)
+    assert panel.cnn_button.isEnabled() and panel.tool_box.isEnabled()
+    save_shot(win, artifacts, "gui_run_cnn_atrium_under_10ml")

@@ -14,7 +14,7 @@ def _project(root):
     arr = np.zeros((20, 24, 24), np.int16)
     arr[5:15, 6:18, 6:18] = 400
     image = sitk.GetImageFromArray(arr)
-    image.SetSpacing((1.0, 1.0, 1.0))
+    image.SetSpacing((2.0, 2.0, 2.0))  # the cube: 11.5 mL, above pipeline.MIN_ATRIUM_ML
     old = sitk.GetImageFromArray((arr > 0).astype(np.uint8))
     old.CopyInformation(image)
     pr = Project.create(root)
@@ -33,9 +33,7 @@ def test_segment_patient_stores_nothing_after_a_late_cancel_and_stores_without_o
     def network(scan, cancel=None, **_kw):      # the CNN's last window done: the cancel comes now
         assert cancel is gate
         gate.request()
-        out = sitk.GetImageFromArray(np.full(old.shape, 2, np.uint8))
-        out.CopyInformation(scan)
-        return out
+        return sitk.Cast(scan > 100, sitk.sitkUInt8) * 2    # an atrium (all 2s: refused as no atrium)
 
     monkeypatch.setattr(seg, "segment", network)
     assert job_targets.segment_patient(str(tmp_path / "p"), "S1", cancel=gate) == {"cancelled": True}
@@ -46,7 +44,7 @@ def test_segment_patient_stores_nothing_after_a_late_cancel_and_stores_without_o
     fresh = CancelGate()
     monkeypatch.setattr(seg, "segment", lambda scan, **_kw: sitk.Cast(scan > 100, sitk.sitkUInt8) * 2)
     out = job_targets.segment_patient(str(tmp_path / "p"), "S1", cancel=fresh)
-    assert fresh.committed.is_set() and out["laa_ml"] == 10 * 12 * 12 / 1000.0 and out["atrium_ml"] == 0
+    assert fresh.committed.is_set() and out["laa_ml"] == 10 * 12 * 12 * 8 / 1000.0 and out["atrium_ml"] == 0
     with Project.open(tmp_path / "p") as pr:
         assert sitk.GetArrayFromImage(pr.get_mask("S1", "model")).max() == 2
 
@@ -69,3 +67,25 @@ def test_segment_patient_progress_never_goes_back(tmp_path, monkeypatch):
     fractions = [f for f, _ in seen]
     assert fractions == sorted(fractions) and fractions[0] == 0.02 and fractions[-1] == 1.0, seen
     assert [m for _, m in seen] == ["loading the network", "resampling to 2 mm", "window 1/2", "done"]
+
+
+def test_segment_patient_refuses_an_atrium_under_10_ml_and_stores_nothing(tmp_path, monkeypatch):
+    """The GUI's Run CNN stored any mask as 'model' for review; import-ct refused a CNN atrium under
+    10 mL (pipeline.MIN_ATRIUM_ML). Both use pipeline.check_cnn_labels now."""
+    import pytest
+
+    import laa_core.segmentation as seg
+    from laa_core.pipeline import MIN_ATRIUM_ML, PipelineError
+    from tests.app.cnn_stub import thin_sheet
+
+    _image, old = _project(tmp_path / "p")
+    monkeypatch.setattr(seg, "segment", thin_sheet)       # 1 x 20 x 20 voxels of 8 mm3: 3.2 mL
+    gate = CancelGate()
+    with pytest.raises(PipelineError) as err:
+        job_targets.segment_patient(str(tmp_path / "p"), "S1", cancel=gate)
+    text = str(err.value)
+    assert "patient S1's scan" in text and "marks only 3.2 mL" in text and "40-200 mL" in text, text
+    assert "Hounsfield" in text and "0..400" in text, text    # the scan's own HU warning
+    assert MIN_ATRIUM_ML == 10.0 and not gate.committed.is_set()
+    with Project.open(tmp_path / "p") as pr:
+        assert np.array_equal(sitk.GetArrayFromImage(pr.get_mask("S1", "model")), old)
