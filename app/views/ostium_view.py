@@ -71,6 +71,8 @@ class OstiumPanel(Panel):
         self.picking = False
         self._plane_actor = None
         self._gen = 0
+        #: why the current plane's preview cut no LAA ('' when it did): Accept LAA is disabled
+        self.no_laa_reason = ""
         self._preview_jobs = []
         self._laa_actor = None
         self._contour_actor = None
@@ -190,7 +192,18 @@ class OstiumPanel(Panel):
         for w in self.origin_fields + self.normal_fields + [self.reset_button, self.accept_button,
                                                             self.pick_button]:
             w.setEnabled(on)
+        self._update_accept_button()
         self._update_history_buttons()
+
+    def _update_accept_button(self):
+        """Accept LAA only for a plane whose preview cuts an LAA: the reason shows in its tooltip
+        (and in the preview line); the accept would be refused with it."""
+        on = self.reset_button.isEnabled() and not self.no_laa_reason
+        self.accept_button.setEnabled(on)
+        self.accept_button.setToolTip(
+            f"Disabled: this plane does not cut an LAA ({self.no_laa_reason}). Move the plane onto the "
+            "appendage's neck or use 'Propose from the LAA tip…'." if self.no_laa_reason else
+            "Store this plane (user), its LAA and its measurements.")
 
     def _update_history_buttons(self):
         self.undo_button.setEnabled(self.hpos > 0)
@@ -210,6 +223,7 @@ class OstiumPanel(Panel):
         self.atrium, self.laa, self.plane, self.proposal, self._proposed = None, None, None, None, None
         self._laa_actor = self._contour_actor = self._plane_actor = None
         self.history, self.hpos, self.scan = [], -1, None
+        self.no_laa_reason = ""
         self._set_state("")
         for sv in self.slice_views:
             sv.set_slice(None)
@@ -482,6 +496,8 @@ class OstiumPanel(Panel):
             return
         laa, m = res
         self.laa, self.measurements = laa, m
+        self.no_laa_reason = ""
+        self._update_accept_button()
         if self._proposed is not None and np.allclose(plane[0], self._proposed[0].origin) \
                 and np.allclose(plane[1], self._proposed[0].normal):
             self._judge_proposal(m)
@@ -530,7 +546,10 @@ class OstiumPanel(Panel):
                 p.remove_actor(a, render=False)
         self._laa_actor = self._contour_actor = None
         self._show_measurements(None)
-        self.preview_status.setText("This plane does not cut an LAA: " + msg)
+        self.no_laa_reason = str(msg).rstrip(".") or "the clip failed"
+        self._update_accept_button()
+        self.preview_status.setText(f"This plane does not cut an LAA: {self.no_laa_reason}. "
+                                    "Accept LAA is off until it does.")
         self.viewer.render()
 
     def _show_measurements(self, m):

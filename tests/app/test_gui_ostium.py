@@ -308,3 +308,35 @@ def test_the_slices_along_the_axis_say_which_side_is_the_appendage(make_window, 
         bottom = img[int(r.bottom()) - 18: int(r.bottom()) - 4, int(r.left()) + 6: int(r.left()) + 70]
         for box in (top, bottom):
             assert (hue_fraction(box, "#28d2ff") > 0.02) == want, v.slice["name"]
+
+
+def test_accept_laa_is_off_while_the_plane_cuts_no_laa(make_window, phantom_project_parts, tmp_path, qtbot,
+                                                      artifacts):
+    """A plane beside the atrium (its normal pointing away) cuts no LAA: Accept LAA stayed enabled
+    (the accept was refused only after a click). It is disabled, its tooltip and the preview line
+    say why, and it is on again once the plane cuts the appendage."""
+    from laa_core.cohort.store import Project
+
+    image, atrium, plane = phantom_project_parts
+    with Project.create(tmp_path / "p") as pr:
+        pid = pr.add_patient(patient_id="PH3")
+        pr.set_scan(pid, image)
+        pr.set_mesh(pid, "atrium", atrium)
+        pr.set_plane(pid, plane.origin, plane.normal)
+    win, panel = open_ostium_tab(make_window, tmp_path / "p", pid, qtbot)
+    assert panel.accept_button.isEnabled()
+    good = (np.array(panel.plane[0]), np.array(panel.plane[1]))
+    beside = atrium.verts.max(axis=0) + np.array([2.0, 0.0, 0.0])
+    beside[1:] = atrium.verts[:, 1:].mean(axis=0)
+    panel.set_plane(beside, [1.0, 0.0, 0.0])
+    wait_for(qtbot, lambda: panel.preview_status.text().startswith("This plane does not cut an LAA"), 30,
+             "the failed preview")
+    assert not panel.accept_button.isEnabled()
+    tip = panel.accept_button.toolTip()
+    assert tip.startswith("Disabled: this plane does not cut an LAA") and panel.no_laa_reason in tip, tip
+    said = panel.preview_status.text()
+    assert said.startswith("This plane does not cut an LAA") and "Accept LAA is off" in said, said
+    save_shot(win, artifacts, "gui_ostium_accept_off_no_laa")
+    panel.set_plane(*good)
+    wait_for(qtbot, lambda: panel.preview_status.text().startswith("LAA preview"), 30, "the LAA again")
+    assert panel.accept_button.isEnabled() and "Disabled" not in panel.accept_button.toolTip()
