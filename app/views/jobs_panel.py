@@ -15,19 +15,26 @@ from laa_core.system import format_eta
 
 
 class JobRow(QtWidgets.QWidget):
+    """One job: name, progress bar, message, Cancel. The name and the message have fixed widths
+    (elided, the full text in the tooltip), so every row's bar starts and ends at the same x
+    (they followed each name's and message's length)."""
+
+    NAME_WIDTH = 200
+    INFO_WIDTH = 320
+
     def __init__(self, job: Job, parent=None):
         super().__init__(parent)
         self.job = job
         lay = QtWidgets.QHBoxLayout(self)
         lay.setContentsMargins(6, 2, 6, 2)
         self.name = ElidedLabel(job.name)
-        self.name.setMinimumWidth(180)
+        self.name.setFixedWidth(self.NAME_WIDTH)
         self.bar = QtWidgets.QProgressBar()
         self.bar.setRange(0, 1000)
         self.bar.setFormat("%p%")
         self.bar.setTextVisible(True)
         self.info = ElidedLabel("starting…")
-        self.info.setMinimumWidth(260)
+        self.info.setFixedWidth(self.INFO_WIDTH)
         self.cancel_button = QtWidgets.QPushButton("Cancel")
         self.cancel_button.setObjectName(f"cancel-{job.kind}")
         self.cancel_button.clicked.connect(self.cancel)

@@ -161,3 +161,36 @@ def test_a_cancel_after_the_commit_is_refused_and_the_job_finishes(qtbot):
     assert before.cancel() is True
     wait_for(qtbot, lambda: not before.active, 30, "the cancel")
     assert before.state == "cancelled"
+
+
+def test_the_jobs_rows_progress_bars_line_up(qtbot, artifacts):
+    """Each row's bar started after its job's name and ended before its message, so rows with
+    names and messages of different lengths had bars at different x (the dock on the real CT:
+    'Segment CT-PATIENT-0001' over 'Accept LAA CT-PATIENT-0001' over 'Ostium preview')."""
+    from app.views.jobs_panel import JobsPanel
+    from app.workers import JobManager, ThreadJob
+
+    manager = JobManager()
+    panel = JobsPanel(manager)
+    panel.resize(1300, 200)
+    qtbot.addWidget(panel)
+    panel.show()
+    qtbot.waitExposed(panel)
+
+    def fail(progress, cancel):
+        raise ValueError("no left atrium was found in patient CT-PATIENT-0001's scan: the segmentation "
+                         "marks only 0.6 mL (400 voxels; a left atrium: about 40-200 mL)")
+
+    jobs = [manager.submit(ThreadJob(name, fn)) for name, fn in (
+        ("Ostium preview", lambda progress, cancel: 1),
+        ("Segment CT-PATIENT-0001-A-VERY-LONG-PSEUDONYM-FROM-THE-SITE", fail),
+        ("Accept LAA CT-PATIENT-0001", lambda progress, cancel: (progress(0.4, "clipping"), 2)[1]))]
+    wait_for(qtbot, lambda: not any(j.active for j in jobs), 20, "the jobs")
+    qtbot.wait(100)
+    rows = [panel.row_for(j) for j in jobs]
+    lefts = {r.bar.mapTo(panel, QtCore.QPoint(0, 0)).x() for r in rows}
+    widths = {r.bar.width() for r in rows}
+    assert len(lefts) == 1 and len(widths) == 1, (lefts, widths)
+    assert rows[1].name.is_elided() and "VERY-LONG" in rows[1].name.toolTip()
+    assert rows[1].info.is_elided() and "40-200 mL" in rows[1].info.toolTip()
+    save_shot(panel, artifacts, "gui_jobs_rows_aligned")
