@@ -193,15 +193,24 @@ def render_case(atrium, laa, plane, ref, path, title):
     close = 3.5 * max(np.ptp(laa.verts, axis=0).max(), 20.0)
     pl = pv.Plotter(off_screen=True, shape=(2, 2), window_size=(1200, 1000))
     views = [(s1, atrium.verts.mean(axis=0), far, n), (s2, focus, close, n), (s1, focus, close, n), (-n, focus, close, s1)]
+    discs = [(plane.origin, plane.normal, "royalblue")]
+    if ref is not None and ref.get("normal") is not None:
+        discs.append((ref["origin"], ref["normal"], "green"))
+    draw_views(pl, views, body, laa, discs, title, path)
+
+
+def draw_views(pl, views, body, laa, discs, title, path):
+    """Fill the 2 x 2 plotter ``pl``: per view ``(direction, focus, distance, up)`` the body (grey,
+    see-through in the fourth), the LAA (orange) and each disc ``(origin, normal, colour)`` of
+    22 mm radius; the title in the first; saved to ``path`` (PNG) and closed."""
+    import pyvista as pv
+
     for k, (d, at, dist, up) in enumerate(views):
         pl.subplot(k // 2, k % 2)
         pl.add_mesh(body, color="lightgrey", smooth_shading=True, opacity=0.4 if k == 3 else 1.0)
         pl.add_mesh(laa.to_pyvista(), color="orange", smooth_shading=True)
-        pl.add_mesh(pv.Disc(center=plane.origin, inner=0, outer=22, normal=plane.normal, c_res=48),
-                    color="royalblue", opacity=0.5)
-        if ref is not None and ref.get("normal") is not None:
-            pl.add_mesh(pv.Disc(center=ref["origin"], inner=0, outer=22, normal=ref["normal"], c_res=48),
-                        color="green", opacity=0.5)
+        for origin, normal, colour in discs:
+            pl.add_mesh(pv.Disc(center=origin, inner=0, outer=22, normal=normal, c_res=48), color=colour, opacity=0.5)
         if k == 0:
             pl.add_text(title, font_size=9)
         pl.camera.position = at + dist * d

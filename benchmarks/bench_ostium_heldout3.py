@@ -297,20 +297,26 @@ def cases():
         yield f"phantom_{500 + k}_{fam}~rbf", H2._apply(mesh, w), dict(zip(("origin", "normal"), w.plane(o, n))), True
 
 
+def frozen_parser(key: str) -> argparse.ArgumentParser:
+    """The options every frozen held-out set ``key`` takes: ``--out``, ``--render``,
+    ``--write-reference``, ``--label``, ``--results-name``."""
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--render", choices=("all", "bad", "none"), default="bad")
+    ap.add_argument("--write-reference", action="store_true",
+                    help="store the reference planes (once, before any run of the method)")
+    ap.add_argument("--label", default="", help="a title line for the results file (which code ran)")
+    ap.add_argument("--results-name", default=f"ostium_bench_{key}.md")
+    return ap
+
+
 def frozen_main(key: str, about: str, cases, title: str, reference=None) -> None:
     """The command line of a frozen held-out set ``key`` (``"heldout3"``, ``"heldout4"``):
     ``--write-reference`` stores the planes of ``cases()`` once (with ``about``); a run
     evaluates every case against its stored plane (``reference(data, name, mesh, ref)``, by
     default :func:`bench_ostium_heldout2.frozen_reference`), writes the table (``--results-name``,
     default ``ostium_bench_<key>.md``, titled ``title``) and renders (``results/ostium/<key>/``)."""
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
-    ap.add_argument("--render", choices=("all", "bad", "none"), default="bad")
-    ap.add_argument("--write-reference", action="store_true",
-                    help="store the warped reader planes (once, before any run of the method)")
-    ap.add_argument("--label", default="", help="a title line for the results file (which code ran)")
-    ap.add_argument("--results-name", default=f"ostium_bench_{key}.md")
-    args = ap.parse_args()
+    args = frozen_parser(key).parse_args()
     import torch
 
     t0 = time.process_time()

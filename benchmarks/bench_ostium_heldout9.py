@@ -84,7 +84,6 @@ cuts that are not right (``--render bad``) in ``results/ostium/heldout9/``.
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import sys
@@ -495,6 +494,18 @@ def _reduce(mesh, nf):
         return H3._clean(H3.decimate_pro(mesh, 1.0 - nf / mesh.n_faces)), "pro"
 
 
+def _flying_edges(img, value):
+    """The iso-surface ``value`` of ``img``'s point array "m" (VTK flying edges, no normals)."""
+    import vtk
+
+    f = vtk.vtkFlyingEdges3D()
+    f.SetValue(0, value)
+    f.ComputeNormalsOff()
+    f.SetInputData(img)
+    f.Update()
+    return _to_mesh(f.GetOutput())
+
+
 def mesh_atrium(at, style, rng):
     """The closed surface of ``at``: ``smooth`` (flying edges on the distance field at 0.9-1.2 mm,
     quadric decimation to 7,000-14,000 triangles), ``stair`` (the binary mask on a 0.75-1.0 mm
@@ -508,13 +519,8 @@ def mesh_atrium(at, style, rng):
         h = float(rng.uniform(0.9, 1.2))
         P, img = _grid(at, np.full(3, h))
         img.point_data["m"] = at.field(P).astype(np.float32)
-        f = vtk.vtkFlyingEdges3D()
-        f.SetValue(0, 0.0)
-        f.ComputeNormalsOff()
-        f.SetInputData(img)
-        f.Update()
         nf = int(rng.integers(7000, 14001))
-        out, how = _reduce(_to_mesh(f.GetOutput()), nf)
+        out, how = _reduce(_flying_edges(img, 0.0), nf)
         return out, f"smooth{h:.1f}_{how}{nf // 1000}k"
     if style == "stair":
         sp = np.array([rng.uniform(0.75, 1.0)] * 2 + [rng.uniform(0.8, 2.2)])
@@ -531,13 +537,8 @@ def mesh_atrium(at, style, rng):
     im = sitk.GetImageFromArray(a)
     im.SetSpacing((h, h, h))
     img.point_data["m"] = sitk.GetArrayFromImage(sitk.SmoothingRecursiveGaussian(im, s)).ravel()
-    f = vtk.vtkFlyingEdges3D()
-    f.SetValue(0, 0.5)
-    f.ComputeNormalsOff()
-    f.SetInputData(img)
-    f.Update()
     nf = int(rng.integers(8000, 15001))
-    out, how = _reduce(_to_mesh(f.GetOutput()), nf)
+    out, how = _reduce(_flying_edges(img, 0.5), nf)
     return out, f"blur{h:.1f}s{s:.1f}_{how}{nf // 1000}k"
 
 
@@ -947,20 +948,7 @@ def render_ref(atrium, laa, plane, ref, path, title):
     close = 2.6 * max(np.ptp(laa.verts, axis=0).max(), 25.0)
     pl = pv.Plotter(off_screen=True, shape=(2, 2), window_size=(1200, 1000))
     views = [(s1, atrium.verts.mean(axis=0), far, n), (s2, focus, close, n), (s1, focus, close, n), (-n, plane.origin, close, s1)]
-    for k, (d, at, dist, up) in enumerate(views):
-        pl.subplot(k // 2, k % 2)
-        pl.add_mesh(body, color="lightgrey", smooth_shading=True, opacity=0.4 if k == 3 else 1.0)
-        pl.add_mesh(laa.to_pyvista(), color="orange", smooth_shading=True)
-        if ref is not None:
-            pl.add_mesh(pv.Disc(center=ref["origin"], inner=0, outer=22, normal=ref["normal"], c_res=48), color="green", opacity=0.5)
-        if k == 0:
-            pl.add_text(title, font_size=9)
-        pl.camera.position = at + dist * d
-        pl.camera.focal_point = at
-        pl.camera.up = up
-    path.parent.mkdir(parents=True, exist_ok=True)
-    pl.screenshot(str(path))
-    pl.close()
+    B.draw_views(pl, views, body, laa, [] if ref is None else [(ref["origin"], ref["normal"], "green")], title, path)
 
 
 def _group(name):
@@ -1025,13 +1013,7 @@ def main():
     a plain run evaluates every case against its stored plane (:func:`bench_ostium.evaluate`, the
     import's path), writes the table (``--results-name``) and renders (``--render``) to
     ``--out``/ostium/heldout9/."""
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
-    ap.add_argument("--render", choices=("all", "bad", "none"), default="bad")
-    ap.add_argument("--write-reference", action="store_true",
-                    help="store the reference planes (once, before any run of the method)")
-    ap.add_argument("--label", default="", help="a title line for the results file (which code ran)")
-    ap.add_argument("--results-name", default=f"ostium_bench_{KEY}.md")
+    ap = H3.frozen_parser(KEY)
     ap.add_argument("--check", action="store_true", help="generate and print sizes and hashes only")
     ap.add_argument("--look", type=Path, default=None, help="render the reference planes to this folder only")
     ap.add_argument("--only", nargs="*", default=None, help="with --look/--check: case prefixes")
