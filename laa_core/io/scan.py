@@ -127,7 +127,7 @@ def load_scan(path: str | Path, series_uid: str | None = None, salt: str | None 
         meta = _geometry_meta(img)
         meta.update(source_format=_suffix(path).lstrip("."), modality=None, series_description=None,
                     pseudonym=_file_pseudonym(path, salt),
-                    warnings=sheared + _nifti_sform_warnings(path) + _hu_warnings(img))
+                    warnings=sheared + _nifti_sform_warnings(path) + hu_warnings(img))
         return Scan(img, meta)
     import pydicom
 
@@ -345,7 +345,7 @@ def _load_dicom(folder: Path, series_uid: str | None, salt) -> Scan:
                 series_pseudonym=deid.pseudonym(chosen.uid, salt, prefix="series-"),
                 n_slices=len(files), kvp=_num(h.get("KVP")), slice_thickness_mm=_num(h.get("SliceThickness")),
                 convolution_kernel=deid.safe_description(str(h.get("ConvolutionKernel", "")) or None, ident),
-                warnings=_modality_warnings(h) + sheared + _hu_warnings(img))
+                warnings=_modality_warnings(h) + sheared + hu_warnings(img))
     return Scan(img, meta)
 
 
@@ -585,7 +585,9 @@ def _modality_warnings(h) -> list[str]:
 HU_RANGE = (-10000.0, 40000.0)
 
 
-def _hu_warnings(img: sitk.Image) -> list[str]:
+def hu_warnings(img: sitk.Image) -> list[str]:
+    """The warnings of a scan (``sitk.Image``) whose intensities do not look like a contrast CT in
+    Hounsfield units (the ones its import gives; empty for a CT)."""
     mm = sitk.MinimumMaximumImageFilter()
     mm.Execute(img)
     w = []
@@ -597,12 +599,6 @@ def _hu_warnings(img: sitk.Image) -> list[str]:
         w.append(f"intensities {mm.GetMinimum():.0f}..{mm.GetMaximum():.0f} do not look like a contrast CT "
                  "in Hounsfield units (air about -1000, contrast blood 250-500)")
     return w
-
-
-def hu_warnings(img: sitk.Image) -> list[str]:
-    """The warnings of a scan (``sitk.Image``) whose intensities do not look like a contrast CT in
-    Hounsfield units (the ones its import gave; empty for a CT)."""
-    return _hu_warnings(img)
 
 
 def _file_pseudonym(path: Path, salt) -> str:
