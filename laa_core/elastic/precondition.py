@@ -125,7 +125,7 @@ def _sparse_factor(K: sp.spmatrix):
     0.7 s); C differs from the dense Cholesky factor by an orthogonal matrix, so the optimisation in its
     variables is the same problem (L-BFGS and its line search are invariant under orthogonal changes of
     variables but for the first step's 1-norm scaling) up to round-off: a preset that uses it has its own key
-    (``Preset.basis_factor``)."""
+    (``Preset.sparse_basis_above``)."""
     import scipy.sparse.linalg as spl
 
     K = sp.csc_matrix(K)
