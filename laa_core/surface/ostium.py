@@ -1000,7 +1000,7 @@ STAIR_FAMILY_SEP_DEG = 20.0
 
 
 def grid_terrace_step(mesh: TriMesh, faces: np.ndarray | None = None, tol_deg: float = STAIR_TOL_DEG,
-                      max_families: int = 4) -> float | None:
+                      max_families: int = 4, flat=None) -> float | None:
     """The coarsest terrace step (mm) of a staircase: the longest :func:`terrace_step` among its
     families of flat faces (directions at least :data:`STAIR_FAMILY_SEP_DEG` apart, each holding at
     least :data:`STAIR_FAMILY_SHARE` of the largest family's area; at most ``max_families``,
@@ -1008,8 +1008,9 @@ def grid_terrace_step(mesh: TriMesh, faces: np.ndarray | None = None, tol_deg: f
     and 2.0 mm slices meshed by marching cubes has terraces facing along each axis and diagonal
     facets between them; the largest family may be a facet's (0.8 mm apart) while the slices'
     terraces, 2.0 mm apart, dent the sections deepest. The first family is :func:`staircase`'s
-    axis, so a surface with one family keeps its step."""
-    frac, cand = _flat_directions(mesh, faces, tol_deg)
+    axis, so a surface with one family keeps its step. ``flat``: :func:`_flat_directions` of the
+    same ``mesh``, ``faces`` and ``tol_deg`` when already computed."""
+    frac, cand = _flat_directions(mesh, faces, tol_deg) if flat is None else flat
     if not len(frac):
         return None
     picked = []
@@ -1082,7 +1083,7 @@ def analysis_surface(atrium: TriMesh, cap_faces: np.ndarray | None = None) -> Tr
 
     A staircase (:func:`staircase` of the wall, the faces not in the bool mask ``cap_faces``
     (n_faces,) that closed its holes, at least :data:`STAIR_MIN_FRACTION`) whose terraces lie
-    on evenly spaced planes (:func:`terrace_step`) also gets ``meta["min_fold_mm"]`` =
+    on evenly spaced planes (:func:`grid_terrace_step`: the coarsest grid family's step) also gets ``meta["min_fold_mm"]`` =
     :data:`STAIR_FOLD_FACTOR` x the step: its sections count as notched only where a fold
     reaches that deep (:class:`LocalSections`); the smoothing leaves a fraction of a
     2-3 mm step in every section. ``meta["staircase"]`` (the fraction), ``meta["terrace_step_mm"]``
@@ -1093,8 +1094,9 @@ def analysis_surface(atrium: TriMesh, cap_faces: np.ndarray | None = None) -> Tr
     rough = wall_roughness(atrium) / h if ratio >= 2.0 else 0.0
     passes = int(min(SMOOTH_MAX_PASSES, np.floor(ratio ** 2))) if rough > ROUGH_REL else 0
     wall = None if cap_faces is None else ~np.asarray(cap_faces, bool)
-    stairs, axis = staircase(atrium, wall)
-    step = grid_terrace_step(atrium, wall) if stairs >= STAIR_MIN_FRACTION else None
+    flat = _flat_directions(atrium, wall)  # staircase()'s fraction, and the families' directions
+    stairs = float(flat[0].max()) if len(flat[0]) else 0.0
+    step = grid_terrace_step(atrium, wall, flat=flat) if stairs >= STAIR_MIN_FRACTION else None
     out = taubin_smooth(atrium, passes)
     out.meta.update(analysis_passes=passes, roughness=rough, staircase=stairs, terrace_step_mm=step,
                     min_fold_mm=None if step is None else STAIR_FOLD_FACTOR * step)
