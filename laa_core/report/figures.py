@@ -223,18 +223,14 @@ RULE_MARKERS = {"knee": ("v", "#D55E00"), "elbow": ("s", "#009E73"), "silhouette
 def elbow_plot(inertia, k: int, k_method: str, rules: dict | None = None) -> bytes:
     """Inertia I(K) for K = 1..Kmax and |second difference|, the chosen K marked, and each
     rule's K (``rules`` {rule: K or None}) as a marker on the curve."""
-    from laa_core.analysis.choose_k import RULE_LABELS
+    from laa_core.analysis.choose_k import k_method_label
 
     I = np.asarray(inertia, dtype=float)
     K = np.arange(1, len(I) + 1)
     fig = _fig(6.0, 2.8)
     ax = fig.subplots()
     ax.plot(K, I, "o-", color="#0072B2", label="inertia I(K)")
-    from laa_core.analysis.choose_k import NO_RULE, k_method_of
-
-    k_method = k_method_of({"k_method": k_method})[0]
-    how = "no rule chose K" if k_method == NO_RULE else RULE_LABELS.get(k_method, k_method)
-    ax.axvline(k, color="#D55E00", ls="--", lw=1, label=f"K = {k} used ({how})")
+    ax.axvline(k, color="#D55E00", ls="--", lw=1, label=f"K = {k} used ({k_method_label({'k_method': k_method})})")
     draw_rule_markers(ax, I, rules)
     if len(I) >= 3:
         d2 = np.abs(I[:-2] - 2 * I[1:-1] + I[2:])
